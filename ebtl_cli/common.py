@@ -1,0 +1,90 @@
+"""Shared CLI plumbing: options, the one-line error contract, the progress bar."""
+from __future__ import annotations
+
+import contextlib
+import sys
+from typing import Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+err_console = Console(stderr=True)
+console = Console()
+
+DbOption = typer.Option(None, "--db", help="results database: SQLAlchemy URL or SQLite file path [env: EBTL_DB; default ./ebtl.db]")
+SetOption = typer.Option(None, "--set", "-s", help="override a recipe value, e.g. --set ppo.lr=0.001 (repeatable)")
+StepsOption = typer.Option(None, "--steps", min=1, help="training budget in env steps (overrides train.steps)")
+SeedOption = typer.Option(None, "--seed", min=0, help="seed (overrides the recipe's seed)")
+NameOption = typer.Option(None, "--name", help="run name (default: recipe name, method and seed, made unique)")
+DeviceOption = typer.Option("cpu", "--device", help="torch device: cpu, or cuda where a GPU exists")
+
+
+class UserError(Exception):
+    """A mistake the user can fix; printed as one line."""
+
+
+@contextlib.contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn every known user mistake into `error: ...` on stderr and exit code 1 (never a traceback)."""
+    from ebtl_core.recipe import RecipeError
+    from ebtl_core.runner import RunError
+    from ebtl_core.store import StoreError
+    try:
+        yield
+    except (UserError, RecipeError, RunError, StoreError) as exc:
+        message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        err_console.print("interrupted: the run is marked 'interrupted'; continue it with `ebtl resume RUN`")
+        raise typer.Exit(130) from None
+
+
+def overrides(values: Optional[list[str]], steps: Optional[int], seed: Optional[int]) -> list[str]:
+    out = list(values or [])
+    if steps is not None:
+        out.append(f"train.steps={steps}")
+    if seed is not None:
+        out.append(f"seed={seed}")
+    return out
+
+
+def check_device(device: str) -> str:
+    import torch
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {device}: no CUDA GPU is available here; use --device cpu")
+    if not (device == "cpu" or device.startswith("cuda")):
+        raise UserError(f"--device {device!r} is not supported; use cpu or cuda")
+    return device
+
+
+class TrainingBar:
+    """A rich progress bar fed by the runner's progress callback."""
+
+    def __init__(self, description: str, total: int, start: int = 0):
+        self.progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(),
+            TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
+            TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+            TextColumn("return {task.fields[ret]}"), TextColumn("eval {task.fields[eval]}"),
+            TimeElapsedColumn(), TimeRemainingColumn(),
+            console=err_console, disable=not sys.stderr.isatty(), transient=False,
+        )
+        self.task = self.progress.add_task(description, total=total, completed=start, rate=0.0, ret="-", eval="-")
+
+    def __enter__(self):
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.progress.__exit__(*exc)
+
+    def update(self, p) -> None:
+        ev = "-"
+        if p.last_eval is not None:
+            ev = f"{p.last_eval['mean_return']:.2f}"
+            if p.last_eval.get("success_rate") is not None:
+                ev += f" ({p.last_eval['success_rate']:.0%})"
+        ret = f"{p.recent_return:.2f}" if p.recent_return is not None else "-"
+        self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, ret=ret, eval=ev)

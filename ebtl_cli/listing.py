@@ -1,0 +1,105 @@
+"""`ebtl list runs` and `ebtl show run`: read the results database, print tables, JSON or CSV."""
+from __future__ import annotations
+
+import json
+from enum import Enum
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from ebtl_cli.common import DbOption, console, user_errors
+
+list_app = typer.Typer(help="List things in the results database.", no_args_is_help=True)
+show_app = typer.Typer(help="Show one thing from the results database in detail.", no_args_is_help=True)
+
+
+class Format(str, Enum):
+    table = "table"
+    json = "json"
+    csv = "csv"
+
+
+def print_frame(df, fmt: Format, title: str | None = None) -> None:
+    if fmt is Format.json:
+        typer.echo(df.to_json(orient="records", date_format="iso", indent=2))
+    elif fmt is Format.csv:
+        typer.echo(df.to_csv(index=False), nl=False)
+    else:
+        table = Table(title=title)
+        for col in df.columns:
+            table.add_column(str(col))
+        for row in df.itertuples(index=False):
+            table.add_row(*("" if v is None or (isinstance(v, float) and v != v) else
+                            f"{v:.4g}" if isinstance(v, float) else str(v) for v in row))
+        console.print(table)
+
+
+RUN_COLUMNS = ["id", "name", "kind", "method", "env", "seed", "status", "current_step", "total_steps", "created_at"]
+
+
+@list_app.command("runs")
+def list_runs(
+    kind: Optional[str] = typer.Option(None, help="teacher | transfer"),
+    status: Optional[str] = typer.Option(None, help="created | running | finished | failed | interrupted"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name"),
+    method: Optional[str] = typer.Option(None, help="transfer method"),
+    env: Optional[str] = typer.Option(None, help="env label, e.g. minigrid/alt_goal/target"),
+    fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
+    db: Optional[str] = DbOption,
+):
+    """List runs, newest last."""
+    with user_errors():
+        from ebtl_core.store import Store
+        with Store.open(db) as store:
+            df = store.list_runs(kind=kind, status=status, recipe=recipe, method=method, env=env)
+        df = df[[c for c in RUN_COLUMNS if c in df.columns]]
+        print_frame(df, fmt, title="runs")
+
+
+@show_app.command("run")
+def show_run(
+    run: str = typer.Argument(..., help="run id or name"),
+    fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json"),
+    db: Optional[str] = DbOption,
+):
+    """A run's status, resolved recipe, evaluation curve, checkpoints and energy scores."""
+    with user_errors():
+        import numpy as np
+        from ebtl_core.store import Store
+        with Store.open(db) as store:
+            info = store.get_run(run)
+            evals = store.evaluations(info["id"])
+            ckpts = store.checkpoints(info["id"])
+            scores = store.energy_scores(info["id"])
+        energy = None
+        if len(scores):
+            qs = np.quantile(scores, [0.0, 0.1, 0.2, 0.5, 0.8, 0.9, 1.0])
+            energy = {"count": int(len(scores)), "mean": float(scores.mean()),
+                      "quantiles": {q: float(v) for q, v in zip(("0", "0.1", "0.2", "0.5", "0.8", "0.9", "1"), qs)}}
+        if fmt is Format.json:
+            out = {k: (v.isoformat() if hasattr(v, "isoformat") else v) for k, v in info.items()}
+            out["evaluations"] = json.loads(evals.to_json(orient="records"))
+            out["checkpoints"] = json.loads(ckpts.to_json(orient="records", date_format="iso"))
+            out["energy_scores"] = energy
+            typer.echo(json.dumps(out, indent=2, default=str))
+            return
+        fields = ["id", "name", "kind", "method", "env", "seed", "status", "current_step", "total_steps",
+                  "teacher_run_id", "recipe_path", "recipe_hash", "git_rev", "device", "created_at", "started_at",
+                  "finished_at", "heartbeat_at", "error"]
+        table = Table(show_header=False, title=f"run {info['id']}")
+        for f in fields:
+            if info.get(f) is not None:
+                table.add_row(f, str(info[f]))
+        console.print(table)
+        if not evals.empty:
+            cols = [c for c in ("step", "episodes", "mean_return", "std_return", "success_rate") if c in evals.columns]
+            print_frame(evals[cols], Format.table, title="evaluations (policy alone)")
+        if not ckpts.empty:
+            print_frame(ckpts[["step", "path", "sha256"]], Format.table, title="checkpoints")
+        if energy:
+            q = energy["quantiles"]
+            console.print(f"energy scores of {energy['count']:,} training states: mean {energy['mean']:.3f}; "
+                          + ", ".join(f"q{k}={v:.3f}" for k, v in q.items()), highlight=False)
+        console.print("[bold]resolved recipe[/]")
+        console.print(info["recipe_text"], highlight=False, markup=False)

@@ -1,0 +1,27 @@
+"""The `ebtl` command line: a thin typer app over ebtl_core (one module per command group)."""
+from __future__ import annotations
+
+import typer
+
+from ebtl_cli import listing, training
+
+app = typer.Typer(
+    name="ebtl",
+    help="Energy-Based Transfer Learning: train teachers, transfer to students, report from the results database.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(training.teacher_app, name="teacher")
+app.command("transfer")(training.transfer)
+app.command("resume")(training.resume)
+app.add_typer(listing.list_app, name="list")
+app.add_typer(listing.show_app, name="show")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,613 @@
+"""The paper's two MiniGrid four-room transfer tasks: Alternating Goal and Locked Room.
+
+Geometry (``room_size`` r, default 3; grid side 2r+3, 9x9 by default)::
+
+    x ->  0 1 2 3 4 5 6 7 8
+    y=0   # # # # # # # # #      rooms: 1 upper-left, 2 upper-right,
+      1   # 1 1 1 # 2 2 2 #             3 lower-right, 4 lower-left
+      2   # 1 1 1 . 2 2 2 #      doorways ('.'), fixed, at the centre of
+      3   # 1 1 1 # 2 2 2 #      each wall segment: 1-2 (4,2), 2-3 (6,4),
+      4   # # . # # # . # #                         3-4 (4,6), 4-1 (2,4)
+      5   # 4 4 4 # 3 3 3 #
+      6   # 4 4 4 . 3 3 3 #
+      7   # 4 4 4 # 3 3 3 #
+      8   # # # # # # # # #
+
+For an even ``room_size`` the centre of a wall segment is between two cells; the doorway takes the
+upper/left one (offset ``(r - 1) // 2`` from the segment's first cell).
+
+Coordinates are minigrid's ``(x, y)`` = (column, row); ``grid.encode()`` and therefore the full-grid
+observation are indexed ``[x, y, channel]`` (shape ``(W, H, 3)``, as minigrid's FullyObsWrapper).
+
+Three layers:
+
+* :class:`FourRoomsConfig` -- the validated recipe section (pydantic, unknown keys rejected);
+* :class:`FourRoomsEnv` -- one gymnasium/minigrid env (the reference implementation), registered as
+  ``EBTL/AltGoal-Source-v0``, ``EBTL/AltGoal-Target-v0``, ``EBTL/LockedRoom-Source-v0``,
+  ``EBTL/LockedRoom-Target-v0``;
+* :class:`FourRoomsBatched` -- the :class:`ebtl_core.envs.base.BatchedEnv` over N copies (a plain loop
+  with same-step autoreset), built by :func:`make_batched`.
+
+See docs/envs_minigrid.md for the task definitions, the mask rules, the familiarity labels and the
+measured throughput.
+"""
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.grid import Grid
+from minigrid.core.mission import MissionSpace
+from minigrid.core.world_object import Door, Goal, Key, Wall
+from minigrid.minigrid_env import MiniGridEnv
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+__all__ = [
+    "ACTION_NAMES",
+    "DOOR_COLOR",
+    "ENV_IDS",
+    "NUM_ACTIONS",
+    "FourRoomsBatched",
+    "FourRoomsConfig",
+    "FourRoomsEnv",
+    "doorways",
+    "grid_side",
+    "make_batched",
+    "register_envs",
+    "room_bounds",
+    "room_cells",
+    "room_of",
+]
+
+#: minigrid's action set, in index order.
+ACTION_NAMES: tuple[str, ...] = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
+NUM_ACTIONS = len(ACTION_NAMES)
+
+#: Colour of the locked door and of its key (fixed, as in minigrid's DoorKey).
+DOOR_COLOR = "yellow"
+
+#: Start rooms used when ``FourRoomsConfig.start_rooms`` is None.
+DEFAULT_START_ROOMS: dict[str, tuple[int, ...]] = {"alt_goal": (1, 2, 3, 4), "locked_room": (1, 2)}
+
+#: gymnasium ids of the four (task, variant) pairs.
+ENV_IDS: dict[tuple[str, str], str] = {
+    ("alt_goal", "source"): "EBTL/AltGoal-Source-v0",
+    ("alt_goal", "target"): "EBTL/AltGoal-Target-v0",
+    ("locked_room", "source"): "EBTL/LockedRoom-Source-v0",
+    ("locked_room", "target"): "EBTL/LockedRoom-Target-v0",
+}
+
+_AGENT_CODE = (OBJECT_TO_IDX["agent"], COLOR_TO_IDX["red"])
+# (dx, dy) per minigrid direction 0 right, 1 down, 2 left, 3 up (minigrid's DIR_TO_VEC, as ints).
+_DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))
+
+# Action-mask rows indexed by what the agent faces (appendix A.1.1, rules 1-5):
+# forward masked iff facing a Wall; pickup only facing a Key; toggle only facing a Door;
+# drop and done always masked; left/right always valid.
+_FACING_OTHER, _FACING_WALL, _FACING_KEY, _FACING_DOOR = 0, 1, 2, 3
+_MASKS = np.array(
+    [
+        # left  right  fwd    pickup drop   toggle done
+        [True, True, True, False, False, False, False],  # empty / goal / anything else
+        [True, True, False, False, False, False, False],  # wall
+        [True, True, True, True, False, False, False],  # key
+        [True, True, True, False, False, True, False],  # door (any state)
+    ],
+    dtype=bool,
+)
+_FACING_KIND = {"wall": _FACING_WALL, "key": _FACING_KEY, "door": _FACING_DOOR}
+
+
+# --------------------------------------------------------------------------------------------------
+# Geometry (pure functions of room_size)
+# --------------------------------------------------------------------------------------------------
+
+
+def grid_side(room_size: int) -> int:
+    """Side of the square grid: 1-cell outer wall, two rooms and one wall per axis."""
+    return 2 * room_size + 3
+
+
+def room_bounds(room: int, room_size: int) -> tuple[int, int, int, int]:
+    """Inclusive interior bounds ``(x0, y0, x1, y1)`` of room 1 (upper-left), 2 (upper-right),
+    3 (lower-right) or 4 (lower-left)."""
+    if room not in (1, 2, 3, 4):
+        raise ValueError(f"room must be 1, 2, 3 or 4, got {room!r}")
+    x0 = 1 if room in (1, 4) else room_size + 2
+    y0 = 1 if room in (1, 2) else room_size + 2
+    return x0, y0, x0 + room_size - 1, y0 + room_size - 1
+
+
+def room_cells(room: int, room_size: int) -> list[tuple[int, int]]:
+    """The interior cells of a room, row by row (y, then x)."""
+    x0, y0, x1, y1 = room_bounds(room, room_size)
+    return [(x, y) for y in range(y0, y1 + 1) for x in range(x0, x1 + 1)]
+
+
+def doorways(room_size: int) -> dict[str, tuple[int, int]]:
+    """The four fixed doorway cells, keyed by the rooms they join: ``"1-2"``, ``"2-3"``, ``"3-4"``,
+    ``"4-1"``. Each sits at the centre of its wall segment (upper/left cell of the two central ones
+    when ``room_size`` is even)."""
+    c = room_size + 1  # the central wall row / column
+    d = (room_size - 1) // 2
+    return {
+        "1-2": (c, 1 + d),
+        "2-3": (c + 1 + d, c),
+        "3-4": (c, c + 1 + d),
+        "4-1": (1 + d, c),
+    }
+
+
+def room_of(x: int, y: int, room_size: int) -> int | None:
+    """Room number of an interior cell, None for walls and doorways."""
+    c = room_size + 1
+    side = grid_side(room_size)
+    if not (0 < x < side - 1 and 0 < y < side - 1) or x == c or y == c:
+        return None
+    if y < c:
+        return 1 if x < c else 2
+    return 4 if x < c else 3
+
+
+# --------------------------------------------------------------------------------------------------
+# Config
+# --------------------------------------------------------------------------------------------------
+
+
+class FourRoomsConfig(BaseModel):
+    """Recipe section ``env:`` for the MiniGrid four-room tasks."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    family: Literal["minigrid"] = Field(
+        "minigrid", description="Environment family discriminator; always 'minigrid' here."
+    )
+    task: Literal["alt_goal", "locked_room"] = Field(
+        ...,
+        description="'alt_goal': Alternating Goal Room; 'locked_room': unlocked-to-locked Locked Room.",
+    )
+    variant: Literal["source", "target"] = Field(
+        "source", description="'source' is the teacher's task, 'target' the student's."
+    )
+    num_envs: int = Field(8, ge=1, description="Number of env copies stepped together (batched env).")
+    room_size: int = Field(
+        3,
+        ge=2,
+        le=8,
+        description="Interior cells per side of each square room; grid side is 2*room_size+3.",
+    )
+    max_steps: int = Field(
+        100, ge=1, description="Episode step limit; reaching it ends the episode as truncated."
+    )
+    observation: Literal["full", "agent_view"] = Field(
+        "full",
+        description=(
+            "'full': the whole grid encoded as minigrid's FullyObsWrapper does, uint8 (W, H, 3); "
+            "'agent_view': minigrid's egocentric 7x7x3 view."
+        ),
+    )
+    start_rooms: list[Literal[1, 2, 3, 4]] | None = Field(
+        None,
+        description=(
+            "Rooms the agent may start in (room chosen uniformly, then a cell). None = task default: "
+            "alt_goal any of 1-4, locked_room the upper rooms 1 and 2."
+        ),
+    )
+
+    @field_validator("start_rooms")
+    @classmethod
+    def _check_start_rooms(cls, v: list[int] | None) -> list[int] | None:
+        if v is None:
+            return v
+        if not v:
+            raise ValueError("start_rooms must name at least one room (or be null for the default)")
+        if len(set(v)) != len(v):
+            raise ValueError(f"start_rooms has duplicates: {v}")
+        return v
+
+    def resolved_start_rooms(self) -> tuple[int, ...]:
+        """``start_rooms``, or the task default when it is None."""
+        return tuple(self.start_rooms) if self.start_rooms is not None else DEFAULT_START_ROOMS[self.task]
+
+    @property
+    def env_id(self) -> str:
+        """The gymnasium id of this (task, variant)."""
+        return ENV_IDS[(self.task, self.variant)]
+
+
+# --------------------------------------------------------------------------------------------------
+# Single env
+# --------------------------------------------------------------------------------------------------
+
+
+def _mission_alt_goal() -> str:
+    return "get to the green goal square"
+
+
+def _mission_locked_room() -> str:
+    return "find the key, unlock the door and get to the green goal square"
+
+
+class FourRoomsEnv(MiniGridEnv):
+    """One four-room env (reference implementation of a single copy).
+
+    ``FourRoomsEnv(config)`` or ``FourRoomsEnv(task="alt_goal", variant="target", ...)``; keyword
+    arguments given together with a config override its fields (that is how the registered ids set
+    task/variant). ``render_mode`` is passed to minigrid, not to the config.
+
+    Differences from a stock MiniGridEnv, all deliberate:
+
+    * reward is exactly 1.0 on reaching the goal (not ``1 - 0.9 t/T``), 0 otherwise;
+    * the observation is an array (``observation_space`` is a Box), not minigrid's dict;
+    * reset/step infos carry ``action_mask`` (bool (7,)), ``familiar`` (bool), and on step ``success``;
+    * ``step`` re-implements ``MiniGridEnv.step`` with plain ints (same transitions, tested step for
+      step against it) and keeps a cached ``grid.encode()`` that only the cell in front of the agent
+      can change (pickup, drop, toggle). Code that edits ``self.grid`` directly afterwards must call
+      :meth:`invalidate_obs_cache`.
+
+    Episode generation draws, in this order, from ``self.np_random``: goal room, goal cell, start room,
+    start cell, start direction, key cell (locked target only).
+    """
+
+    def __init__(self, config: FourRoomsConfig | None = None, *, render_mode: str | None = None, **kwargs: Any):
+        if config is None:
+            config = FourRoomsConfig(**kwargs)
+        else:
+            if isinstance(config, dict):
+                config = FourRoomsConfig(**config)
+            if kwargs:
+                config = FourRoomsConfig(**{**config.model_dump(), **kwargs})
+        self.config: FourRoomsConfig = config
+        self.task: str = config.task
+        self.variant: str = config.variant
+        self.room_size: int = config.room_size
+        self.start_rooms: tuple[int, ...] = config.resolved_start_rooms()
+        self.doorways: dict[str, tuple[int, int]] = doorways(config.room_size)
+        self._room_cells = {k: room_cells(k, config.room_size) for k in (1, 2, 3, 4)}
+        self._locked = config.task == "locked_room" and config.variant == "target"
+        self._full_obs = config.observation == "full"
+        side = grid_side(config.room_size)
+        mission_func = _mission_alt_goal if config.task == "alt_goal" else _mission_locked_room
+        super().__init__(
+            mission_space=MissionSpace(mission_func=mission_func),
+            grid_size=side,
+            max_steps=config.max_steps,
+            see_through_walls=False,
+            agent_view_size=7,
+            render_mode=render_mode,
+        )
+        shape = (side, side, 3) if self._full_obs else (self.agent_view_size, self.agent_view_size, 3)
+        self.observation_space = spaces.Box(low=0, high=255, shape=shape, dtype=np.uint8)
+        self.goal_pos: tuple[int, int] | None = None
+        self.goal_room: int | None = None
+        self.key_pos: tuple[int, int] | None = None  # where the key was placed (locked target)
+        self.door_pos: tuple[int, int] | None = self.doorways["2-3"] if self._locked else None
+        self._enc: np.ndarray | None = None  # cached grid.encode() (full observation only)
+
+    # ---- geometry ---------------------------------------------------------------------------------
+
+    def room_of(self, x: int, y: int) -> int | None:
+        """Room number (1-4) of cell (x, y); None for walls and doorways."""
+        return room_of(int(x), int(y), self.room_size)
+
+    # ---- generation -------------------------------------------------------------------------------
+
+    def _pick(self, seq: list) -> Any:
+        return seq[int(self.np_random.integers(len(seq)))]
+
+    def _gen_grid(self, width: int, height: int) -> None:
+        self._enc = None
+        r = self.room_size
+        c = r + 1
+        grid = Grid(width, height)
+        self.grid = grid
+        grid.wall_rect(0, 0, width, height)
+        grid.vert_wall(c, 0)
+        grid.horz_wall(0, c)
+        for x, y in self.doorways.values():
+            grid.set(x, y, None)
+        if self._locked:
+            dx, dy = self.doorways["2-3"]
+            self.put_obj(Door(DOOR_COLOR, is_locked=True), dx, dy)
+            wx, wy = self.doorways["4-1"]
+            grid.set(wx, wy, Wall())
+
+        # goal
+        if self.task == "alt_goal":
+            if self.variant == "source":
+                goal_room = 1
+            else:
+                goal_room = 1 if int(self.np_random.integers(2)) == 0 else 3
+        else:
+            goal_room = 3 + int(self.np_random.integers(2))
+        gx, gy = self._pick(self._room_cells[goal_room])
+        self.put_obj(Goal(), gx, gy)
+        self.goal_pos, self.goal_room = (gx, gy), goal_room
+
+        # agent
+        start_room = self._pick(list(self.start_rooms))
+        free = [p for p in self._room_cells[start_room] if grid.get(*p) is None]
+        self.agent_pos = self._pick(free)
+        self.agent_dir = int(self.np_random.integers(4))
+
+        # key
+        self.key_pos = None
+        if self._locked:
+            upper = self._room_cells[1] + self._room_cells[2]
+            free = [p for p in upper if grid.get(*p) is None and p != self.agent_pos]
+            kx, ky = self._pick(free)
+            self.put_obj(Key(DOOR_COLOR), kx, ky)
+            self.key_pos = (kx, ky)
+
+    def _reward(self) -> float:
+        return 1.0
+
+    # ---- observation, mask, labels -------------------------------------------------------------------
+
+    def invalidate_obs_cache(self) -> None:
+        """Forget the cached grid encoding (call after editing ``self.grid`` by hand)."""
+        self._enc = None
+
+    def _encoding(self) -> np.ndarray:
+        if self._enc is None:
+            self._enc = self.grid.encode()
+        return self._enc
+
+    def _update_enc_cell(self, x: int, y: int) -> None:
+        if self._enc is not None:
+            v = self.grid.get(x, y)
+            self._enc[x, y] = (OBJECT_TO_IDX["empty"], 0, 0) if v is None else v.encode()
+
+    def gen_obs(self) -> np.ndarray:  # type: ignore[override]
+        """The observation array (minigrid's own gen_obs returns a dict; this returns its image, or
+        the full-grid encoding)."""
+        if not self._full_obs:
+            return super().gen_obs()["image"]
+        obs = self._encoding().copy()
+        ax, ay = self.agent_pos
+        obs[ax, ay] = (_AGENT_CODE[0], _AGENT_CODE[1], self.agent_dir)
+        return obs
+
+    def _write_obs(self, out: np.ndarray) -> None:
+        """Write the current observation into ``out`` (a (H, W, 3) uint8 view)."""
+        if not self._full_obs:
+            out[...] = super().gen_obs()["image"]
+            return
+        out[...] = self._encoding()
+        ax, ay = self.agent_pos
+        out[ax, ay] = (_AGENT_CODE[0], _AGENT_CODE[1], self.agent_dir)
+
+    def _facing_kind(self) -> int:
+        ax, ay = self.agent_pos
+        dx, dy = _DIRS[self.agent_dir]
+        grid = self.grid
+        fwd = grid.grid[(ay + dy) * grid.width + ax + dx]
+        if fwd is None:
+            return _FACING_OTHER
+        return _FACING_KIND.get(fwd.type, _FACING_OTHER)
+
+    def action_mask(self) -> np.ndarray:
+        """Valid actions (bool (7,)) in the current state, appendix A.1.1 rules 1-5."""
+        return _MASKS[self._facing_kind()].copy()
+
+    def is_familiar(self) -> bool:
+        """Ground-truth familiarity of the current state to the source task.
+
+        alt_goal: the goal is in Room 1. locked_room: target -- the agent carries the key (it has
+        picked it up; drop is masked); source -- always True.
+        """
+        if self.task == "alt_goal":
+            return self.goal_room == 1
+        if not self._locked:
+            return True
+        return isinstance(self.carrying, Key)
+
+    # ---- gymnasium API ------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, _ = super().reset(seed=seed, options=options)
+        return obs, {"action_mask": self.action_mask(), "familiar": self.is_familiar()}
+
+    def _step_core(self, action: int) -> tuple[float, bool, bool]:
+        """Advance one step (``MiniGridEnv.step``'s transition with reward 1.0); no observation."""
+        self.step_count += 1
+        reward = 0.0
+        terminated = False
+        ax, ay = self.agent_pos
+        dx, dy = _DIRS[self.agent_dir]
+        fx, fy = ax + dx, ay + dy
+        grid = self.grid
+        fwd = grid.grid[fy * grid.width + fx]
+
+        if action == 0:  # left
+            self.agent_dir = (self.agent_dir - 1) % 4
+        elif action == 1:  # right
+            self.agent_dir = (self.agent_dir + 1) % 4
+        elif action == 2:  # forward
+            if fwd is None or fwd.can_overlap():
+                self.agent_pos = (fx, fy)
+            if fwd is not None and fwd.type == "goal":
+                terminated = True
+                reward = self._reward()
+            if fwd is not None and fwd.type == "lava":
+                terminated = True
+        elif action == 3:  # pickup
+            if fwd and fwd.can_pickup() and self.carrying is None:
+                self.carrying = fwd
+                fwd.cur_pos = np.array([-1, -1])
+                grid.set(fx, fy, None)
+                self._update_enc_cell(fx, fy)
+        elif action == 4:  # drop
+            if not fwd and self.carrying:
+                grid.set(fx, fy, self.carrying)
+                self.carrying.cur_pos = np.array((fx, fy))
+                self.carrying = None
+                self._update_enc_cell(fx, fy)
+        elif action == 5:  # toggle
+            if fwd:
+                fwd.toggle(self, (fx, fy))
+                self._update_enc_cell(fx, fy)
+        elif action == 6:  # done
+            pass
+        else:
+            raise ValueError(f"Unknown action: {action}")
+
+        truncated = self.step_count >= self.max_steps
+        if self.render_mode == "human":
+            self.render()
+        return reward, terminated, truncated
+
+    def step(self, action):
+        reward, terminated, truncated = self._step_core(int(action))
+        info = {"action_mask": self.action_mask(), "familiar": self.is_familiar(), "success": terminated}
+        return self.gen_obs(), reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------------------------------------
+# Batched env
+# --------------------------------------------------------------------------------------------------
+
+
+class FourRoomsBatched:
+    """N :class:`FourRoomsEnv` copies behind the :class:`~ebtl_core.envs.base.BatchedEnv` protocol.
+
+    Same-step autoreset: where ``terminated | truncated`` the returned ``obs`` row is the first
+    observation of the next episode and ``info["final_obs"]`` holds the last one of the finished
+    episode. ``reset(seed)`` seeds copy i with ``seed + i``; ``reset()`` without a seed uses the seed
+    given at construction on the first call and afterwards continues each copy's RNG.
+    """
+
+    def __init__(self, config: FourRoomsConfig, seed: int | None = None):
+        self.config = config
+        self.num_envs: int = config.num_envs
+        self.envs: list[FourRoomsEnv] = [FourRoomsEnv(config) for _ in range(config.num_envs)]
+        self.obs_shape: tuple[int, ...] = tuple(self.envs[0].observation_space.shape)
+        self.obs_dtype: np.dtype = np.dtype(np.uint8)
+        self.num_actions: int = NUM_ACTIONS
+        self._seed = seed
+        self._seeded = False
+        self._returns = np.zeros(self.num_envs, dtype=np.float64)
+        self._idx = np.arange(self.num_envs)
+
+    def _obs_batch(self) -> np.ndarray:
+        envs = self.envs
+        if envs[0]._full_obs:
+            obs = np.stack([e._encoding() for e in envs])
+            xs, ys, ds = zip(*[(e.agent_pos[0], e.agent_pos[1], e.agent_dir) for e in envs])
+            idx = self._idx
+            obs[idx, xs, ys, 0] = _AGENT_CODE[0]
+            obs[idx, xs, ys, 1] = _AGENT_CODE[1]
+            obs[idx, xs, ys, 2] = ds
+            return obs
+        return np.stack([e.gen_obs() for e in envs])
+
+    def _state_info(self) -> dict[str, Any]:
+        envs = self.envs
+        return {
+            "action_mask": _MASKS[[e._facing_kind() for e in envs]],
+            "familiar": np.array([e.is_familiar() for e in envs], dtype=bool),
+            "episode_step": np.array([e.step_count for e in envs], dtype=np.int64),
+        }
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None and not self._seeded:
+            seed = self._seed
+        for i, env in enumerate(self.envs):
+            env.reset(seed=None if seed is None else seed + i)
+        self._seeded = self._seeded or seed is not None
+        self._returns[:] = 0.0
+        return self._obs_batch(), self._state_info()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        n = self.num_envs
+        acts = np.asarray(actions).reshape(n).tolist()
+        reward = np.zeros(n, dtype=np.float32)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        final_obs = np.zeros((n, *self.obs_shape), dtype=np.uint8)
+        ep_return = np.zeros(n, dtype=np.float32)
+        ep_length = np.zeros(n, dtype=np.float32)
+        ep_success = np.zeros(n, dtype=np.float32)
+        returns = self._returns
+        for i, env in enumerate(self.envs):
+            r, term, trunc = env._step_core(int(acts[i]))
+            if r:
+                reward[i] = r
+                returns[i] += r
+            if term or trunc:
+                terminated[i] = term
+                truncated[i] = trunc
+                env._write_obs(final_obs[i])
+                ep_return[i] = returns[i]
+                ep_length[i] = env.step_count
+                ep_success[i] = term
+                returns[i] = 0.0
+                MiniGridEnv.reset(env)  # continues this copy's RNG; skips the info dict
+        info = self._state_info()
+        info["final_obs"] = final_obs
+        info["success"] = terminated.copy()
+        info["episode"] = {"return": ep_return, "length": ep_length, "success": ep_success}
+        return self._obs_batch(), reward, terminated, truncated, info
+
+    def set_global_step(self, step: int) -> None:
+        """No reward shaping in MiniGrid: nothing to do."""
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def make_batched(config: FourRoomsConfig, seed: int) -> FourRoomsBatched:
+    """The batched env for ``config``; its first ``reset()`` seeds copy i with ``seed + i``."""
+    return FourRoomsBatched(config, seed=seed)
+
+
+# --------------------------------------------------------------------------------------------------
+# Registration
+# --------------------------------------------------------------------------------------------------
+
+
+def register_envs() -> None:
+    """Register the four gymnasium ids (idempotent)."""
+    for (task, variant), env_id in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(
+                id=env_id,
+                entry_point="ebtl_core.envs.fourrooms:FourRoomsEnv",
+                kwargs={"task": task, "variant": variant},
+            )
+
+
+register_envs()
+
+
+def _benchmark(task: str = "alt_goal", variant: str = "target", num_envs: int = 8, steps: int = 20000,
+               observation: str = "full", seed: int = 0) -> float:
+    """Steps/s (env steps, i.e. batched steps x num_envs) under random valid actions."""
+    import time
+
+    env = make_batched(FourRoomsConfig(task=task, variant=variant, num_envs=num_envs, observation=observation), seed)
+    rng = np.random.default_rng(seed)
+    _, info = env.reset()
+    n_batched = max(1, steps // num_envs)
+    t0 = time.perf_counter()
+    for _ in range(n_batched):
+        mask = info["action_mask"]
+        actions = np.argmax(rng.random(mask.shape) * mask, axis=1)
+        _, _, _, _, info = env.step(actions)
+    dt = time.perf_counter() - t0
+    return n_batched * num_envs / dt
+
+
+if __name__ == "__main__":  # python -m ebtl_core.envs.fourrooms  (throughput probe)
+    import sys
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 8
+    for task in ("alt_goal", "locked_room"):
+        for variant in ("source", "target"):
+            for obs in ("full", "agent_view"):
+                sps = _benchmark(task, variant, num_envs=n, observation=obs)
+                print(f"{task:12s} {variant:7s} {obs:10s} N={n}: {sps:,.0f} steps/s")

@@ -1,0 +1,38 @@
+"""Kickstarting (Schmitt et al. 2018): PPO plus w(t) H(pi_T || pi_S), with w decaying linearly to 0.
+
+The teacher never acts; its (masked) log-probs are stored by the rollout, so the loss needs no extra
+teacher forward pass."""
+from __future__ import annotations
+
+import torch
+
+from ebtl_core.methods.base import Method, linear_decay
+from ebtl_core.nets import masked_log_probs
+
+
+def cross_entropy(teacher_logp: torch.Tensor, student_logp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """H(pi_T || pi_S) = -sum_a pi_T(a) log pi_S(a) over valid actions, averaged over states."""
+    terms = torch.where(mask, teacher_logp.exp() * student_logp, torch.zeros_like(student_logp))
+    return -terms.sum(-1).mean()
+
+
+class Kickstarting(Method):
+    name = "ksrl"
+    needs_teacher = True
+
+    def weight(self, global_step: int) -> float:
+        cfg = self.config.ksrl
+        return linear_decay(cfg.weight0, global_step, cfg.decay_fraction * self.total_steps)
+
+    def needs_student_logits(self) -> bool:
+        return True
+
+    def extra_loss(self, logits, minibatch, global_step):
+        w = self.weight(global_step)
+        if w == 0.0:
+            return None
+        mask = minibatch["action_mask"]
+        return w * cross_entropy(minibatch["teacher_logp"], masked_log_probs(logits, mask), mask)
+
+    def metrics(self, global_step: int):
+        return {"ksrl_weight": self.weight(global_step)}

@@ -1,0 +1,251 @@
+"""Recipes: YAML files composed with ``extends:`` and dotted ``--set`` overrides, validated by a schema.
+
+A recipe maps one-to-one onto the parts the runner builds: ``env`` (the env the run trains in),
+``model``, ``ppo``, ``train``, ``energy`` (scores, regularisation) and, for students, ``transfer``.
+Every error names the key path and what is accepted, in one line (``RecipeError``).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ebtl_core.envs.fourrooms import FourRoomsConfig
+from ebtl_core.envs.overcooked import OvercookedConfig
+
+EnvConfig = Annotated[Union[FourRoomsConfig, OvercookedConfig], Field(discriminator="family")]
+METHODS = ("none", "aa", "finetune", "ksrl", "jsrl", "ebtl")
+
+
+class RecipeError(ValueError):
+    """A recipe that cannot be loaded or does not validate; the message is one line."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ModelConfig(_Section):
+    arch: Literal["auto", "grid_conv", "mlp"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors")
+    hidden: int = Field(64, ge=1, description="width of the policy and value heads")
+    trunk_hidden: list[int] = Field([256, 256], description="layer widths of the mlp trunk")
+
+
+class PPOConfig(_Section):
+    lr: float = Field(5e-4, gt=0, description="Adam learning rate")
+    gamma: float = Field(0.9, ge=0, le=1, description="discount factor")
+    gae_lambda: float = Field(0.8, ge=0, le=1, description="GAE lambda")
+    clip_epsilon: float = Field(0.2, gt=0, description="policy ratio clip")
+    vf_clip: float | None = Field(10.0, gt=0, description="value-prediction clip around the rollout value (None: off)")
+    vf_coef: float = Field(0.5, ge=0, description="value loss coefficient")
+    entropy_coef: float = Field(0.01, ge=0, description="entropy bonus coefficient")
+    batch_size: int = Field(256, ge=1, description="env steps per update (all copies together)")
+    minibatch_size: int = Field(128, ge=1, description="SGD minibatch size")
+    epochs: int = Field(4, ge=1, description="SGD passes over each batch")
+    normalize_advantage: bool = Field(False, description="normalise advantages per minibatch")
+    max_grad_norm: float | None = Field(None, gt=0, description="gradient-norm clip (None: off, as in the paper's RLlib setup)")
+    value_ratio_max: float = Field(10.0, gt=0, description="cap on the detached importance ratio that weights the value loss")
+
+
+class TrainConfig(_Section):
+    steps: int = Field(200_000, ge=1, description="training budget in env steps")
+    eval_every: int = Field(10_000, ge=1, description="env steps between evaluations")
+    eval_episodes: int = Field(32, ge=1, description="episodes per evaluation (the policy acting alone)")
+    checkpoint_every: int = Field(50_000, ge=1, description="env steps between checkpoints (the final step is always saved)")
+    record_steps: bool = Field(True, description="write a row per env step (phi, guidance, action, reward, ...)")
+    record_flush: int = Field(8192, ge=1, description="buffered step rows per database write")
+    score_states: int = Field(10_000, ge=1, description="recent training states kept to score the final teacher (tau)")
+    threads: int = Field(1, ge=1, description="torch CPU threads")
+
+
+class EnergyConfig(_Section):
+    temperature: float = Field(1.0, gt=0, description="T in phi = T logsumexp(f/T)")
+    masked: bool = Field(False, description="compute phi over valid actions only (default: raw, unmasked logits)")
+    regularize: bool = Field(False, description="train the teacher with the energy loss (Liu et al. 2020)")
+    weight: float = Field(0.1, ge=0, description="lambda in L_RL + lambda L_energy")
+    m_in: float = Field(10.0, description="in-distribution margin")
+    m_out: float = Field(15.0, description="out-of-distribution margin")
+    in_frames: int = Field(3000, ge=1, description="in-distribution set: the teacher's most recent frames")
+    ood_episodes: int = Field(100, ge=1, description="OOD set: random-policy episodes in ood_env")
+    ood_env: dict[str, Any] | None = Field(None, description="overrides of `env` that build the OOD env (the target task)")
+    batch: int = Field(128, ge=1, description="ID and OOD states sampled per minibatch for the energy loss")
+
+
+class JSRLConfig(_Section):
+    schedule: Literal["curriculum", "linear"] = Field("curriculum", description="curriculum: next stage when eval return stops improving; linear: h falls linearly")
+    h0: int | None = Field(None, ge=0, description="initial guide horizon (None: the env's episode limit)")
+    stages: int = Field(10, ge=1, description="curriculum stages from h0 down to 0")
+    patience: int = Field(2, ge=1, description="evaluations without improvement before the next stage")
+    tolerance: float = Field(0.05, ge=0, description="relative improvement that counts as improving")
+    decay_fraction: float = Field(0.5, gt=0, le=1, description="linear: fraction of training at which h reaches 0")
+
+
+class KSRLConfig(_Section):
+    weight0: float = Field(1.0, ge=0, description="initial weight of H(pi_T || pi_S)")
+    decay_fraction: float = Field(0.5, gt=0, le=1, description="fraction of training at which the weight reaches 0")
+
+
+class TransferConfig(_Section):
+    method: Literal[METHODS] = Field("ebtl", description="none | aa | finetune | ksrl | jsrl | ebtl")  # type: ignore[valid-type]
+    teacher: str | None = Field(None, description="teacher run id or name (the CLI's --teacher wins)")
+    teacher_step: int | None = Field(None, ge=0, description="teacher checkpoint step (None: the final one)")
+    q: float = Field(0.2, description="energy quantile for tau; -1 = guide in every state")
+    delta0: float = Field(1.0, ge=0, le=1, description="initial guidance probability")
+    decay_fraction: float = Field(0.5, gt=0, le=1, description="fraction of training at which delta reaches 0")
+    jsrl: JSRLConfig = JSRLConfig()
+    ksrl: KSRLConfig = KSRLConfig()
+    freeze_trunk: bool = Field(True, description="finetune: freeze the conv trunk (the paper's baseline)")
+
+    @model_validator(mode="after")
+    def _q(self):
+        if self.q != -1 and not 0 <= self.q <= 1:
+            raise ValueError(f"q must be in [0, 1] or -1 (guide in every state), got {self.q}")
+        return self
+
+
+class Recipe(_Section):
+    kind: Literal["teacher", "transfer"] = Field(description="teacher: PPO on a source task; transfer: a student on a target task")
+    name: str | None = Field(None, description="base name of runs made from this recipe")
+    seed: int = Field(0, ge=0, description="seed of everything (envs, networks, guidance draws)")
+    env: EnvConfig
+    model: ModelConfig = ModelConfig()
+    ppo: PPOConfig = PPOConfig()
+    train: TrainConfig = TrainConfig()
+    energy: EnergyConfig = EnergyConfig()
+    transfer: TransferConfig | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        n = self.env.num_envs
+        if self.ppo.batch_size % n:
+            raise ValueError(f"ppo.batch_size ({self.ppo.batch_size}) must be a multiple of env.num_envs ({n})")
+        if self.ppo.minibatch_size > self.ppo.batch_size:
+            raise ValueError(f"ppo.minibatch_size ({self.ppo.minibatch_size}) must not exceed ppo.batch_size ({self.ppo.batch_size})")
+        if self.kind == "transfer" and self.transfer is None:
+            raise ValueError("a transfer recipe needs a `transfer:` section")
+        return self
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+    def hash(self) -> str:
+        return hashlib.sha256(self.to_yaml().encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- loading and composition
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """Merge ``over`` into a copy of ``base``; mappings merge key by key, anything else is replaced."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _read_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise RecipeError(f"recipe file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise RecipeError(f"malformed YAML in {path}{where}: {problem}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise RecipeError(f"{path}: a recipe must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def load_raw(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
+    """Read a recipe and everything it ``extends:`` (a path or list of paths, relative to the file)."""
+    path = Path(path).resolve()
+    if path in _seen:
+        raise RecipeError(f"recipe cycle: {' -> '.join(str(p) for p in (*_seen, path))}")
+    data = _read_yaml(path)
+    parents = data.pop("extends", None) or []
+    if isinstance(parents, str):
+        parents = [parents]
+    if not isinstance(parents, list) or not all(isinstance(p, str) for p in parents):
+        raise RecipeError(f"{path}: `extends` must be a path or a list of paths")
+    merged: dict = {}
+    for parent in parents:
+        merged = deep_merge(merged, load_raw(path.parent / parent, (*_seen, path)))
+    return deep_merge(merged, data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``ppo.lr=0.001`` -> (["ppo", "lr"], 0.001); the value is read as YAML (numbers, bools, lists, null)."""
+    if "=" not in text:
+        raise RecipeError(f"override {text!r} must look like key.path=value (e.g. ppo.lr=0.001)")
+    key, _, raw = text.partition("=")
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise RecipeError(f"override {text!r} has an empty key segment")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    data = copy.deepcopy(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        node = data
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise RecipeError(f"override {text!r}: {part!r} is a value, not a section")
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def _describe(error: dict) -> str:
+    loc = ".".join(str(p) for p in error["loc"] if not (isinstance(p, str) and p in ("FourRoomsConfig", "OvercookedConfig", "minigrid", "overcooked")))
+    kind, msg = error["type"], error["msg"]
+    if kind == "extra_forbidden":
+        return f"unknown key '{loc}'"
+    if kind == "literal_error":
+        return f"'{loc}': {msg.lower()}, got {error.get('input')!r}"
+    if kind == "missing":
+        return f"missing required key '{loc}'"
+    if kind == "union_tag_invalid":
+        return f"'{loc}.family': {msg.split(':', 1)[-1].strip()}"
+    return f"'{loc}': {msg.removeprefix('Value error, ')}, got {error.get('input')!r}" if loc else msg.removeprefix("Value error, ")
+
+
+def validate(data: dict, source: str = "recipe") -> Recipe:
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors()
+        first = _describe(errors[0])
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise RecipeError(f"{source}: {first}{more}") from None
+
+
+def load_recipe(path: str | Path, overrides: list[str] | None = None) -> Recipe:
+    data = apply_overrides(load_raw(path), overrides or [])
+    return validate(data, str(path))
+
+
+def env_label(env: BaseModel) -> str:
+    """A short name of an env config, e.g. ``minigrid/alt_goal/target`` or ``overcooked/simple/O``."""
+    d = env.model_dump()
+    if d["family"] == "minigrid":
+        return f"minigrid/{d['task']}/{d['variant']}"
+    return f"overcooked/{d['layout']}/{''.join(r[0].upper() for r in d['recipes'])}"

@@ -1,0 +1,127 @@
+"""Collects one batch from the batched env with the acting method.
+
+Both policies are sampled on the valid actions; where the method lets the teacher act, its action
+and ITS log-prob are stored (the off-policy correction, see ppo.py). Per-step record fields are
+returned alongside, so the runner can write them to the store without recomputing anything."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ebtl_core.energy import energy_score
+from ebtl_core.methods.base import Method, StepContext, Teacher
+from ebtl_core.nets import ActorCritic, masked_log_probs
+
+
+def sample(logp: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    return torch.multinomial(logp.exp(), 1, generator=generator).squeeze(-1)
+
+
+@dataclass
+class EnvCursor:
+    """The live state between rollouts: current observation/info of every copy."""
+
+    obs: np.ndarray
+    info: dict
+
+
+@dataclass
+class Batch:
+    tensors: dict[str, torch.Tensor]                 # [T, N, ...]
+    records: dict[str, np.ndarray]                   # [T * N] columns for the steps table
+    episodes: list[dict] = field(default_factory=list)
+    states: np.ndarray | None = None                 # observations, for the teacher's state buffers
+
+
+def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teacher: Teacher | None,
+            horizon: int, global_step: int, total_steps: int, generator: torch.Generator,
+            device: torch.device, record: bool, energy_cfg=None) -> Batch:
+    """Step ``horizon`` times. ``phi`` is the teacher's energy score, or, in a teacher's own run
+    (no teacher), the training network's score of its own states, with ``energy_cfg``'s settings."""
+    n = env.num_envs
+    obs_buf, mask_buf, act_buf, logp_buf, slogp_buf, val_buf, nval_buf = [], [], [], [], [], [], []
+    rew_buf, term_buf, done_buf, guided_buf, tlogp_buf = [], [], [], [], []
+    rec: dict[str, list] = {k: [] for k in ("global_step", "env_index", "episode_step", "phi", "tau", "delta",
+                                            "in_distribution", "guided", "familiar", "correct", "action", "reward", "done")}
+    episodes: list[dict] = []
+    env_index = np.arange(n)
+    step = global_step
+    with torch.no_grad():
+        for _ in range(horizon):
+            obs_t = torch.as_tensor(cursor.obs, device=device)
+            mask_t = torch.as_tensor(cursor.info["action_mask"], device=device)
+            logits, value = student(obs_t)
+            s_logp = masked_log_probs(logits, mask_t)
+            action = sample(s_logp, generator)
+            guided = None
+            fields: dict = {}
+            phi = energy_score(logits, energy_cfg.temperature, mask_t if energy_cfg.masked else None) if (
+                teacher is None and energy_cfg is not None) else None
+            if teacher is not None:
+                t_logits = teacher.net.logits(obs_t)
+                t_logp = masked_log_probs(t_logits, mask_t)
+                phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
+                ep_step = torch.as_tensor(cursor.info["episode_step"])
+                guided, fields = method.teacher_acts(StepContext(step, total_steps, ep_step, phi, generator))
+                if guided.any():
+                    action = torch.where(guided, sample(t_logp, generator), action)
+                tlogp_buf.append(t_logp)
+            behaviour = s_logp.gather(-1, action[:, None]).squeeze(-1)
+            student_logp = behaviour
+            if guided is not None and guided.any():
+                behaviour = torch.where(guided, t_logp.gather(-1, action[:, None]).squeeze(-1), student_logp)
+            familiar = cursor.info["familiar"]
+            episode_step = cursor.info["episode_step"]
+            act_np = action.cpu().numpy()
+            next_obs, reward, terminated, truncated, info = env.step(act_np)
+            done = terminated | truncated
+            next_value = np.zeros(n, dtype=np.float32)
+            cut = truncated & ~terminated
+            if cut.any():  # bootstrap time limits from the final observation
+                _, v_final = student(torch.as_tensor(info["final_obs"][cut], device=device))
+                next_value[cut] = v_final.cpu().numpy()
+            obs_buf.append(obs_t); mask_buf.append(mask_t); act_buf.append(action); logp_buf.append(behaviour)
+            slogp_buf.append(student_logp); val_buf.append(value); nval_buf.append(torch.as_tensor(next_value))
+            rew_buf.append(torch.as_tensor(reward)); term_buf.append(torch.as_tensor(terminated))
+            done_buf.append(torch.as_tensor(done)); guided_buf.append(guided if guided is not None else torch.zeros(n, dtype=torch.bool))
+            if record:
+                rec["global_step"].append(np.full(n, step)); rec["env_index"].append(env_index)
+                rec["episode_step"].append(episode_step); rec["familiar"].append(familiar)
+                if guided is not None:
+                    g = guided.cpu().numpy()
+                    rec["guided"].append(g); rec["correct"].append(g & familiar)
+                rec["action"].append(act_np); rec["reward"].append(reward); rec["done"].append(done)
+                if phi is not None:
+                    rec["phi"].append(phi.cpu().numpy())
+                if "tau" in fields:
+                    rec["tau"].append(np.full(n, fields["tau"], dtype=np.float64))
+                    rec["delta"].append(np.full(n, fields["delta"], dtype=np.float64))
+                    rec["in_distribution"].append(fields["in_distribution"].cpu().numpy())
+            if done.any():
+                ep = info["episode"]
+                for i in np.flatnonzero(done):
+                    episodes.append({"global_step": step, "env_index": int(i),
+                                     **{k: float(v[i]) for k, v in ep.items()}})
+            cursor.obs, cursor.info = next_obs, info
+            step += n
+        # V(s_T) bootstraps the last step of every copy that is still running
+        _, last_value = student(torch.as_tensor(cursor.obs, device=device))
+    next_vals = torch.stack(nval_buf).to(device)
+    values = torch.stack(val_buf)
+    dones = torch.stack(done_buf).to(device)
+    # V(s_{t+1}) is the next step's stored value unless the episode ended at t
+    shifted = torch.cat([values[1:], last_value[None]], 0)
+    next_vals = torch.where(dones, next_vals, shifted)
+    tensors = {
+        "observation": torch.stack(obs_buf), "action_mask": torch.stack(mask_buf), "action": torch.stack(act_buf),
+        "action_log_prob": torch.stack(logp_buf), "student_log_prob": torch.stack(slogp_buf),
+        "state_value": values, "next_value": next_vals, "reward": torch.stack(rew_buf).to(device),
+        "terminated": torch.stack(term_buf).to(device), "done": dones, "guided": torch.stack(guided_buf).to(device),
+    }
+    if tlogp_buf:
+        tensors["teacher_logp"] = torch.stack(tlogp_buf)
+    # columns a method does not produce stay out (NULL in the store)
+    records = {k: np.concatenate(v) for k, v in rec.items() if v} if record else {}
+    return Batch(tensors, records, episodes)

@@ -1,0 +1,196 @@
+"""Tables of the results database (SQLAlchemy Core).
+
+The schema is owned by Alembic (``db/versions``); these definitions are the in-code mirror used for
+queries and for ``alembic revision --autogenerate``. ``tests/test_store.py`` checks that the migrated
+schema and these tables agree, so a change here without a migration fails the tests.
+
+Types are portable (SQLite, PostgreSQL, ...): no dialect-specific SQL. Step counters are BigInteger
+(the Overcooked suite runs to billions of env steps). Timestamps are stored as UTC and always read back
+as timezone-aware UTC datetimes (:class:`UTCDateTime`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+
+from sqlalchemy import (
+    BigInteger,
+    Boolean,
+    Column,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Table,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.types import TypeDecorator
+
+RUN_KINDS = ("teacher", "transfer")
+RUN_STATUSES = ("created", "running", "finished", "failed", "interrupted")
+TERMINAL_STATUSES = ("finished", "failed", "interrupted")
+
+# Deterministic constraint names, so later migrations (including SQLite batch mode) can refer to them.
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class UTCDateTime(TypeDecorator):
+    """A timestamp stored in UTC and returned timezone-aware (UTC) on every backend.
+
+    SQLite has no time zones (SQLAlchemy stores naive ISO strings); PostgreSQL stores ``timestamptz``.
+    Naive datetimes given to it are taken to be UTC already.
+    """
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        if value is None:
+            return None
+        if value.tzinfo is not None:
+            value = value.astimezone(_dt.timezone.utc)
+        if dialect.name == "sqlite":
+            return value.replace(tzinfo=None)
+        return value if value.tzinfo is not None else value.replace(tzinfo=_dt.timezone.utc)
+
+    def process_result_value(self, value, dialect):
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=_dt.timezone.utc)
+        return value.astimezone(_dt.timezone.utc)
+
+
+def _run_fk(ondelete: str = "CASCADE") -> ForeignKey:
+    return ForeignKey("runs.id", ondelete=ondelete)
+
+
+runs = Table(
+    "runs",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("kind", String(16), nullable=False),  # teacher | transfer
+    Column("name", String(255), nullable=False),
+    Column("status", String(16), nullable=False),  # created | running | finished | failed | interrupted
+    Column("method", String(64), nullable=True),
+    Column("env", String(255), nullable=False),
+    Column("seed", Integer, nullable=False),
+    Column("teacher_run_id", Integer, ForeignKey("runs.id", ondelete="SET NULL"), nullable=True),
+    Column("recipe_text", Text, nullable=False),
+    Column("recipe_hash", String(128), nullable=False),
+    Column("recipe_path", Text, nullable=True),
+    Column("command", Text, nullable=True),
+    Column("git_rev", String(64), nullable=True),
+    Column("total_steps", BigInteger, nullable=False),
+    Column("current_step", BigInteger, nullable=False, default=0),
+    Column("created_at", UTCDateTime, nullable=False),
+    Column("started_at", UTCDateTime, nullable=True),
+    Column("finished_at", UTCDateTime, nullable=True),
+    Column("heartbeat_at", UTCDateTime, nullable=True),
+    Column("error", Text, nullable=True),
+    Column("device", String(64), nullable=False, default="cpu"),
+    UniqueConstraint("name"),
+    Index(None, "kind", "status"),
+    Index(None, "teacher_run_id"),
+)
+
+checkpoints = Table(
+    "checkpoints",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("run_id", Integer, _run_fk(), nullable=False),
+    Column("step", BigInteger, nullable=False),
+    Column("path", Text, nullable=False),
+    Column("sha256", String(64), nullable=False),
+    Column("created_at", UTCDateTime, nullable=False),
+    UniqueConstraint("run_id", "step"),
+)
+
+evaluations = Table(
+    "evaluations",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("run_id", Integer, _run_fk(), nullable=False),
+    Column("step", BigInteger, nullable=False),
+    Column("episodes", Integer, nullable=False),
+    Column("mean_return", Float, nullable=False),
+    Column("std_return", Float, nullable=False),
+    Column("success_rate", Float, nullable=True),
+    Column("extra", Text, nullable=True),  # JSON text
+    Index(None, "run_id", "step"),
+)
+
+episodes = Table(
+    "episodes",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("run_id", Integer, _run_fk(), nullable=False),
+    Column("global_step", BigInteger, nullable=False),
+    Column("env_index", Integer, nullable=False),
+    Column("ret", Float, nullable=False),
+    Column("length", Integer, nullable=False),
+    Column("success", Float, nullable=True),
+    Column("extra", Text, nullable=True),  # JSON text
+    Index(None, "run_id", "global_step"),
+)
+
+metrics = Table(
+    "metrics",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("run_id", Integer, _run_fk(), nullable=False),
+    Column("step", BigInteger, nullable=False),
+    Column("name", String(128), nullable=False),
+    Column("value", Float, nullable=True),
+    Index(None, "run_id", "name", "step"),
+    Index(None, "run_id", "step"),
+)
+
+# The per-step record: many rows, so no surrogate id. The primary key (run_id, global_step, env_index)
+# is also the (run_id, global_step) index. On SQLite the table is WITHOUT ROWID: rows live in the
+# primary-key B-tree itself (one B-tree instead of table + index: smaller and faster to append to).
+steps = Table(
+    "steps",
+    metadata,
+    Column("run_id", Integer, _run_fk(), primary_key=True, autoincrement=False),
+    Column("global_step", BigInteger, primary_key=True, autoincrement=False),
+    Column("env_index", Integer, primary_key=True, autoincrement=False),
+    Column("episode_step", Integer, nullable=False),
+    Column("phi", Float, nullable=True),
+    Column("tau", Float, nullable=True),
+    Column("delta", Float, nullable=True),
+    Column("in_distribution", Boolean, nullable=True),
+    Column("guided", Boolean, nullable=True),
+    Column("familiar", Boolean, nullable=True),
+    Column("correct", Boolean, nullable=True),
+    Column("action", Integer, nullable=False),
+    Column("reward", Float, nullable=False),
+    Column("done", Boolean, nullable=False),
+    sqlite_with_rowid=False,
+)
+
+energy_scores = Table(
+    "energy_scores",
+    metadata,
+    Column("run_id", Integer, _run_fk(), primary_key=True, autoincrement=False),
+    Column("idx", Integer, primary_key=True, autoincrement=False),
+    Column("phi", Float, nullable=False),
+    sqlite_with_rowid=False,
+)
+
+#: Columns of ``steps`` that ``add_steps`` requires; every other column may be left out (-> NULL).
+STEP_REQUIRED = ("global_step", "env_index", "episode_step", "action", "reward", "done")
+STEP_COLUMNS = tuple(c.name for c in steps.columns if c.name != "run_id")
+EPISODE_REQUIRED = ("global_step", "env_index", "ret", "length")

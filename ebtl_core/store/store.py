@@ -1,0 +1,947 @@
+"""The results database: connection, migration, writes and queries.
+
+One :class:`Store` wraps one SQLAlchemy engine. Every write method is exactly one transaction, so a
+process killed mid-call leaves either the whole batch or nothing. On SQLite (the default) every
+connection gets WAL journaling, a 30 s busy timeout and foreign keys (a ``connect`` event), writes take
+the write lock up front (``BEGIN IMMEDIATE``) so concurrent writers queue instead of failing, and
+``add_steps`` goes straight to the driver's ``executemany`` (see docs/database.md for measurements).
+Any other SQLAlchemy URL (PostgreSQL when many machines write) uses portable Core statements.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import sqlalchemy as sa
+from sqlalchemy import event
+from sqlalchemy import exc as sa_exc
+from sqlalchemy.engine import URL, Connection, Engine, make_url
+
+import ebtl_core
+
+from . import models as m
+
+#: The Alembic migration environment of this checkout (repo-root ``db/``).
+DB_DIR = Path(ebtl_core.__file__).resolve().parents[1] / "db"
+BUSY_TIMEOUT_S = 30.0
+DEFAULT_DB_NAME = "ebtl.db"
+ARTIFACTS_DIR_NAME = "ebtl-artifacts"
+_FIX_HINT = "check --db / EBTL_DB"
+
+
+class StoreError(Exception):
+    """A database problem, described in one line that says what is wrong and how to fix it."""
+
+    def __init__(self, message: str):
+        super().__init__(_one_line(message))
+
+
+def _one_line(text: Any) -> str:
+    return " ".join(str(text).split())
+
+
+def _reason(err: BaseException) -> str:
+    """The driver's own message (first line) for a SQLAlchemy/DBAPI error, else the error itself."""
+    orig = getattr(err, "orig", None)
+    text = str(orig if orig is not None else err).strip()
+    first = text.splitlines()[0] if text else type(err).__name__
+    return _one_line(first) or type(err).__name__
+
+
+def _now() -> _dt.datetime:
+    return _dt.datetime.now(_dt.timezone.utc)
+
+
+# --------------------------------------------------------------------------------------------------
+# URLs and locations
+
+
+def resolve_db_url(cli_value: str | None = None) -> str:
+    """The database URL to use: ``cli_value``, else env ``EBTL_DB``, else ``sqlite:///<cwd>/ebtl.db``.
+
+    A value without ``://`` is a path to a SQLite file (made absolute against the current directory).
+    """
+    value = cli_value.strip() if isinstance(cli_value, str) and cli_value.strip() else None
+    if value is None:
+        env = os.environ.get("EBTL_DB", "").strip()
+        value = env or None
+    if value is None:
+        return f"sqlite:///{Path.cwd() / DEFAULT_DB_NAME}"
+    if "://" not in value:
+        return f"sqlite:///{Path(value).expanduser().absolute()}"
+    return value
+
+
+def _sqlite_file(url: URL) -> Path | None:
+    """The file behind a SQLite URL, or None for in-memory databases (and non-SQLite URLs)."""
+    if url.get_backend_name() != "sqlite":
+        return None
+    database = url.database or ""
+    if database in ("", ":memory:"):
+        return None
+    if database.startswith("file:"):  # URI form: sqlite:///file:path?mode=...&uri=true
+        if "mode=memory" in database or url.query.get("mode") == "memory":
+            return None
+        database = database[len("file:") :].split("?", 1)[0]
+        if database in ("", ":memory:"):
+            return None
+    return Path(database).expanduser().absolute()
+
+
+def default_artifacts_dir(db_url: str | None = None) -> Path:
+    """Where checkpoints and other run files go: env ``EBTL_ARTIFACTS``, else ``ebtl-artifacts/`` next
+    to the SQLite file, else ``./ebtl-artifacts`` (server databases, in-memory SQLite)."""
+    env = os.environ.get("EBTL_ARTIFACTS", "").strip()
+    if env:
+        return Path(env).expanduser().absolute()
+    try:
+        path = _sqlite_file(make_url(resolve_db_url(db_url)))
+    except sa_exc.ArgumentError:
+        path = None
+    if path is not None:
+        return path.parent / ARTIFACTS_DIR_NAME
+    return Path.cwd() / ARTIFACTS_DIR_NAME
+
+
+def _shown(url: URL | str) -> str:
+    if isinstance(url, URL):
+        return url.render_as_string(hide_password=True)
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - only for display
+        return str(url)
+
+
+# --------------------------------------------------------------------------------------------------
+# Engine
+
+
+def _install_sqlite_hooks(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn, _record):  # pragma: no cover - exercised through every connection
+        # SQLAlchemy, not pysqlite, decides where transactions begin (see _on_begin): pysqlite's
+        # legacy mode would run SELECT and DDL outside any transaction.
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        try:
+            cur.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+            cur.execute("PRAGMA foreign_keys = ON")
+            cur.execute("PRAGMA journal_mode = WAL")
+            # WAL + NORMAL: a commit is atomic and survives a killed process; only an OS crash or power
+            # loss can lose the last few commits (never corrupting the file).
+            cur.execute("PRAGMA synchronous = NORMAL")
+        finally:
+            cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn):  # pragma: no cover - exercised through every transaction
+        conn.exec_driver_sql(conn.get_execution_options().get("ebtl_begin", "BEGIN"))
+
+
+def make_engine(url: str) -> Engine:
+    """A SQLAlchemy engine for ``url`` with ebtl's connection settings; raises :class:`StoreError`."""
+    try:
+        parsed = make_url(url)
+    except sa_exc.ArgumentError:
+        raise StoreError(
+            f"cannot open database '{url}': not a database URL (expected e.g. sqlite:///path/ebtl.db, "
+            f"postgresql://user@host/dbname, or a bare file path); {_FIX_HINT}"
+        ) from None
+    shown = _shown(parsed)
+    backend = parsed.get_backend_name()
+    kwargs: dict[str, Any] = {}
+    if backend == "sqlite":
+        path = _sqlite_file(parsed)
+        if path is not None:
+            if not path.parent.is_dir():
+                raise StoreError(
+                    f"cannot open database '{shown}': directory '{path.parent}' does not exist; "
+                    f"create it or point --db / EBTL_DB elsewhere"
+                )
+            if path.is_dir():
+                raise StoreError(
+                    f"cannot open database '{shown}': '{path}' is a directory, not a database file; "
+                    f"{_FIX_HINT}"
+                )
+        kwargs["connect_args"] = {"timeout": BUSY_TIMEOUT_S}
+    else:
+        kwargs["pool_pre_ping"] = True
+    try:
+        engine = sa.create_engine(parsed, **kwargs)
+    except sa_exc.NoSuchModuleError:
+        raise StoreError(
+            f"cannot open database '{shown}': unknown database type '{parsed.drivername}' "
+            f"(e.g. sqlite, postgresql, postgresql+psycopg); {_FIX_HINT}"
+        ) from None
+    except ImportError as err:
+        hint = "pip install 'psycopg[binary]' and use postgresql+psycopg://" if backend == "postgresql" else ""
+        raise StoreError(
+            f"cannot open database '{shown}': its driver is not installed ({_reason(err)}); "
+            f"{hint + ', or ' if hint else 'install it or '}{_FIX_HINT}"
+        ) from None
+    except Exception as err:  # noqa: BLE001 - bad arguments in the URL and the like
+        raise StoreError(f"cannot open database '{shown}': {_reason(err)}; {_FIX_HINT}") from None
+    if backend == "sqlite":
+        _install_sqlite_hooks(engine)
+    return engine
+
+
+# --------------------------------------------------------------------------------------------------
+# Migrations
+
+
+def alembic_config(connection: Connection | None = None):
+    """An Alembic ``Config`` for the repo's ``db/`` folder (optionally carrying an open connection)."""
+    from alembic.config import Config
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(DB_DIR).replace("%", "%%"))
+    cfg.set_main_option("path_separator", "os")
+    if connection is not None:
+        cfg.attributes["connection"] = connection
+    return cfg
+
+
+_SCRIPT_INFO: tuple[str, frozenset[str]] | None = None
+
+
+def _script_info() -> tuple[str, frozenset[str]]:
+    """(head revision, all known revisions) of db/versions; read once per process."""
+    global _SCRIPT_INFO
+    if _SCRIPT_INFO is None:
+        from alembic.script import ScriptDirectory
+
+        script = ScriptDirectory.from_config(alembic_config())
+        head = script.get_current_head()
+        known = frozenset(rev.revision for rev in script.walk_revisions())
+        _SCRIPT_INFO = (head, known)
+    return _SCRIPT_INFO
+
+
+def _current_revisions(conn: Connection) -> set[str]:
+    from alembic.runtime.migration import MigrationContext
+
+    return set(MigrationContext.configure(conn).get_current_heads())
+
+
+def _migrate(engine: Engine, shown: str) -> None:
+    head, known = _script_info()
+    with engine.connect() as conn:
+        current = _current_revisions(conn)
+    if current == {head}:
+        return  # the common case: one small query
+    unknown = current - known
+    if unknown:
+        raise StoreError(
+            f"database '{shown}' is at schema revision {', '.join(sorted(unknown))}, which this ebtl "
+            f"does not know (newest known: {head}); upgrade ebtl or use another database ({_FIX_HINT})"
+        )
+    from alembic import command
+
+    with engine.connect() as conn:
+        conn.execution_options(ebtl_begin="BEGIN IMMEDIATE")
+        with conn.begin():
+            # Re-read under the write lock (SQLite) / advisory lock (PostgreSQL, in env.py): a process
+            # that migrated meanwhile leaves nothing to do, and alembic re-checks the same way.
+            command.upgrade(alembic_config(conn), "head")
+
+
+# --------------------------------------------------------------------------------------------------
+# Column conversion (numpy -> Python values, cheaply)
+
+
+def _is_bool(col: sa.Column) -> bool:
+    return isinstance(col.type, sa.Boolean)
+
+
+def _is_int(col: sa.Column) -> bool:
+    return isinstance(col.type, sa.Integer)
+
+
+def _is_float(col: sa.Column) -> bool:
+    return isinstance(col.type, sa.Float)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (_dt.datetime, _dt.date)):
+        return obj.isoformat()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _to_json(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return value
+    return json.dumps(value, default=_json_default, allow_nan=False, sort_keys=True)
+
+
+def _from_json(text: str | None) -> Any:
+    if text is None:
+        return None
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return text
+
+
+def _nan_to_none(values: list, arr: np.ndarray) -> list:
+    nan = np.isnan(arr)
+    if nan.any():
+        for i in np.flatnonzero(nan).tolist():
+            values[i] = None
+    return values
+
+
+def _convert(what: str, col: sa.Column, value: Any, n: int) -> list:
+    """A column of ``n`` values as a list of Python scalars (None for NULL)."""
+    if not (_is_bool(col) or _is_int(col) or _is_float(col)):  # text: JSON-encode non-strings
+        seq = list(value) if isinstance(value, (list, tuple)) else np.asarray(value, dtype=object).tolist()
+        if len(seq) != n:
+            raise StoreError(f"{what}: column '{col.name}' has {len(seq)} values, the others {n}")
+        values = [_to_json(v) for v in seq]
+        if not col.nullable and any(v is None for v in values):
+            raise StoreError(f"{what}: column '{col.name}' has missing values but may not be NULL")
+        return values
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        arr = np.broadcast_to(arr, (n,))
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise StoreError(
+            f"{what}: column '{col.name}' must be 1-D with {n} values like the others, got shape "
+            f"{tuple(np.shape(value))}"
+        )
+    kind = arr.dtype.kind
+    if _is_bool(col):
+        if kind == "b":
+            return arr.tolist()
+        if kind in "iu":
+            return (arr != 0).tolist()
+        if kind == "f":
+            values = (arr != 0).tolist()
+            if not col.nullable and np.isnan(arr).any():
+                raise StoreError(f"{what}: column '{col.name}' has NaN but may not be NULL")
+            return _nan_to_none(values, arr)
+        if kind == "O":
+            values = [None if v is None else bool(v) for v in arr.tolist()]
+        else:
+            raise StoreError(f"{what}: column '{col.name}' must be boolean, got dtype {arr.dtype}")
+    elif _is_int(col):
+        if kind in "iub":
+            return arr.astype(np.int64, copy=False).tolist()
+        if kind == "f":
+            if not np.all(np.isfinite(arr)) or not np.all(arr == np.round(arr)):
+                raise StoreError(f"{what}: column '{col.name}' must hold integers, got {arr.dtype} values")
+            return arr.astype(np.int64).tolist()
+        if kind == "O":
+            values = [None if v is None else int(v) for v in arr.tolist()]
+        else:
+            raise StoreError(f"{what}: column '{col.name}' must be integer, got dtype {arr.dtype}")
+    elif _is_float(col):
+        if kind in "fiub":
+            farr = arr.astype(np.float64, copy=False)
+            values = farr.tolist()
+            if kind == "f":
+                if not col.nullable and np.isnan(farr).any():
+                    raise StoreError(f"{what}: column '{col.name}' has NaN but may not be NULL")
+                values = _nan_to_none(values, farr)
+            return values
+        if kind == "O":
+            values = [
+                None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+                for v in arr.tolist()
+            ]
+        else:
+            raise StoreError(f"{what}: column '{col.name}' must be numeric, got dtype {arr.dtype}")
+    else:
+        raise AssertionError(col)
+    if not col.nullable and any(v is None for v in values):
+        raise StoreError(f"{what}: column '{col.name}' has missing values but may not be NULL")
+    return values
+
+
+def _column_lists(
+    what: str, table: sa.Table, columns: Mapping[str, Any], required: Sequence[str]
+) -> tuple[list[str], list[list], int]:
+    """Validate a dict of columns against ``table``; return (names, value lists, row count)."""
+    known = {c.name for c in table.columns if c.name != "run_id"}
+    unknown = sorted(set(columns) - known)
+    if unknown:
+        raise StoreError(f"{what}: unknown column(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    missing = [name for name in required if columns.get(name) is None]
+    if missing:
+        raise StoreError(f"{what}: missing required column(s) {', '.join(missing)}")
+    n = None
+    for name, value in columns.items():
+        if value is None:
+            continue
+        if name == "extra" and isinstance(value, (list, tuple)):
+            length = len(value)
+        elif np.ndim(value) == 0:
+            continue
+        else:
+            length = int(np.shape(value)[0])
+        if n is None:
+            n = length
+        elif length != n:
+            raise StoreError(f"{what}: columns have different lengths ({n} and {length} for '{name}')")
+    if n is None:
+        raise StoreError(f"{what}: at least one column must be an array (all values were scalars)")
+    names, lists = [], []
+    for col in table.columns:
+        if col.name in columns and columns[col.name] is not None:
+            names.append(col.name)
+            lists.append(_convert(what, col, columns[col.name], n))
+    return names, lists, n
+
+
+# --------------------------------------------------------------------------------------------------
+# Query results -> pandas
+
+
+def _series(col: sa.Column, values: Sequence[Any]):
+    if _is_bool(col):
+        return pd.array(list(values), dtype="boolean") if col.nullable else np.array(values, dtype=bool)
+    if _is_int(col):
+        if col.nullable:
+            return pd.array(list(values), dtype="Int64")
+        return np.array(values, dtype=np.int64)
+    if _is_float(col):
+        return np.array(values, dtype=np.float64)
+    if isinstance(col.type, m.UTCDateTime):
+        return pd.to_datetime(pd.Series(list(values), dtype=object), utc=True)
+    if col.name == "extra":
+        return pd.Series([_from_json(v) for v in values], dtype=object)
+    return pd.Series(list(values), dtype=object)
+
+
+def _frame(rows: Sequence[Sequence[Any]], cols: Sequence[sa.Column]) -> pd.DataFrame:
+    data = list(zip(*rows)) if rows else [() for _ in cols]
+    frame = pd.DataFrame({c.name: _series(c, v) for c, v in zip(cols, data)})
+    frame.index = pd.RangeIndex(len(rows))
+    return frame
+
+
+def _row_dict(row) -> dict[str, Any]:
+    out = dict(row._mapping)
+    if "extra" in out:
+        out["extra"] = _from_json(out["extra"])
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The store
+
+
+class Store:
+    """The results database. Open with :meth:`Store.open`; use as a context manager or call close()."""
+
+    def __init__(self, engine: Engine, url: str):
+        self.engine = engine
+        self.url = url
+        self.display_url = _shown(url)
+        self.is_sqlite = engine.dialect.name == "sqlite"
+        # pysqlite takes '?' placeholders: its executemany is the fast path for the steps table.
+        self._raw_executemany = self.is_sqlite and engine.dialect.paramstyle == "qmark"
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    @classmethod
+    def open(cls, url: str | None = None) -> "Store":
+        """Resolve ``url`` (see :func:`resolve_db_url`), connect, and bring the schema to head."""
+        resolved = resolve_db_url(url)
+        engine = make_engine(resolved)
+        shown = _shown(resolved)
+        try:
+            _migrate(engine, shown)
+        except StoreError:
+            engine.dispose()
+            raise
+        except Exception as err:  # noqa: BLE001 - every way of failing to open is a StoreError
+            engine.dispose()
+            raise StoreError(f"cannot open database '{shown}': {_reason(err)}; {_FIX_HINT}") from None
+        return cls(engine, resolved)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> "Store":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Store({self.display_url!r})"
+
+    @property
+    def artifacts_dir(self) -> Path:
+        return default_artifacts_dir(self.url)
+
+    # -- transactions ------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _write(self, what: str) -> Iterator[Connection]:
+        """One write transaction (BEGIN IMMEDIATE on SQLite); DB errors become StoreError."""
+        try:
+            with self.engine.connect() as conn:
+                conn.execution_options(ebtl_begin="BEGIN IMMEDIATE")
+                with conn.begin():
+                    yield conn
+        except StoreError:
+            raise
+        except sa_exc.IntegrityError as err:
+            raise StoreError(f"cannot {what}: {_reason(err)}") from None
+        except sa_exc.DBAPIError as err:
+            raise StoreError(f"database error while trying to {what} in '{self.display_url}': {_reason(err)}") from None
+
+    @contextlib.contextmanager
+    def _read(self) -> Iterator[Connection]:
+        try:
+            with self.engine.connect() as conn:
+                yield conn
+        except StoreError:
+            raise
+        except sa_exc.DBAPIError as err:
+            raise StoreError(f"database error while reading '{self.display_url}': {_reason(err)}") from None
+
+    @staticmethod
+    def _require_run(conn: Connection, run_id: int, what: str) -> None:
+        found = conn.execute(sa.select(m.runs.c.id).where(m.runs.c.id == run_id)).first()
+        if found is None:
+            raise StoreError(f"cannot {what}: no run with id {run_id}; see `ebtl list runs`")
+
+    # -- runs --------------------------------------------------------------------------------------
+
+    def create_run(
+        self,
+        *,
+        kind: str,
+        name: str,
+        env: str,
+        seed: int,
+        recipe_text: str,
+        recipe_hash: str,
+        total_steps: int,
+        method: str | None = None,
+        teacher_run_id: int | None = None,
+        recipe_path: str | None = None,
+        command: str | None = None,
+        git_rev: str | None = None,
+        device: str = "cpu",
+    ) -> int:
+        """Insert a run with status 'created'; return its id. A duplicate name raises StoreError."""
+        if kind not in m.RUN_KINDS:
+            raise StoreError(f"unknown run kind '{kind}'; expected one of {', '.join(m.RUN_KINDS)}")
+        if not isinstance(name, str) or not name.strip():
+            raise StoreError("a run needs a non-empty name")
+        if name.strip().isdigit():
+            raise StoreError(f"run name '{name}' is all digits, which would read as a run id; add a letter")
+        values = dict(
+            kind=kind,
+            name=name,
+            status="created",
+            method=method,
+            env=str(env),
+            seed=int(seed),
+            teacher_run_id=None if teacher_run_id is None else int(teacher_run_id),
+            recipe_text=recipe_text,
+            recipe_hash=recipe_hash,
+            recipe_path=None if recipe_path is None else str(recipe_path),
+            command=command,
+            git_rev=git_rev,
+            total_steps=int(total_steps),
+            current_step=0,
+            created_at=_now(),
+            device=str(device),
+        )
+        with self._write(f"create run '{name}'") as conn:
+            taken = conn.execute(sa.select(m.runs.c.id).where(m.runs.c.name == name)).first()
+            if taken is not None:
+                suggestion = self._unique_name(conn, name)
+                raise StoreError(
+                    f"a run named '{name}' already exists (id {taken[0]}); choose another name, "
+                    f"e.g. '{suggestion}'"
+                )
+            if teacher_run_id is not None:
+                self._require_run(conn, int(teacher_run_id), f"create run '{name}' (teacher run)")
+            result = conn.execute(sa.insert(m.runs).values(**values))
+            return int(result.inserted_primary_key[0])
+
+    @staticmethod
+    def _unique_name(conn: Connection, base: str) -> str:
+        names = m.runs.c.name
+        taken = set(
+            conn.execute(
+                sa.select(names).where(sa.or_(names == base, names.startswith(base + "-", autoescape=True)))
+            ).scalars()
+        )
+        if base not in taken:
+            return base
+        k = 2
+        while f"{base}-{k}" in taken:
+            k += 1
+        return f"{base}-{k}"
+
+    def unique_name(self, base: str) -> str:
+        """``base`` if no run has that name, else the first free of ``base-2``, ``base-3``, ..."""
+        with self._read() as conn:
+            return self._unique_name(conn, base)
+
+    def set_status(self, run_id: int, status: str, *, error: str | None = None) -> None:
+        """Set a run's status. 'running' stamps started_at (and clears finished_at and error, so a
+        resumed run reads as running); finished/failed/interrupted stamp finished_at."""
+        if status not in m.RUN_STATUSES:
+            raise StoreError(f"unknown run status '{status}'; expected one of {', '.join(m.RUN_STATUSES)}")
+        now = _now()
+        values: dict[str, Any] = {"status": status}
+        if status == "running":
+            values.update(started_at=now, finished_at=None, error=None, heartbeat_at=now)
+        elif status in m.TERMINAL_STATUSES:
+            values.update(finished_at=now, heartbeat_at=now)
+        if error is not None:
+            values["error"] = str(error)
+        with self._write(f"set status of run {run_id}") as conn:
+            result = conn.execute(sa.update(m.runs).where(m.runs.c.id == int(run_id)).values(**values))
+            if result.rowcount == 0:
+                raise StoreError(f"cannot set status: no run with id {run_id}; see `ebtl list runs`")
+
+    def heartbeat(self, run_id: int, step: int) -> None:
+        """Record progress: current_step = step, heartbeat_at = now."""
+        with self._write(f"record heartbeat of run {run_id}") as conn:
+            result = conn.execute(
+                sa.update(m.runs)
+                .where(m.runs.c.id == int(run_id))
+                .values(current_step=int(step), heartbeat_at=_now())
+            )
+            if result.rowcount == 0:
+                raise StoreError(f"cannot record heartbeat: no run with id {run_id}; see `ebtl list runs`")
+
+    _UPDATABLE = frozenset(
+        {"method", "env", "recipe_path", "command", "git_rev", "total_steps", "current_step", "device", "error"}
+    )
+
+    def update_run(self, run_id: int, **fields: Any) -> None:
+        """Change descriptive fields of a run (e.g. command, git_rev, device, total_steps on resume)."""
+        bad = sorted(set(fields) - self._UPDATABLE)
+        if bad:
+            raise StoreError(
+                f"cannot update run field(s) {', '.join(bad)}; updatable: {', '.join(sorted(self._UPDATABLE))}"
+            )
+        if not fields:
+            return
+        with self._write(f"update run {run_id}") as conn:
+            result = conn.execute(sa.update(m.runs).where(m.runs.c.id == int(run_id)).values(**fields))
+            if result.rowcount == 0:
+                raise StoreError(f"cannot update run: no run with id {run_id}; see `ebtl list runs`")
+
+    def delete_run(self, ref: int | str, *, force: bool = False) -> int:
+        """Delete a run and all its rows; returns its id. Refuses a teacher that transfer runs name,
+        unless ``force`` (their teacher_run_id then becomes NULL). Files on disk are not touched."""
+        run_id = self.resolve_run(ref)
+        with self._write(f"delete run {ref}") as conn:
+            students = conn.execute(
+                sa.select(m.runs.c.name).where(m.runs.c.teacher_run_id == run_id)
+            ).scalars().all()
+            if students and not force:
+                raise StoreError(
+                    f"run {ref} is the teacher of {len(students)} run(s) ({', '.join(students[:3])}"
+                    f"{', ...' if len(students) > 3 else ''}); delete those first or pass force"
+                )
+            conn.execute(sa.update(m.runs).where(m.runs.c.teacher_run_id == run_id).values(teacher_run_id=None))
+            for table in (m.steps, m.episodes, m.evaluations, m.metrics, m.checkpoints, m.energy_scores):
+                conn.execute(sa.delete(table).where(table.c.run_id == run_id))
+            conn.execute(sa.delete(m.runs).where(m.runs.c.id == run_id))
+        return run_id
+
+    # -- per-run records ---------------------------------------------------------------------------
+
+    def add_checkpoint(self, run_id: int, step: int, path: str | os.PathLike, sha256: str) -> int:
+        """Record a checkpoint file; a second one at the same (run, step) replaces the first."""
+        run_id, step = int(run_id), int(step)
+        with self._write(f"add checkpoint of run {run_id}") as conn:
+            self._require_run(conn, run_id, "add checkpoint")
+            t = m.checkpoints
+            conn.execute(sa.delete(t).where(t.c.run_id == run_id, t.c.step == step))
+            result = conn.execute(
+                sa.insert(t).values(run_id=run_id, step=step, path=str(path), sha256=sha256, created_at=_now())
+            )
+            return int(result.inserted_primary_key[0])
+
+    def add_evaluation(
+        self,
+        run_id: int,
+        step: int,
+        *,
+        episodes: int,
+        mean_return: float,
+        std_return: float,
+        success_rate: float | None = None,
+        extra: Any = None,
+    ) -> int:
+        """Record one evaluation; ``extra`` is any JSON-serialisable value (stored as JSON text)."""
+        run_id = int(run_id)
+        values = dict(
+            run_id=run_id,
+            step=int(step),
+            episodes=int(episodes),
+            mean_return=float(mean_return),
+            std_return=float(std_return),
+            success_rate=None if success_rate is None else float(success_rate),
+            extra=_to_json(extra),
+        )
+        with self._write(f"add evaluation of run {run_id}") as conn:
+            self._require_run(conn, run_id, "add evaluation")
+            return int(conn.execute(sa.insert(m.evaluations).values(**values)).inserted_primary_key[0])
+
+    def add_episodes(self, run_id: int, rows: Mapping[str, Any]) -> int:
+        """Record finished episodes, given as columns global_step, env_index, ret, length and optionally
+        success (float, NaN/None = unknown) and extra (a list of JSON-serialisable values). Returns the
+        number of rows written."""
+        return self._insert_columns("add episodes", m.episodes, int(run_id), rows, m.EPISODE_REQUIRED)
+
+    def add_metrics(self, run_id: int, step: int, values: Mapping[str, float]) -> int:
+        """Record scalar metrics (name -> value) at ``step``; NaN is stored as NULL."""
+        run_id, step = int(run_id), int(step)
+        rows = []
+        for name, value in values.items():
+            v = float(value) if value is not None else None
+            rows.append({"run_id": run_id, "step": step, "name": str(name), "value": None if v is None or math.isnan(v) else v})
+        if not rows:
+            return 0
+        with self._write(f"add metrics of run {run_id}") as conn:
+            self._require_run(conn, run_id, "add metrics")
+            conn.execute(sa.insert(m.metrics), rows)
+        return len(rows)
+
+    def add_steps(self, run_id: int, columns: Mapping[str, Any]) -> int:
+        """Record a batch of per-step rows given as equal-length 1-D arrays (numpy, lists, or CPU tensors).
+
+        Required: global_step, env_index, episode_step, action, reward, done. Optional (missing or None
+        -> NULL; NaN in a float column -> NULL): phi, tau, delta, in_distribution, guided, familiar,
+        correct. A 0-d value is broadcast to every row. One transaction per call; returns the row count.
+        A (run, global_step, env_index) that already exists raises StoreError and writes nothing.
+        """
+        return self._insert_columns("add steps", m.steps, int(run_id), columns, m.STEP_REQUIRED)
+
+    def _insert_columns(
+        self, what: str, table: sa.Table, run_id: int, columns: Mapping[str, Any], required: Sequence[str]
+    ) -> int:
+        names, lists, n = _column_lists(what, table, columns, required)
+        if n == 0:
+            return 0
+        names = ["run_id", *names]
+        rows = list(zip([run_id] * n, *lists))
+        with self._write(f"{what} of run {run_id}") as conn:
+            try:
+                if self._raw_executemany:
+                    quote = conn.dialect.identifier_preparer.quote
+                    sql = (
+                        f"INSERT INTO {quote(table.name)} ({', '.join(quote(c) for c in names)}) "
+                        f"VALUES ({', '.join('?' * len(names))})"
+                    )
+                    conn.connection.driver_connection.executemany(sql, rows)
+                else:
+                    conn.execute(sa.insert(table), [dict(zip(names, r)) for r in rows])
+            except Exception as err:  # noqa: BLE001 - raw driver errors are not wrapped by SQLAlchemy
+                if isinstance(err, StoreError):
+                    raise
+                text = _reason(err)
+                if "FOREIGN KEY" in text.upper() or "foreign key" in text:
+                    raise StoreError(f"cannot {what}: no run with id {run_id}; see `ebtl list runs`") from None
+                if "UNIQUE" in text.upper() or "duplicate key" in text:
+                    raise StoreError(
+                        f"cannot {what}: rows already recorded for run {run_id} ({text}); nothing was "
+                        f"written (on resume, call truncate_after(run_id, checkpoint_step) first)"
+                    ) from None
+                if isinstance(err, (sa_exc.SQLAlchemyError, self._dbapi_error_types())):
+                    raise StoreError(f"cannot {what}: {text}") from None
+                raise
+        return n
+
+    def _dbapi_error_types(self) -> tuple[type, ...]:
+        dbapi = getattr(self.engine.dialect, "dbapi", None) or getattr(self.engine.dialect, "loaded_dbapi", None)
+        error = getattr(dbapi, "Error", None)
+        return (error,) if isinstance(error, type) else ()
+
+    def add_energy_scores(self, run_id: int, phi: Any) -> int:
+        """Store the teacher's energy scores of its own training states (idx 0..n-1), replacing any
+        earlier set for the run. Returns n."""
+        run_id = int(run_id)
+        values = np.asarray(phi, dtype=np.float64).reshape(-1)
+        if np.isnan(values).any():
+            raise StoreError(f"cannot add energy scores of run {run_id}: phi contains NaN")
+        with self._write(f"add energy scores of run {run_id}") as conn:
+            self._require_run(conn, run_id, "add energy scores")
+            t = m.energy_scores
+            conn.execute(sa.delete(t).where(t.c.run_id == run_id))
+            if values.size:
+                rows = list(zip([run_id] * values.size, range(values.size), values.tolist()))
+                if self._raw_executemany:
+                    conn.connection.driver_connection.executemany(
+                        "INSERT INTO energy_scores (run_id, idx, phi) VALUES (?, ?, ?)", rows
+                    )
+                else:
+                    conn.execute(sa.insert(t), [{"run_id": r, "idx": i, "phi": p} for r, i, p in rows])
+        return int(values.size)
+
+    def truncate_after(self, run_id: int, step: int) -> dict[str, int]:
+        """Delete everything a run recorded after ``step`` (steps and episodes by global_step;
+        evaluations, metrics, checkpoints by step) and clamp current_step to ``step``; one transaction.
+        Returns the number of rows deleted per table."""
+        run_id, step = int(run_id), int(step)
+        deleted: dict[str, int] = {}
+        with self._write(f"truncate run {run_id} after step {step}") as conn:
+            self._require_run(conn, run_id, "truncate")
+            for table, col in (
+                (m.steps, "global_step"),
+                (m.episodes, "global_step"),
+                (m.evaluations, "step"),
+                (m.metrics, "step"),
+                (m.checkpoints, "step"),
+            ):
+                result = conn.execute(sa.delete(table).where(table.c.run_id == run_id, table.c[col] > step))
+                deleted[table.name] = int(result.rowcount)
+            conn.execute(
+                sa.update(m.runs).where(m.runs.c.id == run_id, m.runs.c.current_step > step).values(current_step=step)
+            )
+        return deleted
+
+    # -- queries -----------------------------------------------------------------------------------
+
+    def resolve_run(self, ref: int | str) -> int:
+        """The id of run ``ref`` (an id, a string of digits = id, or a name); StoreError if none."""
+        return int(self.get_run(ref)["id"])
+
+    def get_run(self, ref: int | str) -> dict[str, Any]:
+        """A run as a dict of its columns. ``ref`` is an id, a digits-only string (an id), or a name."""
+        if isinstance(ref, bool):
+            raise StoreError(f"no run '{ref}'; see `ebtl list runs`")
+        if isinstance(ref, (int, np.integer)):
+            cond = m.runs.c.id == int(ref)
+        else:
+            text = str(ref).strip()
+            cond = m.runs.c.id == int(text) if text.isdigit() else m.runs.c.name == text
+        with self._read() as conn:
+            row = conn.execute(sa.select(m.runs).where(cond)).first()
+        if row is None:
+            raise StoreError(f"no run '{ref}'; see `ebtl list runs`")
+        return _row_dict(row)
+
+    def list_runs(
+        self,
+        kind: str | None = None,
+        status: str | Sequence[str] | None = None,
+        recipe: str | None = None,
+        method: str | None = None,
+        env: str | None = None,
+    ) -> pd.DataFrame:
+        """Runs (all columns), oldest first. ``recipe`` matches a substring of recipe_path or name;
+        ``env`` matches exactly or as a path prefix ('minigrid/alt_goal' matches '.../source');
+        ``status`` may be one status or several."""
+        r = m.runs.c
+        stmt = sa.select(m.runs).order_by(r.id)
+        if kind is not None:
+            stmt = stmt.where(r.kind == kind)
+        if status is not None:
+            stmt = stmt.where(r.status.in_([status] if isinstance(status, str) else list(status)))
+        if method is not None:
+            stmt = stmt.where(r.method == method)
+        if env is not None:
+            prefix = env.rstrip("/")
+            stmt = stmt.where(sa.or_(r.env == prefix, r.env.startswith(prefix + "/", autoescape=True)))
+        if recipe is not None:
+            stmt = stmt.where(
+                sa.or_(r.recipe_path.contains(recipe, autoescape=True), r.name.contains(recipe, autoescape=True))
+            )
+        return self._select_frame(stmt, list(m.runs.columns))
+
+    def _select_frame(self, stmt, cols: Sequence[sa.Column]) -> pd.DataFrame:
+        with self._read() as conn:
+            rows = conn.execute(stmt).all()
+        return _frame(rows, cols)
+
+    def evaluations(self, run_id: int) -> pd.DataFrame:
+        t = m.evaluations
+        return self._select_frame(
+            sa.select(t).where(t.c.run_id == int(run_id)).order_by(t.c.step, t.c.id), list(t.columns)
+        )
+
+    def checkpoints(self, run_id: int) -> pd.DataFrame:
+        t = m.checkpoints
+        return self._select_frame(sa.select(t).where(t.c.run_id == int(run_id)).order_by(t.c.step), list(t.columns))
+
+    def episodes(self, run_id: int) -> pd.DataFrame:
+        t = m.episodes
+        return self._select_frame(
+            sa.select(t).where(t.c.run_id == int(run_id)).order_by(t.c.global_step, t.c.env_index, t.c.id),
+            list(t.columns),
+        )
+
+    def metrics(self, run_id: int, names: str | Sequence[str] | None = None) -> pd.DataFrame:
+        """Scalar metrics in long form (id, run_id, step, name, value); optionally only ``names``."""
+        t = m.metrics
+        stmt = sa.select(t).where(t.c.run_id == int(run_id))
+        if names is not None:
+            stmt = stmt.where(t.c.name.in_([names] if isinstance(names, str) else list(names)))
+        return self._select_frame(stmt.order_by(t.c.step, t.c.name, t.c.id), list(t.columns))
+
+    def steps(
+        self,
+        run_id: int,
+        columns: Sequence[str] | None = None,
+        *,
+        start: int | None = None,
+        stop: int | None = None,
+    ) -> pd.DataFrame:
+        """Per-step rows ordered by (global_step, env_index). The frame always starts with global_step
+        and env_index, followed by ``columns`` (default: all other columns; run_id is left out).
+        ``start <= global_step < stop`` when given. Nullable booleans come back as pandas 'boolean'
+        (True/False/<NA>), floats with NULL as NaN."""
+        t = m.steps
+        keys = ["global_step", "env_index"]
+        if columns is None:
+            wanted = [c.name for c in t.columns if c.name not in ("run_id", *keys)]
+        else:
+            wanted = [c for c in columns if c not in keys]
+            unknown = sorted(set(wanted) - set(m.STEP_COLUMNS))
+            if unknown:
+                raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}")
+        cols = [t.c[name] for name in [*keys, *dict.fromkeys(wanted)]]
+        stmt = sa.select(*cols).where(t.c.run_id == int(run_id))
+        if start is not None:
+            stmt = stmt.where(t.c.global_step >= int(start))
+        if stop is not None:
+            stmt = stmt.where(t.c.global_step < int(stop))
+        return self._select_frame(stmt.order_by(t.c.global_step, t.c.env_index), cols)
+
+    def energy_scores(self, run_id: int) -> np.ndarray:
+        """The teacher's stored energy scores (float64, in idx order; empty if none)."""
+        t = m.energy_scores
+        with self._read() as conn:
+            values = conn.execute(sa.select(t.c.phi).where(t.c.run_id == int(run_id)).order_by(t.c.idx)).scalars().all()
+        return np.array(values, dtype=np.float64)
+
+    def latest_checkpoint(self, run_id: int) -> dict[str, Any] | None:
+        """The checkpoint with the highest step, as a dict, or None."""
+        t = m.checkpoints
+        with self._read() as conn:
+            row = conn.execute(
+                sa.select(t).where(t.c.run_id == int(run_id)).order_by(t.c.step.desc()).limit(1)
+            ).first()
+        return None if row is None else _row_dict(row)

@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+import torch
+
+from ebtl_core.methods import ActionAdvising, EBTL, FineTune, JumpStart, Kickstarting, Method, StepContext, Teacher, linear_decay
+from ebtl_core.methods.ksrl import cross_entropy
+from ebtl_core.nets import build_actor_critic, masked_log_probs
+from ebtl_core.recipe import TransferConfig
+
+
+def make_teacher(scores=None):
+    net = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    return Teacher(net, np.asarray(scores if scores is not None else np.arange(100.0)))
+
+
+def ctx(phi, step=0, total=1000, ep_step=None, seed=0):
+    phi = torch.as_tensor(phi, dtype=torch.float32)
+    ep = torch.as_tensor(ep_step if ep_step is not None else np.zeros(len(phi), dtype=int))
+    return StepContext(step, total, ep, phi, torch.Generator().manual_seed(seed))
+
+
+def test_linear_decay_reaches_zero_at_fraction():
+    assert linear_decay(1.0, 0, 500) == 1.0
+    assert linear_decay(1.0, 250, 500) == pytest.approx(0.5)
+    assert linear_decay(0.8, 500, 500) == 0.0
+    assert linear_decay(0.8, 900, 500) == 0.0
+
+
+def test_ebtl_gate_is_threshold_and_probability():
+    cfg = TransferConfig(method="ebtl", q=0.5, delta0=1.0, decay_fraction=0.5)
+    m = EBTL(cfg, make_teacher(), total_steps=1000)
+    assert m.tau == pytest.approx(49.5)
+    phi = [10.0, 49.0, 50.0, 99.0]
+    guided, fields = m.teacher_acts(ctx(phi, step=0))
+    # delta(0) = 1 > p always: exactly the in-distribution states are guided
+    assert guided.tolist() == [False, False, True, True]
+    assert fields["in_distribution"].tolist() == [False, False, True, True]
+    assert fields["delta"] == 1.0 and fields["tau"] == m.tau
+    # at the decay point the teacher never acts, even in distribution
+    guided, fields = m.teacher_acts(ctx(phi, step=500))
+    assert fields["delta"] == 0.0 and not guided.any()
+
+
+def test_ebtl_guides_with_probability_delta():
+    cfg = TransferConfig(method="ebtl", q=0.0, delta0=1.0, decay_fraction=1.0)
+    m = EBTL(cfg, make_teacher(), total_steps=1000)
+    phi = np.full(20000, 500.0)
+    guided, fields = m.teacher_acts(ctx(phi, step=700))   # delta = 0.3
+    assert fields["delta"] == pytest.approx(0.3)
+    assert guided.float().mean().item() == pytest.approx(0.3, abs=0.02)
+
+
+def test_action_advising_is_ebtl_with_q_minus_one():
+    cfg = TransferConfig(method="aa", q=0.9, delta0=1.0, decay_fraction=0.5)
+    m = ActionAdvising(cfg, make_teacher(), total_steps=1000)
+    assert m.tau == float("-inf")
+    guided, fields = m.teacher_acts(ctx([-1e6, 0.0, 1e6], step=0))
+    assert guided.all() and fields["in_distribution"].all()
+
+
+def test_methods_that_need_a_teacher_refuse_none():
+    with pytest.raises(ValueError, match="needs a teacher"):
+        EBTL(TransferConfig(), None, 10)
+
+
+def test_no_transfer_never_guides():
+    guided, fields = Method(None, None, 10).teacher_acts(ctx([1.0, 2.0]))
+    assert not guided.any() and fields == {}
+
+
+def test_jsrl_linear_prefix_shrinks():
+    cfg = TransferConfig(method="jsrl", jsrl={"schedule": "linear", "h0": 40, "decay_fraction": 0.5})
+    m = JumpStart(cfg, make_teacher(), total_steps=1000, episode_limit=100)
+    assert m.horizon(0) == 40 and m.horizon(250) == 20 and m.horizon(500) == 0 and m.horizon(900) == 0
+    guided, _ = m.teacher_acts(ctx([0.0] * 4, step=250, ep_step=[0, 19, 20, 50]))
+    assert guided.tolist() == [True, True, False, False]
+
+
+def test_jsrl_curriculum_advances_when_return_stops_improving():
+    cfg = TransferConfig(method="jsrl", jsrl={"schedule": "curriculum", "stages": 4, "patience": 2, "tolerance": 0.0})
+    m = JumpStart(cfg, make_teacher(), total_steps=1000, episode_limit=100)
+    assert m.horizon(0) == 100  # h0 defaults to the episode limit
+    for r in (0.1, 0.2, 0.3):      # improving: stays
+        m.on_evaluation(0, r)
+    assert m.stage == 0
+    m.on_evaluation(0, 0.3)
+    m.on_evaluation(0, 0.25)       # two evaluations without improvement -> next stage
+    assert m.stage == 1 and m.horizon(0) == 75
+    state = m.state_dict()
+    m2 = JumpStart(cfg, make_teacher(), total_steps=1000, episode_limit=100)
+    m2.load_state_dict(state)
+    assert m2.horizon(0) == 75
+    for _ in range(20):
+        m.on_evaluation(0, 0.0)
+    assert m.horizon(0) == 0 and m.stage == 4
+
+
+def test_ksrl_loss_is_cross_entropy_and_decays():
+    cfg = TransferConfig(method="ksrl", ksrl={"weight0": 2.0, "decay_fraction": 0.5})
+    m = Kickstarting(cfg, make_teacher(), total_steps=1000)
+    mask = torch.tensor([[True, True, False], [True, True, True]])
+    t_logp = masked_log_probs(torch.tensor([[1.0, 0.0, 5.0], [0.0, 0.0, 0.0]]), mask)
+    s_logits = torch.tensor([[0.0, 1.0, 0.0], [2.0, 0.0, 0.0]], requires_grad=True)
+    s_logp = masked_log_probs(s_logits, mask)
+    # hand computation of -sum_a pi_T(a) log pi_S(a), valid actions only
+    pt, ps = t_logp.exp().detach().numpy(), s_logp.detach().numpy()
+    h = [-(pt[0, 0] * ps[0, 0] + pt[0, 1] * ps[0, 1]), -(pt[1] * ps[1]).sum()]
+    assert cross_entropy(t_logp, s_logp, mask).item() == pytest.approx(np.mean(h), rel=1e-5)
+    loss = m.extra_loss(s_logits, {"action_mask": mask, "teacher_logp": t_logp}, 250)
+    assert loss.item() == pytest.approx(1.0 * np.mean(h), rel=1e-5)  # weight 2 -> 1 halfway to the decay point
+    assert m.extra_loss(s_logits, {"action_mask": mask, "teacher_logp": t_logp}, 500) is None
+    loss.backward()
+    assert s_logits.grad is not None
+    guided, _ = m.teacher_acts(ctx([1.0, 2.0]))
+    assert not guided.any()
+
+
+def test_finetune_copies_teacher_and_freezes_trunk():
+    teacher = make_teacher()
+    student = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    FineTune(TransferConfig(method="finetune"), teacher, 10).init_student(student)
+    for (name, p), q in zip(student.named_parameters(), teacher.net.parameters()):
+        assert torch.equal(p, q), name
+        assert p.requires_grad == (not name.startswith("trunk."))
