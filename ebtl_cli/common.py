@@ -9,8 +9,9 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+# piped output keeps whole rows (rich would wrap at 80 columns)
 err_console = Console(stderr=True)
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 200)
 
 DbOption = typer.Option(None, "--db", help="results database: SQLAlchemy URL or SQLite file path [env: EBTL_DB; default ./ebtl.db]")
 SetOption = typer.Option(None, "--set", "-s", help="override a recipe value, e.g. --set ppo.lr=0.001 (repeatable)")

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from ebtl_core.envs.fourrooms import FourRoomsConfig
 from ebtl_core.envs.overcooked import OvercookedConfig
@@ -99,6 +99,11 @@ class TransferConfig(_Section):
     jsrl: JSRLConfig = JSRLConfig()
     ksrl: KSRLConfig = KSRLConfig()
     freeze_trunk: bool = Field(True, description="finetune: freeze the conv trunk (the paper's baseline)")
+
+    @field_validator("teacher", mode="before")
+    @classmethod
+    def _teacher_ref(cls, v):
+        return str(v) if isinstance(v, int) else v
 
     @model_validator(mode="after")
     def _q(self):

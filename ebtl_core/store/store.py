@@ -112,13 +112,13 @@ def default_artifacts_dir(db_url: str | None = None) -> Path:
     return Path.cwd() / ARTIFACTS_DIR_NAME
 
 
-def _shown(url: URL | str) -> str:
-    if isinstance(url, URL):
-        return url.render_as_string(hide_password=True)
+def _shown(url: str) -> str:
+    """``url`` for messages: as given, with any password masked."""
     try:
-        return make_url(url).render_as_string(hide_password=True)
+        parsed = make_url(url)
     except Exception:  # noqa: BLE001 - only for display
         return str(url)
+    return str(url) if parsed.password is None else parsed.render_as_string(hide_password=True)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -156,7 +156,7 @@ def make_engine(url: str) -> Engine:
             f"cannot open database '{url}': not a database URL (expected e.g. sqlite:///path/ebtl.db, "
             f"postgresql://user@host/dbname, or a bare file path); {_FIX_HINT}"
         ) from None
-    shown = _shown(parsed)
+    shown = _shown(url)
     backend = parsed.get_backend_name()
     kwargs: dict[str, Any] = {}
     if backend == "sqlite":
@@ -415,8 +415,12 @@ def _column_lists(
 
 
 def _series(col: sa.Column, values: Sequence[Any]):
-    if _is_bool(col):
-        return pd.array(list(values), dtype="boolean") if col.nullable else np.array(values, dtype=bool)
+    if _is_bool(col):  # values may be bools or (raw SQLite) 0/1 integers
+        if not col.nullable:
+            return np.array(values, dtype=bool)
+        obj = np.array(values, dtype=object)
+        mask = np.equal(obj, None)
+        return pd.arrays.BooleanArray(np.where(mask, False, obj).astype(bool), mask)
     if _is_int(col):
         if col.nullable:
             return pd.array(list(values), dtype="Int64")
@@ -871,9 +875,21 @@ class Store:
             )
         return self._select_frame(stmt, list(m.runs.columns))
 
-    def _select_frame(self, stmt, cols: Sequence[sa.Column]) -> pd.DataFrame:
+    def _select_frame(self, stmt, cols: Sequence[sa.Column], *, raw: bool = False) -> pd.DataFrame:
+        """Run ``stmt`` and build a typed frame. ``raw`` (SQLite, columns without result processing
+        beyond bool/int/float): fetch through the driver, skipping SQLAlchemy's per-row processing,
+        which about doubles read speed for the steps table."""
         with self._read() as conn:
-            rows = conn.execute(stmt).all()
+            if raw and self._raw_executemany:
+                compiled = stmt.compile(dialect=conn.dialect)
+                params = [compiled.params[k] for k in (compiled.positiontup or ())]
+                cursor = conn.connection.driver_connection.execute(str(compiled), params)
+                try:
+                    rows = cursor.fetchall()
+                finally:
+                    cursor.close()
+            else:
+                rows = conn.execute(stmt).all()
         return _frame(rows, cols)
 
     def evaluations(self, run_id: int) -> pd.DataFrame:
@@ -928,7 +944,7 @@ class Store:
             stmt = stmt.where(t.c.global_step >= int(start))
         if stop is not None:
             stmt = stmt.where(t.c.global_step < int(stop))
-        return self._select_frame(stmt.order_by(t.c.global_step, t.c.env_index), cols)
+        return self._select_frame(stmt.order_by(t.c.global_step, t.c.env_index), cols, raw=True)
 
     def energy_scores(self, run_id: int) -> np.ndarray:
         """The teacher's stored energy scores (float64, in idx order; empty if none)."""

@@ -1,5 +1,5 @@
 # Alternating Goal teacher: PPO on the source task (goal always in Room 1), 200K steps (appendix).
-extends: ../gridworld.yaml
+extends: ../_gridworld.yaml
 kind: teacher
 name: alt_goal-teacher
 env:

@@ -1,6 +1,6 @@
 # Locked Room teacher: PPO on the unlocked source task (agent in the upper rooms, goal in the lower
 # rooms, all doorways open), 800K steps (appendix).
-extends: ../gridworld.yaml
+extends: ../_gridworld.yaml
 kind: teacher
 name: locked_room-teacher
 env:

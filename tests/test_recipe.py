@@ -1,0 +1,89 @@
+from pathlib import Path
+
+import pytest
+
+from ebtl_core.recipe import RecipeError, apply_overrides, deep_merge, load_recipe, parse_override
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_deep_merge_later_wins_and_merges_sections():
+    base = {"ppo": {"lr": 1, "gamma": 0.9}, "env": {"family": "minigrid"}}
+    over = {"ppo": {"lr": 2}, "seed": 3}
+    assert deep_merge(base, over) == {"ppo": {"lr": 2, "gamma": 0.9}, "env": {"family": "minigrid"}, "seed": 3}
+    assert base["ppo"]["lr"] == 1  # no aliasing
+
+
+def test_overrides_parse_yaml_values():
+    assert parse_override("ppo.lr=0.001") == (["ppo", "lr"], 0.001)
+    assert parse_override("train.record_steps=false") == (["train", "record_steps"], False)
+    assert parse_override("env.start_rooms=[1,2]") == (["env", "start_rooms"], [1, 2])
+    assert apply_overrides({"a": {"b": 1}}, ["a.c=2", "d.e=x"]) == {"a": {"b": 1, "c": 2}, "d": {"e": "x"}}
+    with pytest.raises(RecipeError, match="key.path=value"):
+        parse_override("ppo.lr")
+    with pytest.raises(RecipeError, match="is a value, not a section"):
+        apply_overrides({"seed": 1}, ["seed.x=2"])
+
+
+def test_extends_chain_and_overrides(tmp_path):
+    write(tmp_path, "base.yaml", "env: {family: minigrid, task: alt_goal}\nppo: {lr: 0.01, gamma: 0.5}\n")
+    child = write(tmp_path, "child.yaml", "extends: base.yaml\nkind: teacher\nppo: {lr: 0.02}\n")
+    r = load_recipe(child, ["ppo.gamma=0.7", "seed=4"])
+    assert (r.ppo.lr, r.ppo.gamma, r.seed, r.env.task) == (0.02, 0.7, 4, "alt_goal")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("kind: teacher\nenv: {family: minigrid, task: alt_goal}\nppo: {lrr: 1}\n", "unknown key 'ppo.lrr'"),
+    ("kind: teacher\nenv: {family: minigrid, task: alt_goal}\nppo: {lr: fast}\n", "'ppo.lr'"),
+    ("kind: teacher\nenv: {family: minigrid, task: alt_goal}\nppo: {gamma: 1.5}\n", "'ppo.gamma': input should be less than or equal to 1"),
+    ("kind: teacher\nenv: {family: minigrid, task: maze}\n", "'env.task'"),
+    ("kind: teacher\nenv: {family: atari}\n", "'env.family'"),
+    ("kind: student\nenv: {family: minigrid, task: alt_goal}\n", "'kind'"),
+    ("kind: teacher\n", "missing required key 'env'"),
+    ("kind: teacher\nenv: {family: minigrid, task: alt_goal, num_envs: 7}\n", "multiple of env.num_envs"),
+    ("kind: transfer\nenv: {family: minigrid, task: alt_goal}\ntransfer: {q: 3}\n", "q must be in [0, 1] or -1"),
+    ("kind: transfer\nenv: {family: minigrid, task: alt_goal}\ntransfer: {method: magic}\n", "'transfer.method'"),
+])
+def test_bad_recipes_give_one_line_errors_naming_the_key(tmp_path, text, message):
+    p = write(tmp_path, "bad.yaml", text)
+    with pytest.raises(RecipeError) as info:
+        load_recipe(p)
+    assert message.lower() in str(info.value).lower()
+    assert "\n" not in str(info.value)
+
+
+def test_malformed_yaml_missing_file_and_cycles(tmp_path):
+    p = write(tmp_path, "broken.yaml", "kind: teacher\nenv: {family: [\n")
+    with pytest.raises(RecipeError, match="malformed YAML .* line"):
+        load_recipe(p)
+    with pytest.raises(RecipeError, match="not found"):
+        load_recipe(tmp_path / "nope.yaml")
+    write(tmp_path, "a.yaml", "extends: b.yaml\n")
+    write(tmp_path, "b.yaml", "extends: a.yaml\n")
+    with pytest.raises(RecipeError, match="cycle"):
+        load_recipe(tmp_path / "a.yaml")
+    p = write(tmp_path, "list.yaml", "- 1\n- 2\n")
+    with pytest.raises(RecipeError, match="mapping"):
+        load_recipe(p)
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(ROOT)) for p in (ROOT / "recipes").rglob("*.yaml")
+                                        if not p.name.startswith("_")))
+def test_shipped_recipes_validate(path):
+    r = load_recipe(ROOT / path)
+    assert r.to_yaml()
+    assert r.hash() == load_recipe(ROOT / path).hash()
+
+
+def test_resolved_recipe_round_trips():
+    import yaml
+    from ebtl_core.recipe import validate
+    r = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
+    again = validate(yaml.safe_load(r.to_yaml()))
+    assert again == r and again.hash() == r.hash()

@@ -1,0 +1,624 @@
+"""Tests of the results database (ebtl_core.store): schema, migrations, writes, queries, errors."""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import sqlalchemy as sa
+
+from ebtl_core.store import Store, StoreError, default_artifacts_dir, models, resolve_db_url
+from ebtl_core.store.bench import make_batch, measure
+
+UTC = dt.timezone.utc
+
+
+@pytest.fixture()
+def db_path(tmp_path: Path) -> Path:
+    return tmp_path / "ebtl.db"
+
+
+#: Set to a PostgreSQL URL (e.g. postgresql+psycopg://user@127.0.0.1:5432/ebtl_test) to run every test
+#: that takes the ``store`` fixture against PostgreSQL too. Its public schema is WIPED before each test.
+PG_URL = os.environ.get("EBTL_TEST_POSTGRES_URL")
+
+
+def _wipe_postgres(url: str) -> None:
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
+        conn.exec_driver_sql("DROP SCHEMA public CASCADE")
+        conn.exec_driver_sql("CREATE SCHEMA public")
+    engine.dispose()
+
+
+@pytest.fixture(params=["sqlite", *(["postgresql"] if PG_URL else [])])
+def store(request, db_path: Path):
+    if request.param == "postgresql":
+        _wipe_postgres(PG_URL)
+        url = PG_URL
+    else:
+        url = str(db_path)
+    with Store.open(url) as s:
+        yield s
+
+
+def new_run(store: Store, name: str = "t1", **kw) -> int:
+    args = dict(
+        kind="teacher",
+        name=name,
+        env="minigrid/alt_goal/source",
+        seed=0,
+        recipe_text="a: 1\n",
+        recipe_hash="abc123",
+        total_steps=1000,
+    )
+    args.update(kw)
+    return store.create_run(**args)
+
+
+def one_line_store_error(excinfo) -> str:
+    msg = str(excinfo.value)
+    assert msg and "\n" not in msg
+    return msg
+
+
+# --------------------------------------------------------------------------------------------------
+# URLs and locations
+
+
+def test_resolve_db_url_precedence(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("EBTL_DB", raising=False)
+    assert resolve_db_url(None) == f"sqlite:///{tmp_path / 'ebtl.db'}"
+    monkeypatch.setenv("EBTL_DB", "sqlite:////env/x.db")
+    assert resolve_db_url(None) == "sqlite:////env/x.db"
+    assert resolve_db_url("") == "sqlite:////env/x.db"
+    assert resolve_db_url("postgresql://u@h/db") == "postgresql://u@h/db"
+    # a bare path is a SQLite file, made absolute against the cwd
+    assert resolve_db_url("sub/r.db") == f"sqlite:///{tmp_path / 'sub' / 'r.db'}"
+    assert resolve_db_url("/abs/r.db") == "sqlite:////abs/r.db"
+    monkeypatch.setenv("EBTL_DB", "envfile.db")
+    assert resolve_db_url(None) == f"sqlite:///{tmp_path / 'envfile.db'}"
+
+
+def test_default_artifacts_dir(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("EBTL_ARTIFACTS", raising=False)
+    assert default_artifacts_dir("sqlite:////data/runs/ebtl.db") == Path("/data/runs/ebtl-artifacts")
+    assert default_artifacts_dir("/data/x.db") == Path("/data/ebtl-artifacts")
+    assert default_artifacts_dir("postgresql://u@h/db") == tmp_path / "ebtl-artifacts"
+    assert default_artifacts_dir("sqlite://") == tmp_path / "ebtl-artifacts"
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    assert default_artifacts_dir("sqlite:////data/runs/ebtl.db") == tmp_path / "art"
+
+
+def test_open_uses_env_and_default(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("EBTL_DB", raising=False)
+    with Store.open() as s:
+        assert s.url == f"sqlite:///{tmp_path / 'ebtl.db'}"
+    assert (tmp_path / "ebtl.db").exists()
+    monkeypatch.setenv("EBTL_DB", str(tmp_path / "other.db"))
+    with Store.open() as s:
+        new_run(s)
+    assert (tmp_path / "other.db").exists()
+
+
+# --------------------------------------------------------------------------------------------------
+# Connection settings, migrations
+
+
+def test_sqlite_pragmas(db_path):
+    with Store.open(str(db_path)) as store, store.engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
+
+
+def test_migrated_schema_matches_models(store):
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    from ebtl_core.store.store import _script_info
+
+    with store.engine.connect() as conn:
+        ctx = MigrationContext.configure(conn, opts={"compare_type": True})
+        assert ctx.get_current_heads() == (_script_info()[0],)
+        assert compare_metadata(ctx, models.metadata) == []
+        tables = set(sa.inspect(conn).get_table_names())
+    assert {"runs", "checkpoints", "evaluations", "episodes", "metrics", "steps", "energy_scores"} <= tables
+
+
+def test_reopen_existing_database_is_idempotent_and_quick(db_path):
+    with Store.open(str(db_path)) as s:
+        run_id = new_run(s)
+    t0 = time.perf_counter()
+    for _ in range(3):
+        with Store.open(f"sqlite:///{db_path}") as s:
+            assert s.get_run(run_id)["name"] == "t1"
+    assert (time.perf_counter() - t0) / 3 < 0.5
+    with sa.create_engine(f"sqlite:///{db_path}").connect() as conn:
+        assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalars().all() == ["0001"]
+
+
+def test_newer_schema_revision_is_refused(db_path):
+    Store.open(str(db_path)).close()
+    engine = sa.create_engine(f"sqlite:///{db_path}")
+    with engine.begin() as conn:
+        conn.exec_driver_sql("UPDATE alembic_version SET version_num = '9999'")
+    engine.dispose()
+    with pytest.raises(StoreError) as ei:
+        Store.open(str(db_path))
+    assert "9999" in one_line_store_error(ei)
+
+
+def test_in_memory_database():
+    with Store.open("sqlite://") as s:
+        run_id = new_run(s)
+        s.add_steps(run_id, make_batch(16, 0))
+        assert len(s.steps(run_id)) == 16
+
+
+# --------------------------------------------------------------------------------------------------
+# Errors on open
+
+
+@pytest.mark.parametrize(
+    "url, needle",
+    [
+        ("postgresql://user:secret@127.0.0.1:1/ebtl", "postgresql://user:***@127.0.0.1:1/ebtl"),
+        ("nosuchdb://x/y", "unknown database type 'nosuchdb'"),
+        ("://nothing", "not a database URL"),
+    ],
+)
+def test_open_bad_url_is_one_line_store_error(url, needle):
+    with pytest.raises(StoreError) as ei:
+        Store.open(url)
+    msg = one_line_store_error(ei)
+    assert needle in msg
+    assert "--db" in msg and "EBTL_DB" in msg
+    assert "secret" not in msg
+
+
+def test_open_sqlite_in_missing_directory(tmp_path):
+    target = tmp_path / "no" / "such" / "dir" / "ebtl.db"
+    for url in (str(target), f"sqlite:///{target}"):
+        with pytest.raises(StoreError) as ei:
+            Store.open(url)
+        msg = one_line_store_error(ei)
+        assert str(target.parent) in msg and "does not exist" in msg
+    assert not target.parent.exists()
+
+
+def test_open_unreadable_sqlite_targets(tmp_path):
+    junk = tmp_path / "junk.db"
+    junk.write_bytes(b"this is not a sqlite database, just some bytes" * 100)
+    with pytest.raises(StoreError) as ei:
+        Store.open(str(junk))
+    assert "not a database" in one_line_store_error(ei)
+    with pytest.raises(StoreError) as ei:
+        Store.open(str(tmp_path))  # a directory
+    assert "directory" in one_line_store_error(ei)
+
+
+# --------------------------------------------------------------------------------------------------
+# Runs
+
+
+def test_create_and_get_run(store):
+    tid = new_run(store, "teacher-a", recipe_path="recipes/minigrid/alt_goal/teacher.yaml", git_rev="deadbeef")
+    sid = new_run(
+        store,
+        "ebtl-a",
+        kind="transfer",
+        method="ebtl",
+        env="minigrid/alt_goal/target",
+        seed=3,
+        teacher_run_id=tid,
+        command="ebtl transfer ...",
+        device="cuda:0",
+    )
+    assert isinstance(tid, int) and sid > tid
+    run = store.get_run(sid)
+    assert run == store.get_run(str(sid)) == store.get_run("ebtl-a")
+    assert run["kind"] == "transfer" and run["method"] == "ebtl" and run["teacher_run_id"] == tid
+    assert run["status"] == "created" and run["current_step"] == 0 and run["seed"] == 3
+    assert run["device"] == "cuda:0" and run["command"] == "ebtl transfer ..."
+    assert run["created_at"].tzinfo is not None and run["created_at"].utcoffset() == dt.timedelta(0)
+    assert abs(dt.datetime.now(UTC) - run["created_at"]) < dt.timedelta(minutes=1)
+    assert run["started_at"] is None and run["finished_at"] is None and run["error"] is None
+    t = store.get_run("teacher-a")
+    assert t["recipe_text"] == "a: 1\n" and t["recipe_hash"] == "abc123" and t["git_rev"] == "deadbeef"
+    assert t["method"] is None and t["device"] == "cpu" and t["total_steps"] == 1000
+
+
+def test_get_missing_run(store):
+    new_run(store)
+    for ref in ("nope", 999, "999"):
+        with pytest.raises(StoreError) as ei:
+            store.get_run(ref)
+        assert one_line_store_error(ei) == f"no run '{ref}'; see `ebtl list runs`"
+
+
+def test_duplicate_name_and_unique_name(store):
+    assert store.unique_name("run") == "run"
+    new_run(store, "run")
+    with pytest.raises(StoreError) as ei:
+        new_run(store, "run")
+    msg = one_line_store_error(ei)
+    assert "already exists" in msg and "run-2" in msg
+    assert store.unique_name("run") == "run-2"
+    new_run(store, "run-2")
+    new_run(store, "run-3")
+    assert store.unique_name("run") == "run-4"
+    assert store.unique_name("other") == "other"
+    # LIKE wildcards in the base are taken literally
+    new_run(store, "a_b")
+    assert store.unique_name("a%") == "a%"
+
+
+def test_bad_run_arguments(store):
+    with pytest.raises(StoreError):
+        new_run(store, "x", kind="student")
+    with pytest.raises(StoreError):
+        new_run(store, "123")
+    with pytest.raises(StoreError) as ei:
+        new_run(store, "s", kind="transfer", teacher_run_id=42)
+    assert "42" in one_line_store_error(ei)
+
+
+def test_status_transitions_and_heartbeat(store):
+    run_id = new_run(store)
+    store.set_status(run_id, "running")
+    r = store.get_run(run_id)
+    assert r["status"] == "running" and r["started_at"] is not None and r["finished_at"] is None
+    assert r["started_at"] >= r["created_at"]
+    store.heartbeat(run_id, 512)
+    r2 = store.get_run(run_id)
+    assert r2["current_step"] == 512 and r2["heartbeat_at"] >= r["started_at"]
+    store.set_status(run_id, "failed", error="RuntimeError: boom")
+    r3 = store.get_run(run_id)
+    assert r3["status"] == "failed" and r3["error"] == "RuntimeError: boom"
+    assert r3["finished_at"] >= r3["started_at"]
+    # resuming: running again clears finished_at and error
+    store.set_status(run_id, "running")
+    r4 = store.get_run(run_id)
+    assert r4["finished_at"] is None and r4["error"] is None and r4["started_at"] >= r3["started_at"]
+    for status in ("interrupted", "finished"):
+        store.set_status(run_id, status)
+        r5 = store.get_run(run_id)
+        assert r5["status"] == status and r5["finished_at"] is not None
+    with pytest.raises(StoreError):
+        store.set_status(run_id, "done")
+    with pytest.raises(StoreError):
+        store.set_status(12345, "running")
+    with pytest.raises(StoreError):
+        store.heartbeat(12345, 1)
+
+
+def test_update_and_delete_run(store):
+    tid = new_run(store, "t")
+    sid = new_run(store, "s", kind="transfer", method="aa", teacher_run_id=tid)
+    store.update_run(sid, command="ebtl transfer --resume", total_steps=2000)
+    assert store.get_run(sid)["total_steps"] == 2000
+    with pytest.raises(StoreError):
+        store.update_run(sid, name="renamed")
+    store.add_steps(sid, make_batch(16, 0))
+    store.add_checkpoint(sid, 2, "/x.pt", "0" * 64)
+    with pytest.raises(StoreError):
+        store.delete_run(tid)
+    assert store.delete_run("s") == sid
+    assert store.steps(sid).empty and store.checkpoints(sid).empty
+    store.delete_run(tid)
+    assert store.list_runs().empty
+
+
+def test_list_runs_filters(store):
+    t = new_run(store, "teacher-alt", recipe_path="recipes/minigrid/alt_goal/teacher.yaml")
+    new_run(store, "teacher-locked", env="minigrid/locked_room/source", recipe_path="recipes/minigrid/locked_room/teacher.yaml")
+    for method in ("ebtl", "aa"):
+        new_run(
+            store,
+            f"{method}-alt",
+            kind="transfer",
+            method=method,
+            env="minigrid/alt_goal/target",
+            teacher_run_id=t,
+            recipe_path="recipes/minigrid/alt_goal/transfer.yaml",
+        )
+    store.set_status(t, "finished")
+    df = store.list_runs()
+    assert list(df["name"]) == ["teacher-alt", "teacher-locked", "ebtl-alt", "aa-alt"]
+    assert {"id", "kind", "name", "status", "method", "env", "seed", "created_at", "recipe_hash"} <= set(df.columns)
+    assert isinstance(df["created_at"].dtype, pd.DatetimeTZDtype)
+    assert list(store.list_runs(kind="teacher")["name"]) == ["teacher-alt", "teacher-locked"]
+    assert list(store.list_runs(status="finished")["name"]) == ["teacher-alt"]
+    assert list(store.list_runs(status=["created"])["name"]) == ["teacher-locked", "ebtl-alt", "aa-alt"]
+    assert list(store.list_runs(method="aa")["name"]) == ["aa-alt"]
+    assert list(store.list_runs(env="minigrid/alt_goal")["name"]) == ["teacher-alt", "ebtl-alt", "aa-alt"]
+    assert list(store.list_runs(env="minigrid/alt_goal/target")["name"]) == ["ebtl-alt", "aa-alt"]
+    assert list(store.list_runs(recipe="locked_room")["name"]) == ["teacher-locked"]
+    assert list(store.list_runs(recipe="ebtl-")["name"]) == ["ebtl-alt"]  # name substring
+    assert store.list_runs(kind="transfer", method="none").empty
+
+
+# --------------------------------------------------------------------------------------------------
+# Per-run tables
+
+
+def test_checkpoints_round_trip(store):
+    run_id = new_run(store)
+    assert store.latest_checkpoint(run_id) is None
+    assert store.checkpoints(run_id).empty
+    store.add_checkpoint(run_id, 100, Path("/ck/100.pt"), "a" * 64)
+    store.add_checkpoint(run_id, 300, "/ck/300.pt", "c" * 64)
+    store.add_checkpoint(run_id, 200, "/ck/200.pt", "b" * 64)
+    latest = store.latest_checkpoint(run_id)
+    assert latest["step"] == 300 and latest["path"] == "/ck/300.pt" and latest["sha256"] == "c" * 64
+    assert latest["created_at"].tzinfo is not None
+    store.add_checkpoint(run_id, 300, "/ck/300b.pt", "d" * 64)  # same step: replaced
+    df = store.checkpoints(run_id)
+    assert list(df["step"]) == [100, 200, 300] and df["path"].iloc[-1] == "/ck/300b.pt"
+    with pytest.raises(StoreError):
+        store.add_checkpoint(777, 1, "/x", "0")
+
+
+def test_evaluations_round_trip(store):
+    run_id = new_run(store)
+    store.add_evaluation(run_id, 1000, episodes=10, mean_return=np.float32(0.5), std_return=0.1)
+    store.add_evaluation(
+        run_id, 2000, episodes=np.int64(10), mean_return=0.75, std_return=0.2, success_rate=0.9,
+        extra={"returns": np.array([1.0, 0.5]), "n": np.int64(2)},
+    )
+    df = store.evaluations(run_id)
+    assert list(df["step"]) == [1000, 2000] and list(df["episodes"]) == [10, 10]
+    assert df["mean_return"].tolist() == [0.5, 0.75]
+    assert np.isnan(df["success_rate"].iloc[0]) and df["success_rate"].iloc[1] == 0.9
+    assert df["extra"].iloc[0] is None and df["extra"].iloc[1] == {"returns": [1.0, 0.5], "n": 2}
+
+
+def test_episodes_round_trip(store):
+    run_id = new_run(store)
+    n = store.add_episodes(
+        run_id,
+        {
+            "global_step": np.array([10, 12, 30]),
+            "env_index": np.array([0, 3, 1]),
+            "ret": np.array([0.9, 0.0, 0.7], dtype=np.float32),
+            "length": np.array([11, 100, 25]),
+            "success": np.array([1.0, np.nan, 1.0]),
+            "extra": [{"room": 1}, None, {"room": 4}],
+        },
+    )
+    assert n == 3
+    df = store.episodes(run_id)
+    assert list(df["global_step"]) == [10, 12, 30] and list(df["env_index"]) == [0, 3, 1]
+    assert np.allclose(df["ret"], [0.9, 0.0, 0.7]) and list(df["length"]) == [11, 100, 25]
+    assert df["success"].iloc[0] == 1.0 and np.isnan(df["success"].iloc[1])
+    assert list(df["extra"]) == [{"room": 1}, None, {"room": 4}]
+    # success and extra are optional
+    store.add_episodes(run_id, {"global_step": [40], "env_index": [2], "ret": [1.0], "length": [5]})
+    assert np.isnan(store.episodes(run_id)["success"].iloc[-1])
+    assert store.add_episodes(run_id, {"global_step": [], "env_index": [], "ret": [], "length": []}) == 0
+    with pytest.raises(StoreError):
+        store.add_episodes(run_id, {"global_step": [1], "env_index": [0], "ret": [1.0]})  # no length
+
+
+def test_metrics_round_trip(store):
+    run_id = new_run(store)
+    store.add_metrics(run_id, 256, {"loss/policy": 0.5, "loss/value": np.float32(1.5), "kl": float("nan")})
+    store.add_metrics(run_id, 512, {"loss/policy": 0.25})
+    df = store.metrics(run_id)
+    assert list(zip(df["step"], df["name"])) == [(256, "kl"), (256, "loss/policy"), (256, "loss/value"), (512, "loss/policy")]
+    assert np.isnan(df["value"].iloc[0]) and df["value"].iloc[1] == 0.5
+    assert list(store.metrics(run_id, "loss/policy")["value"]) == [0.5, 0.25]
+    assert store.add_metrics(run_id, 1, {}) == 0
+
+
+def test_steps_round_trip_all_columns(store):
+    run_id = new_run(store, kind="transfer", method="ebtl")
+    cols = make_batch(64, 0, n_envs=8)
+    assert store.add_steps(run_id, cols) == 64
+    df = store.steps(run_id)
+    assert list(df.columns) == ["global_step", "env_index", *[c for c in models.STEP_COLUMNS if c not in ("global_step", "env_index")]]
+    assert len(df) == 64
+    order = np.lexsort((cols["env_index"], cols["global_step"]))
+    for name, value in cols.items():
+        expected = np.broadcast_to(np.asarray(value), (64,))[order]
+        got = df[name].to_numpy()
+        if expected.dtype.kind == "f":
+            assert np.allclose(got.astype(float), expected.astype(float)), name
+        else:
+            assert (got.astype(expected.dtype) == expected).all(), name
+    assert df["done"].dtype == bool and df["action"].dtype == np.int64 and df["phi"].dtype == np.float64
+    assert isinstance(df["guided"].dtype, pd.BooleanDtype)
+    assert (df["tau"] == np.float32(9.5)).all()  # a 0-d value is broadcast
+
+
+def test_steps_missing_optional_columns_are_null(store):
+    run_id = new_run(store)
+    n = 6
+    store.add_steps(
+        run_id,
+        {
+            "global_step": np.repeat([0, 1, 2], 2),
+            "env_index": np.tile([0, 1], 3),
+            "episode_step": np.arange(n),
+            "action": np.zeros(n, dtype=np.int64),
+            "reward": np.zeros(n),
+            "done": np.zeros(n, dtype=bool),
+            "phi": np.array([1.0, np.nan, 2.0, 3.0, np.nan, 4.0]),  # NaN -> NULL
+            "guided": None,  # None -> NULL
+        },
+    )
+    df = store.steps(run_id)
+    assert df["phi"].isna().tolist() == [False, True, False, False, True, False]
+    for name in ("tau", "delta"):
+        assert df[name].isna().all()
+    for name in ("in_distribution", "guided", "familiar", "correct"):
+        assert df[name].isna().all() and isinstance(df[name].dtype, pd.BooleanDtype)
+    with store.engine.connect() as conn:
+        nulls = conn.exec_driver_sql(
+            "SELECT COUNT(*) FROM steps WHERE tau IS NULL AND guided IS NULL AND correct IS NULL AND phi IS NULL"
+        ).scalar()
+    assert nulls == 2
+
+
+def test_steps_query_options(store):
+    run_id = new_run(store)
+    for i in range(4):
+        store.add_steps(run_id, make_batch(16, i * 2))  # 2 env steps x 8 envs per batch
+    assert len(store.steps(run_id)) == 64
+    sub = store.steps(run_id, ["phi", "guided"], start=2, stop=6)
+    assert list(sub.columns) == ["global_step", "env_index", "phi", "guided"]
+    assert sub["global_step"].min() == 2 and sub["global_step"].max() == 5 and len(sub) == 32
+    assert list(sub["global_step"]) == sorted(sub["global_step"])
+    with pytest.raises(StoreError):
+        store.steps(run_id, ["nope"])
+    assert store.steps(new_run(store, "empty")).empty
+
+
+def test_steps_bad_input_writes_nothing(store):
+    run_id = new_run(store)
+    good = make_batch(16, 0)
+    with pytest.raises(StoreError) as ei:
+        store.add_steps(run_id, {**good, "bogus": np.zeros(16)})
+    assert "bogus" in one_line_store_error(ei)
+    with pytest.raises(StoreError) as ei:
+        store.add_steps(run_id, {k: v for k, v in good.items() if k != "done"})
+    assert "done" in one_line_store_error(ei)
+    with pytest.raises(StoreError):
+        store.add_steps(run_id, {**good, "reward": np.zeros(15)})
+    with pytest.raises(StoreError) as ei:
+        store.add_steps(run_id, {**good, "action": np.zeros((16, 7))})  # one-hot actions
+    assert "1-D" in one_line_store_error(ei)
+    with pytest.raises(StoreError):
+        store.add_steps(run_id, {**good, "reward": np.full(16, np.nan)})
+    # a duplicate key inside one batch: the whole batch is rolled back
+    dup = {k: (np.asarray(v).copy() if np.ndim(v) else v) for k, v in good.items()}
+    dup["global_step"][-1] = dup["global_step"][0]
+    dup["env_index"][-1] = dup["env_index"][0]
+    with pytest.raises(StoreError) as ei:
+        store.add_steps(run_id, dup)
+    assert "nothing was written" in one_line_store_error(ei)
+    assert store.steps(run_id).empty
+    store.add_steps(run_id, good)
+    with pytest.raises(StoreError):
+        store.add_steps(run_id, good)  # the same rows again
+    assert len(store.steps(run_id)) == 16
+    with pytest.raises(StoreError) as ei:
+        store.add_steps(4242, good)
+    assert "4242" in one_line_store_error(ei)
+
+
+def test_energy_scores_round_trip(store):
+    run_id = new_run(store)
+    assert store.energy_scores(run_id).shape == (0,)
+    phi = np.random.default_rng(0).normal(10, 2, 5000).astype(np.float32)
+    assert store.add_energy_scores(run_id, phi) == 5000
+    got = store.energy_scores(run_id)
+    assert got.dtype == np.float64 and np.array_equal(got, phi.astype(np.float64))
+    store.add_energy_scores(run_id, np.array([1.0, 2.0]))  # replaces
+    assert store.energy_scores(run_id).tolist() == [1.0, 2.0]
+
+
+def test_truncate_after(store):
+    run_id = new_run(store)
+    for i in range(4):
+        store.add_steps(run_id, make_batch(16, i * 2))  # global steps 0..7
+    store.add_episodes(run_id, {"global_step": [1, 4, 7], "env_index": [0, 0, 0], "ret": [1.0, 1, 1], "length": [2, 3, 3]})
+    for step in (2, 4, 6):
+        store.add_evaluation(run_id, step, episodes=1, mean_return=1.0, std_return=0.0)
+        store.add_metrics(run_id, step, {"loss": 1.0})
+        store.add_checkpoint(run_id, step, f"/ck/{step}.pt", "0" * 64)
+    store.heartbeat(run_id, 8)
+    deleted = store.truncate_after(run_id, 4)
+    assert deleted == {"steps": 24, "episodes": 1, "evaluations": 1, "metrics": 1, "checkpoints": 1}
+    assert store.steps(run_id)["global_step"].max() == 4
+    assert list(store.episodes(run_id)["global_step"]) == [1, 4]
+    assert list(store.evaluations(run_id)["step"]) == [2, 4]
+    assert list(store.metrics(run_id)["step"]) == [2, 4]
+    assert store.latest_checkpoint(run_id)["step"] == 4
+    assert store.get_run(run_id)["current_step"] == 4
+    # resuming writes the same global steps again without conflicts
+    store.add_steps(run_id, make_batch(24, 5))  # global steps 5, 6, 7
+    assert len(store.steps(run_id)) == 40 + 24
+
+
+# --------------------------------------------------------------------------------------------------
+# Crash safety and concurrency (real processes)
+
+_WRITER = textwrap.dedent(
+    """
+    import sys
+    from ebtl_core.store import Store
+    from ebtl_core.store.bench import make_batch
+    db, name, batches = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    with Store.open(db) as s:
+        run_id = s.get_run(name)["id"]
+        for i in range(batches if batches > 0 else 10**9):
+            s.add_steps(run_id, make_batch(512, i * 64))
+            if i == 0:
+                print("started", flush=True)
+    """
+)
+
+
+def _spawn_writer(db_path: Path, name: str, batches: int) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(db_path), name, str(batches)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_killed_writer_leaves_only_whole_batches(db_path):
+    with Store.open(str(db_path)) as s:
+        run_id = new_run(s, "crash")
+    proc = _spawn_writer(db_path, "crash", 0)
+    try:
+        assert proc.stdout.readline().strip() == "started", proc.stderr.read()
+        time.sleep(0.3)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.communicate()
+    with Store.open(str(db_path)) as s:
+        n = len(s.steps(run_id, ["done"]))
+    assert n > 0 and n % 512 == 0
+
+
+def test_concurrent_writers_to_one_sqlite_file(db_path):
+    with Store.open(str(db_path)) as s:
+        ids = [new_run(s, f"w{i}") for i in range(2)]
+    procs = [_spawn_writer(db_path, f"w{i}", 20) for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    with Store.open(str(db_path)) as s:
+        for run_id in ids:
+            assert len(s.steps(run_id, ["done"])) == 20 * 512
+
+
+# --------------------------------------------------------------------------------------------------
+# Throughput (slow; run with -m slow)
+
+
+@pytest.mark.slow
+def test_add_steps_throughput(tmp_path, capsys):
+    result = measure(str(tmp_path / "bench.db"), batches=200, rows=2048)
+    with capsys.disabled():
+        print(
+            f"\nadd_steps {result['write_rows_per_s']:,.0f} rows/s ({result['ms_per_batch']:.2f} ms per 2048 rows); "
+            f"steps() {result['read_rows_per_s']:,.0f} rows/s"
+        )
+    assert result["write_rows_per_s"] > 50_000
