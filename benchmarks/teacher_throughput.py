@@ -70,6 +70,7 @@ class Phases:
 
     def __init__(self):
         self.seconds: dict[str, float] = defaultdict(float)
+        self.cpu: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
         self.active: set[str] = set()
 
@@ -80,7 +81,7 @@ class Phases:
             if name in phases.active or phases.active.intersection(unless):
                 return fn(*args, **kwargs)
             phases.active.add(name)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             if profiler is not None:
                 profiler.enable()
             try:
@@ -89,6 +90,7 @@ class Phases:
                 if profiler is not None:
                     profiler.disable()
                 phases.seconds[name] += time.perf_counter() - t0
+                phases.cpu[name] += time.process_time() - c0
                 phases.calls[name] += 1
                 phases.active.discard(name)
 
@@ -149,9 +151,9 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
                     stack.enter_context(patched(R, "_evaluate", phases.wrap("eval", R._evaluate)))
                     stack.enter_context(patched(R, "_checkpoint", phases.wrap("checkpoint", R._checkpoint)))
                     stack.enter_context(patched(R, "_finish_teacher", phases.wrap("finish_teacher", R._finish_teacher)))
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     summary = runner.run()
-                    wall = time.perf_counter() - t0
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 rows = 0
                 if record:
                     import sqlalchemy as sa
@@ -167,8 +169,9 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
     ev = phases.seconds.get("eval", 0.0)
     last_eval = summary.get("last_eval") or {}
     return {
-        "steps": done, "seconds": seconds, "wall_incl_build": wall,
+        "steps": done, "seconds": seconds, "wall_incl_build": wall, "cpu_seconds_incl_build": cpu,
         "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / max(seconds - ev, 1e-9),
+        "steps_per_cpu_s_excl_eval": done / max(cpu - phases.cpu.get("eval", 0.0), 1e-9),
         "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "step_rows": rows,
         "final_success_rate": last_eval.get("success_rate"), "threads": torch.get_num_threads(),
     }
@@ -245,12 +248,13 @@ def run_sb3(steps: int, seed: int, hp: dict) -> dict:
         stack.enter_context(patched(model, "collect_rollouts", phases.wrap("rollout", model.collect_rollouts)))
         stack.enter_context(patched(model, "train", phases.wrap("update", model.train)))
         stack.enter_context(patched(DummyVecEnv, "step_wait", phases.wrap("env_step", DummyVecEnv.step_wait)))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.learn(total_timesteps=steps)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     done = int(model.num_timesteps)
     model.get_env().close()
     return {"steps": done, "seconds": seconds, "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / seconds,
+            "cpu_seconds": cpu, "steps_per_cpu_s_excl_eval": done / cpu,
             "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "threads": torch.get_num_threads()}
 
 
@@ -317,6 +321,18 @@ def phase_row(res: dict) -> dict[str, float]:
             "other": other}
 
 
+def _ratios(rate: dict[str, float]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    if "ebtl-record" in rate and "ebtl-norecord" in rate:
+        on, off = rate["ebtl-record"], rate["ebtl-norecord"]
+        out["record_overhead_pct"] = 100.0 * (off / on - 1.0)  # extra time per step when recording
+    if "sb3" in rate:
+        for k in ("ebtl-record", "ebtl-norecord"):
+            if k in rate:
+                out[f"{k}/sb3"] = rate[k] / rate["sb3"]
+    return out
+
+
 def summarise(results: dict[str, list[dict]], args, hp: dict) -> dict:
     best = {k: max(v, key=lambda r: r["steps_per_s_excl_eval"]) for k, v in results.items() if v}
     out = {
@@ -324,54 +340,54 @@ def summarise(results: dict[str, list[dict]], args, hp: dict) -> dict:
             "cpu": cpu_model(), "logical_cpus": os.cpu_count(), "torch_threads": 1,
             "python": platform.python_version(), "torch": torch.__version__,
             "steps_requested": args.steps, "repeats": args.repeats, "seed": args.seed,
-            "best_of": "max steps/s excl. eval over repeats, per config",
+            "best_of": "per config, the repeat with the highest steps/s excl. eval (wall clock)",
             "note": "interleaved repeats; the machine may be shared with other processes",
+            "load_average_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
         },
         "hyperparameters": hp,
         "runs": results,
-        "best": {k: {"steps": r["steps"], "steps_per_s": r["steps_per_s"],
-                     "steps_per_s_excl_eval": r["steps_per_s_excl_eval"], "seconds": r["seconds"],
+        "best": {k: {"steps": r["steps"], "seconds": r["seconds"], "steps_per_s": r["steps_per_s"],
+                     "steps_per_s_excl_eval": r["steps_per_s_excl_eval"],
+                     "median_steps_per_s_excl_eval": float(np.median([x["steps_per_s_excl_eval"] for x in results[k]])),
+                     "best_steps_per_cpu_s_excl_eval": max(x["steps_per_cpu_s_excl_eval"] for x in results[k]),
                      "phases": phase_row(r)} for k, r in best.items()},
     }
     try:
         import stable_baselines3
-        out["conditions"]["stable_baselines3"] = stable_baselines3.__version__
         import torchrl
+        out["conditions"]["stable_baselines3"] = stable_baselines3.__version__
         out["conditions"]["torchrl"] = torchrl.__version__
     except ImportError:
         pass
     b = out["best"]
-    ratios = {}
-    if "ebtl-record" in b and "ebtl-norecord" in b:
-        on, off = b["ebtl-record"]["steps_per_s_excl_eval"], b["ebtl-norecord"]["steps_per_s_excl_eval"]
-        ratios["record_overhead_pct"] = 100.0 * (off / on - 1.0)  # extra time per step when recording
-        ratios["record_slowdown_pct"] = 100.0 * (1.0 - on / off)  # throughput lost when recording
-    if "sb3" in b:
-        for k in ("ebtl-record", "ebtl-norecord"):
-            if k in b:
-                ratios[f"{k}/sb3"] = b[k]["steps_per_s_excl_eval"] / b["sb3"]["steps_per_s"]
-                ratios[f"{k}/sb3_end_to_end"] = b[k]["steps_per_s"] / b["sb3"]["steps_per_s"]
-    out["ratios"] = ratios
+    out["ratios"] = {
+        "best_wall": _ratios({k: v["steps_per_s_excl_eval"] for k, v in b.items()}),
+        "median_wall": _ratios({k: v["median_steps_per_s_excl_eval"] for k, v in b.items()}),
+        "best_cpu_time": _ratios({k: v["best_steps_per_cpu_s_excl_eval"] for k, v in b.items()}),
+        "best_wall_end_to_end": _ratios({k: v["steps_per_s"] for k, v in b.items()}),
+    }
     return out
 
 
 def table(summary: dict) -> str:
     b = summary["best"]
-    lines = ["| config | steps | steps/s end-to-end | steps/s excl. eval | env step s | rollout (policy, buffers) s "
-             "| PPO update s | store write s | eval s | other s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| config | steps | steps/s end-to-end | steps/s excl. eval | median excl. eval | steps per CPU-s "
+             "| env step s | rest of rollout s | PPO update s | store write s | eval s | other s |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for k in CONFIGS:
         if k not in b:
             continue
         r, p = b[k], b[k]["phases"]
         e2e = f"{r['steps_per_s']:,.0f}" if k != "sb3" else f"{r['steps_per_s']:,.0f} (no eval)"
-        lines.append(f"| {k} | {r['steps']:,} | {e2e} | {r['steps_per_s_excl_eval']:,.0f} | {p['env_step']:.2f} | "
-                     f"{p['rollout_policy_etc']:.2f} | {p['update']:.2f} | {p['store_write']:.2f} | {p['eval']:.2f} | "
-                     f"{p['other']:.2f} |")
-    rat = summary["ratios"]
+        lines.append(f"| {k} | {r['steps']:,} | {e2e} | {r['steps_per_s_excl_eval']:,.0f} | "
+                     f"{r['median_steps_per_s_excl_eval']:,.0f} | {r['best_steps_per_cpu_s_excl_eval']:,.0f} | "
+                     f"{p['env_step']:.2f} | {p['rollout_policy_etc']:.2f} | {p['update']:.2f} | "
+                     f"{p['store_write']:.2f} | {p['eval']:.2f} | {p['other']:.2f} |")
     lines.append("")
-    for k, v in rat.items():
-        lines.append(f"- {k}: {v:.1f}%" if k.endswith("_pct") else f"- {k}: {v:.2f}x")
+    lines.append("Phase seconds are those of the best repeat. Ratios (excl. eval unless named):")
+    for basis, rat in summary["ratios"].items():
+        parts = [f"{k} {v:+.1f}%" if k.endswith("_pct") else f"{k} {v:.2f}x" for k, v in rat.items()]
+        lines.append(f"- {basis}: " + ", ".join(parts))
     return "\n".join(lines)
 
 

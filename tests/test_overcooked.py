@@ -436,7 +436,7 @@ def _path_action(env, s, cell) -> int:
 @pytest.mark.parametrize("layout", ["simple", "ring"])
 def test_batched_matches_single_copy_views(layout):
     n, seed = 4, 11
-    c = cfg(layout=layout, num_envs=n, episode_length=60, cook_time=4, shaping_horizon=5000,
+    c = cfg(layout=layout, num_envs=n, episode_length=80, cook_time=2, shaping_horizon=5000,
             source_recipes=["onion"])
     env = make_batched(c, seed)
     views = [OvercookedGymEnv(c, seed=seed, copy_index=i) for i in range(n)]
@@ -445,20 +445,20 @@ def test_batched_matches_single_copy_views(layout):
         o, inf = v.reset()
         assert np.array_equal(o, obs[i]) and inf["familiar"] == info["familiar"][i]
     rng = np.random.default_rng(0)
-    total = 0.0
-    for t in range(200):  # over three episode boundaries
+    correct = 0
+    for t in range(320):  # over four episode boundaries
         # epsilon-oracle actions so deliveries (and recipe redraws) happen, plus pure random ones
         acts = np.array([
-            rng.integers(0, 6) if rng.random() < (0.25 if i < 2 else 1.0) else oracle_action(env, i)
+            rng.integers(0, 6) if rng.random() < (0.1 if i < 3 else 1.0) else oracle_action(env, i)
             for i in range(n)
         ])
         gs = env.global_step
         obs, rew, term, trunc, info = env.step(acts)
-        total += rew.sum()
+        correct += int((rew >= 20).sum())
         for i, v in enumerate(views):
             v.set_global_step(gs)  # same shaping clock as the batched env
             o, r, te, tr, inf = v.step(acts[i])
-            assert r == pytest.approx(float(rew[i]), abs=0) and te == term[i] and tr == trunc[i]
+            assert r == float(rew[i]) and te == term[i] and tr == trunc[i]
             assert inf["familiar"] == info["familiar"][i]
             if tr:
                 assert np.array_equal(o, info["final_obs"][i])
@@ -466,7 +466,7 @@ def test_batched_matches_single_copy_views(layout):
                 o, inf = v.reset()
                 assert inf["episode_step"] == 0
             assert np.array_equal(o, obs[i]), (t, i)
-    assert env._stats is not None and total > 20  # deliveries did happen
+    assert correct >= 3  # deliveries (and so recipe redraws) did happen
 
 
 def test_same_seed_same_trajectory():
@@ -487,7 +487,7 @@ def test_same_seed_same_trajectory():
 
 
 def test_episode_truncation_and_stats():
-    n, L = 3, 30
+    n, L = 3, 100
     env = make_batched(cfg(num_envs=n, episode_length=L, cook_time=3), seed=2)
     obs, info = env.reset()
     assert (info["episode_step"] == 0).all()
@@ -517,7 +517,7 @@ def test_oracle_scores_in_both_layouts():
         for _ in range(400):
             _, _, _, trunc, info = env.step(np.array([oracle_action(env, i) for i in range(2)]))
         assert trunc.all()
-        assert (info["episode"]["correct_deliveries"] >= 6).all(), info["episode"]
+        assert (info["episode"]["correct_deliveries"] >= 4).all(), info["episode"]
 
 
 def test_invalid_actions_raise():

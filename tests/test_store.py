@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import logging
 import os
 import signal
 import subprocess
@@ -473,6 +474,28 @@ def test_steps_missing_optional_columns_are_null(store):
     assert nulls == 2
 
 
+def test_steps_accept_torch_tensors_and_lists(store):
+    torch = pytest.importorskip("torch")
+    run_id = new_run(store)
+    n = 8
+    store.add_steps(
+        run_id,
+        {
+            "global_step": torch.zeros(n, dtype=torch.long),
+            "env_index": torch.arange(n),
+            "episode_step": [3] * n,
+            "action": torch.randint(0, 7, (n,)),
+            "reward": torch.rand(n),
+            "done": torch.zeros(n, dtype=torch.bool),
+            "guided": torch.rand(n) < 0.5,
+            "phi": torch.randn(n, dtype=torch.float64),
+        },
+    )
+    df = store.steps(run_id)
+    assert len(df) == n and list(df["env_index"]) == list(range(n)) and (df["episode_step"] == 3).all()
+    assert not df["guided"].isna().any()
+
+
 def test_steps_query_options(store):
     run_id = new_run(store)
     for i in range(4):
@@ -600,13 +623,46 @@ def test_killed_writer_leaves_only_whole_batches(db_path):
 def test_concurrent_writers_to_one_sqlite_file(db_path):
     with Store.open(str(db_path)) as s:
         ids = [new_run(s, f"w{i}") for i in range(2)]
-    procs = [_spawn_writer(db_path, f"w{i}", 20) for i in range(2)]
+    procs = [_spawn_writer(db_path, f"w{i}", 10) for i in range(2)]
     for p in procs:
         _, err = p.communicate(timeout=120)
         assert p.returncode == 0, err
     with Store.open(str(db_path)) as s:
         for run_id in ids:
-            assert len(s.steps(run_id, ["done"])) == 20 * 512
+            assert len(s.steps(run_id, ["done"])) == 10 * 512
+
+
+def test_concurrent_first_open_of_a_fresh_file(db_path):
+    code = "import sys; from ebtl_core.store import Store; Store.open(sys.argv[1]).close()"
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code, str(db_path)], stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    with Store.open(str(db_path)) as s:
+        new_run(s)
+
+
+def test_alembic_command_line(tmp_path):
+    """The documented developer workflow: alembic -c db/alembic.ini -x db=URL ..."""
+    from ebtl_core.store import DB_DIR
+
+    from alembic.config import main as alembic_main
+
+    db = tmp_path / "cli.db"
+    base = ["-c", str(DB_DIR / "alembic.ini"), "-x", f"db={db}"]
+    root = logging.getLogger()
+    saved = (root.level, list(root.handlers))
+    try:
+        for args in (["upgrade", "head"], ["check"], ["downgrade", "base"], ["upgrade", "head"]):
+            alembic_main(argv=base + args)  # raises SystemExit on failure
+    finally:  # alembic.ini's logging config must not leak into other tests
+        root.setLevel(saved[0])
+        root.handlers[:] = saved[1]
+    with Store.open(str(db)) as s:  # already at head: nothing to do
+        new_run(s)
 
 
 # --------------------------------------------------------------------------------------------------

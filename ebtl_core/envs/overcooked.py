@@ -678,7 +678,8 @@ class OvercookedBatched:
             if a.dtype.kind not in "iu":
                 raise TypeError(f"actions must be integers, got {a.dtype}")
             a = a.astype(np.intp)
-        a = a.view(np.uintp)  # negative actions become huge: the table look-ups raise IndexError
+        if a.view(np.uintp).max() >= NUM_ACTIONS:  # one reduction catches < 0 and > 5
+            raise IndexError(f"actions must lie in [0, {NUM_ACTIONS}), got {a.tolist()}")
         lay, T, ar = self.layout, self._t, self._ar
         pos, facing = self._pos, self._facing
         k = lay.face[pos, facing, a]  # counter index interacted with (Q = none)

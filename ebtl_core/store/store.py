@@ -17,10 +17,9 @@ import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import sqlalchemy as sa
 from sqlalchemy import event
 from sqlalchemy import exc as sa_exc
@@ -29,6 +28,9 @@ from sqlalchemy.engine import URL, Connection, Engine, make_url
 import ebtl_core
 
 from . import models as m
+
+if TYPE_CHECKING:  # pandas is imported on first query, to keep `import ebtl_core.store` (and CLI start) light
+    import pandas as pd
 
 #: The Alembic migration environment of this checkout (repo-root ``db/``).
 DB_DIR = Path(ebtl_core.__file__).resolve().parents[1] / "db"
@@ -175,6 +177,8 @@ def make_engine(url: str) -> Engine:
         kwargs["connect_args"] = {"timeout": BUSY_TIMEOUT_S}
     else:
         kwargs["pool_pre_ping"] = True
+        if backend == "postgresql" and parsed.get_driver_name() in ("psycopg", "psycopg2") and "connect_timeout" not in parsed.query:
+            kwargs["connect_args"] = {"connect_timeout": 10}  # libpq waits forever by default
     try:
         engine = sa.create_engine(parsed, **kwargs)
     except sa_exc.NoSuchModuleError:
@@ -308,6 +312,13 @@ def _nan_to_none(values: list, arr: np.ndarray) -> list:
     return values
 
 
+def _host_array(value: Any) -> Any:
+    """torch tensors (any device) -> numpy; everything else unchanged."""
+    if hasattr(value, "detach") and hasattr(value, "cpu"):
+        return value.detach().cpu().numpy()
+    return value
+
+
 def _convert(what: str, col: sa.Column, value: Any, n: int) -> list:
     """A column of ``n`` values as a list of Python scalars (None for NULL)."""
     if not (_is_bool(col) or _is_int(col) or _is_float(col)):  # text: JSON-encode non-strings
@@ -379,7 +390,8 @@ def _column_lists(
     what: str, table: sa.Table, columns: Mapping[str, Any], required: Sequence[str]
 ) -> tuple[list[str], list[list], int]:
     """Validate a dict of columns against ``table``; return (names, value lists, row count)."""
-    known = {c.name for c in table.columns if c.name != "run_id"}
+    known = {c.name for c in table.columns if c.name not in ("run_id", "id")}
+    columns = {k: _host_array(v) for k, v in columns.items()}
     unknown = sorted(set(columns) - known)
     if unknown:
         raise StoreError(f"{what}: unknown column(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
@@ -415,6 +427,7 @@ def _column_lists(
 
 
 def _series(col: sa.Column, values: Sequence[Any]):
+    import pandas as pd
     if _is_bool(col):  # values may be bools or (raw SQLite) 0/1 integers
         if not col.nullable:
             return np.array(values, dtype=bool)
@@ -435,6 +448,7 @@ def _series(col: sa.Column, values: Sequence[Any]):
 
 
 def _frame(rows: Sequence[Sequence[Any]], cols: Sequence[sa.Column]) -> pd.DataFrame:
+    import pandas as pd
     data = list(zip(*rows)) if rows else [() for _ in cols]
     frame = pd.DataFrame({c.name: _series(c, v) for c, v in zip(cols, data)})
     frame.index = pd.RangeIndex(len(rows))
@@ -462,6 +476,8 @@ class Store:
         self.is_sqlite = engine.dialect.name == "sqlite"
         # pysqlite takes '?' placeholders: its executemany is the fast path for the steps table.
         self._raw_executemany = self.is_sqlite and engine.dialect.paramstyle == "qmark"
+        # psycopg 3 on PostgreSQL: COPY is several times faster than multi-row INSERTs.
+        self._pg_copy = engine.dialect.name == "postgresql" and engine.dialect.driver == "psycopg"
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -753,15 +769,7 @@ class Store:
         rows = list(zip([run_id] * n, *lists))
         with self._write(f"{what} of run {run_id}") as conn:
             try:
-                if self._raw_executemany:
-                    quote = conn.dialect.identifier_preparer.quote
-                    sql = (
-                        f"INSERT INTO {quote(table.name)} ({', '.join(quote(c) for c in names)}) "
-                        f"VALUES ({', '.join('?' * len(names))})"
-                    )
-                    conn.connection.driver_connection.executemany(sql, rows)
-                else:
-                    conn.execute(sa.insert(table), [dict(zip(names, r)) for r in rows])
+                self._bulk_insert(conn, table, names, rows)
             except Exception as err:  # noqa: BLE001 - raw driver errors are not wrapped by SQLAlchemy
                 if isinstance(err, StoreError):
                     raise
@@ -777,6 +785,23 @@ class Store:
                     raise StoreError(f"cannot {what}: {text}") from None
                 raise
         return n
+
+    def _bulk_insert(self, conn: Connection, table: sa.Table, names: Sequence[str], rows: list[tuple]) -> None:
+        """Insert ``rows`` (tuples in ``names`` order) inside the caller's transaction, by the fastest
+        route the driver offers: SQLite executemany; PostgreSQL+psycopg (3) COPY; else a Core insert
+        (executemany / insertmanyvalues)."""
+        quote = conn.dialect.identifier_preparer.quote
+        column_list = ", ".join(quote(c) for c in names)
+        if self._raw_executemany:
+            sql = f"INSERT INTO {quote(table.name)} ({column_list}) VALUES ({', '.join('?' * len(names))})"
+            conn.connection.driver_connection.executemany(sql, rows)
+        elif self._pg_copy:
+            with conn.connection.driver_connection.cursor() as cursor:
+                with cursor.copy(f"COPY {quote(table.name)} ({column_list}) FROM STDIN") as copy:
+                    for row in rows:
+                        copy.write_row(row)
+        else:
+            conn.execute(sa.insert(table), [dict(zip(names, r)) for r in rows])
 
     def _dbapi_error_types(self) -> tuple[type, ...]:
         dbapi = getattr(self.engine.dialect, "dbapi", None) or getattr(self.engine.dialect, "loaded_dbapi", None)
@@ -796,12 +821,7 @@ class Store:
             conn.execute(sa.delete(t).where(t.c.run_id == run_id))
             if values.size:
                 rows = list(zip([run_id] * values.size, range(values.size), values.tolist()))
-                if self._raw_executemany:
-                    conn.connection.driver_connection.executemany(
-                        "INSERT INTO energy_scores (run_id, idx, phi) VALUES (?, ?, ?)", rows
-                    )
-                else:
-                    conn.execute(sa.insert(t), [{"run_id": r, "idx": i, "phi": p} for r, i, p in rows])
+                self._bulk_insert(conn, t, ["run_id", "idx", "phi"], rows)
         return int(values.size)
 
     def truncate_after(self, run_id: int, step: int) -> dict[str, int]:

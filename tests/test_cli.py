@@ -1,0 +1,133 @@
+"""End-to-end: the real CLI on tiny budgets, against a real SQLite database in a temp dir."""
+import json
+import os
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from ebtl_cli.main import app
+
+ROOT = Path(__file__).resolve().parents[1]
+TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
+TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
+TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256"]
+
+runner = CliRunner()
+
+
+def ebtl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ebtl")
+    os.environ["EBTL_ARTIFACTS"] = str(d / "artifacts")
+    url = f"sqlite:///{d / 'test.db'}"
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "tiny-teacher", "--db", url)
+    assert res.exit_code == 0, res.output
+    yield url
+    os.environ.pop("EBTL_ARTIFACTS", None)
+
+
+def test_teacher_run_is_recorded(db):
+    res = ebtl("show", "run", "tiny-teacher", "--format", "json", "--db", db)
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    assert info["status"] == "finished" and info["kind"] == "teacher"
+    assert info["energy_scores"]["count"] == 512
+    assert [e["step"] for e in info["evaluations"]] == [0, 256, 512]
+    assert info["checkpoints"][-1]["step"] == 512
+    assert "ppo:" in info["recipe_text"]
+
+
+def test_list_runs_formats_and_filters(db):
+    res = ebtl("list", "runs", "--format", "json", "--kind", "teacher", "--db", db)
+    assert res.exit_code == 0, res.output
+    names = [r["name"] for r in json.loads(res.output)]
+    assert "tiny-teacher" in names
+    res = ebtl("list", "runs", "--format", "csv", "--db", db)
+    assert res.exit_code == 0 and res.output.splitlines()[0].startswith("id,name")
+    res = ebtl("list", "runs", "--kind", "transfer", "--status", "failed", "--format", "json", "--db", db)
+    assert res.exit_code == 0 and json.loads(res.output) == []
+
+
+@pytest.mark.parametrize("method", ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"])
+def test_every_method_runs_end_to_end(db, method):
+    res = ebtl("transfer", TRANSFER, "--method", method, "--teacher", "tiny-teacher", *TINY, "--db", db)
+    assert res.exit_code == 0, res.output
+    assert "finished" in res.output
+
+
+def test_transfer_step_records_cover_every_step(db):
+    from ebtl_core.store import Store
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", *TINY, "--name", "rec", "--db", db)
+    assert res.exit_code == 0, res.output
+    with Store.open(db) as store:
+        run = store.get_run("rec")
+        steps = store.steps(run["id"])
+    assert len(steps) == 512
+    assert sorted(set(steps["env_index"])) == list(range(8))
+    assert steps["phi"].notna().all() and steps["tau"].notna().all()
+    guided = steps["guided"].astype(bool)
+    assert (steps["correct"].astype(bool) == (guided & steps["familiar"].astype(bool))).all()
+    assert not (guided & ~steps["in_distribution"].astype(bool)).any()  # EBTL only guides in-distribution
+
+
+def test_same_seed_same_numbers(db):
+    from ebtl_core.store import Store
+    for name in ("rep-a", "rep-b"):
+        res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", *TINY, "--seed", 3, "--name", name, "--db", db)
+        assert res.exit_code == 0, res.output
+    with Store.open(db) as store:
+        a, b = (store.steps(store.get_run(n)["id"]) for n in ("rep-a", "rep-b"))
+        ea, eb = (store.evaluations(store.get_run(n)["id"]) for n in ("rep-a", "rep-b"))
+    cols = ["action", "reward", "done", "phi", "guided"]
+    assert a[cols].equals(b[cols])
+    assert ea["mean_return"].tolist() == eb["mean_return"].tolist()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["teacher", "train", "nope.yaml"], "recipe file not found"),
+    (["teacher", "train", TEACHER, "--set", "ppo.lrr=1"], "unknown key 'ppo.lrr'"),
+    (["teacher", "train", TEACHER, "--set", "ppo.gamma=2"], "'ppo.gamma'"),
+    (["teacher", "train", TRANSFER], "use `ebtl transfer`"),
+    (["transfer", TRANSFER, "--method", "magic", "--teacher", "1"], "not a method"),
+    (["transfer", TRANSFER, "--method", "ebtl"], "needs a teacher"),
+    (["transfer", TRANSFER, "--method", "ebtl", "--teacher", "no-such-run"], "no run"),
+    (["show", "run", "424242"], "no run"),
+    (["teacher", "train", TEACHER, "--device", "cuda:0"], "cuda"),
+])
+def test_user_mistakes_give_one_line_errors(db, args, message):
+    res = ebtl(*args, "--db", db)
+    assert res.exit_code != 0
+    assert "Traceback" not in res.output
+    assert message.lower() in res.output.lower(), res.output
+
+
+def test_malformed_yaml_and_unreachable_database(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("kind: teacher\nenv: {family: [\n")
+    res = ebtl("teacher", "train", bad, "--db", f"sqlite:///{tmp_path / 'x.db'}")
+    assert res.exit_code == 1 and "malformed YAML" in res.output and "Traceback" not in res.output
+    res = ebtl("list", "runs", "--db", "postgresql+psycopg2://nobody@127.0.0.1:1/none")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert len([line for line in res.output.splitlines() if line.strip()]) == 1, res.output
+    res = ebtl("list", "runs", "--db", str(tmp_path / "missing-dir" / "x.db"))
+    assert res.exit_code == 1 and "Traceback" not in res.output
+
+
+def test_teacher_that_does_not_fit_the_target_is_refused(db):
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", "--set", "env.room_size=4", *TINY, "--db", db)
+    assert res.exit_code == 1 and "observations" in res.output, res.output
+
+
+def test_unfinished_teacher_is_refused(db):
+    from ebtl_core.store import Store
+    with Store.open(db) as store:
+        rid = store.create_run(kind="teacher", name="half-teacher", env="minigrid/alt_goal/source", seed=0,
+                               recipe_text="{}", recipe_hash="x", total_steps=10)
+        store.set_status(rid, "interrupted")
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "half-teacher", *TINY, "--db", db)
+    assert res.exit_code == 1 and "not finished" in res.output, res.output

@@ -1,0 +1,46 @@
+"""A run killed mid-way leaves the database consistent, and resuming it gives the same numbers as
+a run that was never interrupted."""
+from pathlib import Path
+
+import pytest
+
+from ebtl_core.recipe import load_recipe
+from ebtl_core.runner import Runner, create_run
+from ebtl_core.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+OVERRIDES = ["train.steps=1536", "train.checkpoint_every=512", "train.eval_every=512", "train.eval_episodes=4"]
+
+
+class Boom(KeyboardInterrupt):
+    pass
+
+
+def test_interrupted_run_resumes_to_identical_results(tmp_path):
+    recipe = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml", OVERRIDES)
+    with Store.open(f"sqlite:///{tmp_path / 'r.db'}") as store:
+        full = create_run(store, recipe, name="full", recipe_path=None, command=None)
+        Runner(recipe, store, full, tmp_path / "art").run()
+
+        cut = create_run(store, recipe, name="cut", recipe_path=None, command=None)
+
+        def kill_at_768(progress):
+            if progress.step == 768:
+                raise Boom  # as if the process died between two checkpoints
+
+        with pytest.raises(KeyboardInterrupt):
+            Runner(recipe, store, cut, tmp_path / "art", on_progress=kill_at_768).run()
+        assert store.get_run(cut)["status"] == "interrupted"
+        assert store.steps(cut)["global_step"].max() >= 512  # rows past the checkpoint exist ...
+        Runner(recipe, store, cut, tmp_path / "art").run(resume=True)
+        assert store.get_run(cut)["status"] == "finished"
+
+        a, b = store.steps(full), store.steps(cut)
+        assert len(a) == len(b) == 1536                      # ... and were replaced, not duplicated
+        cols = ["global_step", "env_index", "action", "reward", "done", "phi"]
+        assert a[cols].reset_index(drop=True).equals(b[cols].reset_index(drop=True))
+        ea, eb = store.evaluations(full), store.evaluations(cut)
+        assert ea["step"].tolist() == eb["step"].tolist() == [0, 512, 1024, 1536]
+        assert ea["mean_return"].tolist() == eb["mean_return"].tolist()
+        assert list(store.energy_scores(full)) == pytest.approx(list(store.energy_scores(cut)))
+        assert store.checkpoints(cut)["step"].tolist() == [512, 1024, 1536]
