@@ -73,6 +73,9 @@ class TrainingBar:
             console=err_console, disable=not sys.stderr.isatty(), transient=False,
         )
         self.task = self.progress.add_task(description, total=total, completed=start, rate=0.0, ret="-", eval="-")
+        self.description = description
+        self.plain = not sys.stderr.isatty()   # logs and pipes get one line per evaluation instead of a bar
+        self.last_logged = None
 
     def __enter__(self):
         self.progress.__enter__()
@@ -89,3 +92,7 @@ class TrainingBar:
                 ev += f" ({p.last_eval['success_rate']:.0%})"
         ret = f"{p.recent_return:.2f}" if p.recent_return is not None else "-"
         self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, ret=ret, eval=ev)
+        if self.plain and p.last_eval is not None and p.last_eval is not self.last_logged:
+            self.last_logged = p.last_eval
+            err_console.print(f"{self.description}: step {p.step:,}/{p.total:,}  {p.steps_per_s:,.0f} steps/s  "
+                              f"return {ret}  eval {ev}", highlight=False)

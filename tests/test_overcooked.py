@@ -466,7 +466,7 @@ def test_batched_matches_single_copy_views(layout):
                 o, inf = v.reset()
                 assert inf["episode_step"] == 0
             assert np.array_equal(o, obs[i]), (t, i)
-    assert correct >= 3  # deliveries (and so recipe redraws) did happen
+    assert correct >= 10  # deliveries (and so recipe redraws) did happen
 
 
 def test_same_seed_same_trajectory():

@@ -990,6 +990,7 @@ _COLORS = {
     "floor": (235, 225, 200), "counter": (150, 110, 70), "onion": (230, 200, 60),
     "tomato": (220, 50, 40), "fish": (80, 150, 220), "pot": (60, 60, 60), "dish": (245, 245, 245),
     "serve": (60, 170, 80), "agent": (90, 50, 160), "soup": (240, 140, 30),
+    "dish_dispenser": (120, 120, 130),
 }
 
 
@@ -1008,7 +1009,9 @@ def render_rgb(env, index: int = 0, tile: int = 16) -> np.ndarray:
         for c, ch in enumerate(row):
             fill((r, c), _COLORS["floor" if ch == "." else "counter"])
     for name, cell in s["stations"].items():
-        fill(cell, _COLORS[name], 2)
+        fill(cell, _COLORS["dish_dispenser" if name == "dish" else name], 2)
+        if name == "dish":
+            fill(cell, _COLORS["dish"], tile // 3)
     for cell in s["dishes_on_counters"]:
         fill(cell, _COLORS["dish"], 5)
     pr, pc = s["stations"]["pot"]
