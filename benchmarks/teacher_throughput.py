@@ -137,8 +137,11 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
         os.environ["EBTL_ARTIFACTS"] = str(tmp_path / "artifacts")
         try:
             with Store.open(f"sqlite:///{tmp_path / 'bench.db'}") as store:
-                run_id = runner_mod.create_run(store, recipe, name=f"bench-{'rec' if record else 'norec'}",
-                                               recipe_path=str(RECIPE), command=None)
+                # create_run records the git revision by running `git rev-parse`; the benchmark does not
+                # need it (and runs no git): the code version is in conditions["code_sha256"].
+                with patched(runner_mod, "git_revision", lambda: None):
+                    run_id = runner_mod.create_run(store, recipe, name=f"bench-{'rec' if record else 'norec'}",
+                                                   recipe_path=str(RECIPE), command=None)
                 runner = runner_mod.Runner(recipe, store, run_id, tmp_path / "artifacts")
                 R, B = runner_mod.Runner, fourrooms.FourRoomsBatched
                 with contextlib.ExitStack() as stack:
@@ -300,6 +303,21 @@ def profile_ebtl(steps: int, seed: int, top: int) -> str:
 # --------------------------------------------------------------------------------------------------
 
 
+CODE_FILES = ("ebtl_core/ppo.py", "ebtl_core/rollout.py", "ebtl_core/runner.py", "ebtl_core/nets.py",
+              "ebtl_core/energy.py", "ebtl_core/envs/fourrooms.py", "ebtl_core/store/store.py")
+
+
+def code_hashes() -> dict[str, str]:
+    """Short sha256 of the ebtl files on the measured path, read when the benchmark starts (the tree
+    has no fixed revision while others edit it)."""
+    import hashlib
+    out = {}
+    for rel in CODE_FILES:
+        path = ROOT / rel
+        out[rel] = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else "missing"
+    return out
+
+
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -343,6 +361,7 @@ def summarise(results: dict[str, list[dict]], args, hp: dict) -> dict:
             "best_of": "per config, the repeat with the highest steps/s excl. eval (wall clock)",
             "note": "interleaved repeats; the machine may be shared with other processes",
             "load_average_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
+            "code_sha256": args.code_hashes,
         },
         "hyperparameters": hp,
         "runs": results,
@@ -405,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)
+    args.code_hashes = code_hashes()
     configs = args.only or list(CONFIGS)
     hp = recipe_hparams()
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical), torch {torch.__version__}, 1 thread; "

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from ebtl_cli import listing, training
+from ebtl_cli import listing, report, sweep, training
 
 app = typer.Typer(
     name="ebtl",
@@ -15,8 +15,10 @@ app = typer.Typer(
 app.add_typer(training.teacher_app, name="teacher")
 app.command("transfer")(training.transfer)
 app.command("resume")(training.resume)
+app.command("sweep")(sweep.sweep)
 app.add_typer(listing.list_app, name="list")
 app.add_typer(listing.show_app, name="show")
+app.add_typer(report.report_app, name="report")
 
 
 def main() -> None:

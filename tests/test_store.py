@@ -443,6 +443,12 @@ def test_steps_round_trip_all_columns(store):
     assert df["done"].dtype == bool and df["action"].dtype == np.int64 and df["phi"].dtype == np.float64
     assert isinstance(df["guided"].dtype, pd.BooleanDtype)
     assert (df["tau"] == np.float32(9.5)).all()  # a 0-d value is broadcast
+    # sizes that are not a multiple of the SQLite multi-row chunk (64 rows) round-trip too
+    more = make_batch(100, 1000, n_envs=4)
+    assert store.add_steps(run_id, more) == 100
+    tail = store.steps(run_id, ["action", "phi"], start=1000)
+    assert len(tail) == 100 and list(tail["action"]) == list(more["action"])
+    assert np.allclose(tail["phi"], more["phi"])
 
 
 def test_steps_missing_optional_columns_are_null(store):

@@ -59,10 +59,10 @@ def measure(db: str | None = None, batches: int = 200, rows: int = 2048, n_envs:
                 total_steps=batches * rows,
             )
             data = [make_batch(rows, i * (rows // n_envs), n_envs) for i in range(batches)]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for cols in data:
                 store.add_steps(run_id, cols)
-            write_s = time.perf_counter() - t0
+            write_s, write_cpu_s = time.perf_counter() - t0, time.process_time() - c0
             t0 = time.perf_counter()
             frame = store.steps(run_id)
             read_s = time.perf_counter() - t0
@@ -73,6 +73,7 @@ def measure(db: str | None = None, batches: int = 200, rows: int = 2048, n_envs:
             "rows": total,
             "write_rows_per_s": total / write_s,
             "ms_per_batch": write_s / batches * 1e3,
+            "write_rows_per_cpu_s": total / write_cpu_s,
             "read_rows_per_s": total / read_s,
         }
     finally:
@@ -91,7 +92,8 @@ def main() -> None:
         r = measure(args.db, args.batches, args.rows)
         print(
             f"add_steps: {r['write_rows_per_s']:,.0f} rows/s ({r['ms_per_batch']:.2f} ms per {args.rows}-row "
-            f"batch, {r['rows']:,} rows); steps(): {r['read_rows_per_s']:,.0f} rows/s"
+            f"batch, {r['rows']:,} rows; {r['write_rows_per_cpu_s']:,.0f} rows per CPU-second); "
+            f"steps(): {r['read_rows_per_s']:,.0f} rows/s"
         )
 
 

@@ -1,0 +1,55 @@
+"""Learning-curve and guidance metrics of single runs, and their aggregation over seeds."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+
+def curve_auc(evals: pd.DataFrame, horizon: int | None = None) -> float:
+    """Area under the evaluation-return curve divided by its step span: the mean evaluation return
+    over training (trapezoids between evaluations). 1.0 = perfect from the first step on MiniGrid."""
+    if evals.empty:
+        return float("nan")
+    e = evals.sort_values("step")
+    steps = e["step"].to_numpy(dtype=float)
+    ret = e["mean_return"].to_numpy(dtype=float)
+    if horizon is not None:
+        keep = steps <= horizon
+        steps, ret = steps[keep], ret[keep]
+    if len(steps) < 2 or steps[-1] == steps[0]:
+        return float(ret[-1]) if len(ret) else float("nan")
+    return float(np.trapezoid(ret, steps) / (steps[-1] - steps[0]))
+
+
+def final_return(evals: pd.DataFrame) -> float:
+    """The last evaluation's mean return."""
+    if evals.empty:
+        return float("nan")
+    return float(evals.sort_values("step")["mean_return"].iloc[-1])
+
+
+def guidance_summary(steps: pd.DataFrame) -> dict[str, float]:
+    """From step records: how often the teacher acted, and how often in familiar states.
+
+    correct-guidance rate = guided steps in familiar states / guided steps."""
+    if steps.empty or "guided" not in steps or steps["guided"].isna().all():
+        return {"steps": int(len(steps)), "guided": 0, "guided_fraction": float("nan"), "correct_rate": float("nan"),
+                "familiar_fraction": float("nan")}
+    guided = steps["guided"].fillna(False).astype(bool).to_numpy()
+    familiar = steps["familiar"].fillna(False).astype(bool).to_numpy()
+    n_guided = int(guided.sum())
+    return {
+        "steps": int(len(steps)),
+        "guided": n_guided,
+        "guided_fraction": float(guided.mean()),
+        "correct_rate": float((guided & familiar).sum() / n_guided) if n_guided else float("nan"),
+        "familiar_fraction": float(familiar.mean()),
+    }
+
+
+def aggregate(per_run: pd.DataFrame, by: list[str], values: list[str]) -> pd.DataFrame:
+    """Mean, std (ddof=1) and count over seeds of ``values`` for each group of ``by``."""
+    g = per_run.groupby(by, dropna=False)[values]
+    mean, std = g.mean(), g.std(ddof=1)
+    out = pd.concat({f"{v}_{stat}": frame[v] for v in values for stat, frame in (("mean", mean), ("std", std))}, axis=1)
+    return out.join(g.size().rename("seeds")).reset_index()

@@ -1,0 +1,49 @@
+"""Tables rebuilt from the store: per-run summaries and method comparisons over seeds."""
+from __future__ import annotations
+
+import pandas as pd
+
+from ebtl_core.analysis.metrics import aggregate, curve_auc, final_return, guidance_summary
+
+METHOD_ORDER = ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"]
+
+
+def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs: list[str] | None = None,
+                  status: str = "finished") -> pd.DataFrame:
+    if runs:
+        return pd.DataFrame([store.get_run(r) for r in runs])
+    return store.list_runs(kind="transfer", status=status, env=env, recipe=recipe)
+
+
+def run_summaries(store, runs: pd.DataFrame, guidance: bool = True) -> pd.DataFrame:
+    """One row per run: method, seed, AUC, final return, and (with step records) guidance figures."""
+    import yaml
+    rows = []
+    for run in runs.to_dict("records"):
+        evals = store.evaluations(run["id"])
+        transfer = (yaml.safe_load(run["recipe_text"]) or {}).get("transfer") or {}
+        q = transfer.get("q") if run["method"] == "ebtl" else None
+        row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "q": q, "seed": run["seed"],
+               "teacher": run.get("teacher_run_id"), "steps": run["current_step"],
+               "auc": curve_auc(evals), "final_return": final_return(evals)}
+        if not evals.empty and evals["success_rate"].notna().any():
+            row["final_success"] = float(evals.sort_values("step")["success_rate"].iloc[-1])
+        if guidance:
+            g = guidance_summary(store.steps(run["id"], ["guided", "familiar"]))
+            row.update(guided_fraction=g["guided_fraction"], correct_rate=g["correct_rate"])
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    if not df.empty:
+        df["_order"] = df["method"].map({m: i for i, m in enumerate(METHOD_ORDER)})
+        df = df.sort_values(["env", "_order", "seed"]).drop(columns="_order").reset_index(drop=True)
+    return df
+
+
+def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
+    """Mean and spread over seeds of each method's AUC, final return and guidance figures."""
+    if summaries.empty:
+        return summaries
+    values = [c for c in ("auc", "final_return", "final_success", "guided_fraction", "correct_rate") if c in summaries]
+    out = aggregate(summaries, ["env", "method", "q"], values)
+    out["_order"] = out["method"].map({m: i for i, m in enumerate(METHOD_ORDER)})
+    return out.sort_values(["env", "_order"]).drop(columns="_order").reset_index(drop=True)
