@@ -291,10 +291,12 @@ def profile_ebtl(steps: int, seed: int, top: int) -> str:
         s = io.StringIO()
         st = pstats.Stats(prof, stream=s)
         total = sum(v[2] for v in st.stats.values())
-        st.sort_stats("tottime").print_stats(top)
-        body = s.getvalue()
-        body = body[body.find("   ncalls"):] if "   ncalls" in body else body
-        out.append(f"\n=== {name}: {total:.2f} s profiled (tottime), top {top} by tottime ===\n{body.rstrip()}")
+        for key in ("cumulative", "tottime"):
+            s.seek(0); s.truncate()
+            st.sort_stats(key).print_stats(top)
+            body = s.getvalue()
+            body = body[body.find("   ncalls"):] if "   ncalls" in body else body
+            out.append(f"\n=== {name}: {total:.2f} s profiled, top {top} by {key} ===\n{body.rstrip()}")
     return "\n".join(out)
 
 
@@ -413,7 +415,8 @@ def table(summary: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=20_000, help="env steps per run (default 20000)")
-    ap.add_argument("--repeats", type=int, default=2, help="repeats per config; the best is reported (default 2)")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="repeats per config; the best is reported (default 2; 0 with --profile: profile only)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", choices=CONFIGS, action="append", help="run only these configs (repeatable)")
     ap.add_argument("--no-warmup", action="store_true", help="skip the short untimed warm-up run of each config")
@@ -435,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
             return run_sb3(steps, args.seed, hp)
         return run_ebtl(steps, record=(cfg == "ebtl-record"), seed=args.seed)
 
-    if not args.no_warmup:
+    if not args.no_warmup and args.repeats > 0:
         for cfg in configs:
             one(cfg, 2 * hp["batch_size"])
     results: dict[str, list[dict]] = {k: [] for k in configs}
@@ -447,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  repeat {rep + 1} {cfg:14s} {res['steps']:>7,} steps {res['seconds']:6.2f} s  "
                   f"{res['steps_per_s']:7,.0f} steps/s end-to-end  {res['steps_per_s_excl_eval']:7,.0f} excl. eval "
                   f"(eval {ev:.2f} s)", flush=True)
+    if args.repeats <= 0:
+        if args.profile:
+            print(profile_ebtl(args.steps, args.seed, args.profile_top))
+        return 0
     summary = summarise(results, args, hp)
     text = table(summary)
     print()

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from ebtl_cli import listing, report, sweep, training
+from ebtl_cli import envs, listing, report, sweep, training
 
 app = typer.Typer(
     name="ebtl",
@@ -19,6 +19,7 @@ app.command("sweep")(sweep.sweep)
 app.add_typer(listing.list_app, name="list")
 app.add_typer(listing.show_app, name="show")
 app.add_typer(report.report_app, name="report")
+app.add_typer(envs.env_app, name="env")
 
 
 def main() -> None:

@@ -387,8 +387,9 @@ class Runner:
                     last_eval = self._evaluate()
                     self.next_eval = self.step - self.step % r.train.eval_every + r.train.eval_every
                 if self.step >= self.next_ckpt and self.step < r.train.steps:
-                    self._checkpoint()
+                    # advance the schedule first: the checkpoint must hold the state after this step
                     self.next_ckpt = self.step - self.step % r.train.checkpoint_every + r.train.checkpoint_every
+                    self._checkpoint()
                 self.store.heartbeat(self.run_id, self.step)
                 if self.on_progress is not None:
                     rate = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)

@@ -131,3 +131,27 @@ def test_unfinished_teacher_is_refused(db):
         store.set_status(rid, "interrupted")
     res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "half-teacher", *TINY, "--db", db)
     assert res.exit_code == 1 and "not finished" in res.output, res.output
+
+
+def test_report_compare_reads_the_runs(db):
+    res = ebtl("report", "compare", "--env", "minigrid/alt_goal/target", "--format", "json", "--db", db)
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.output)
+    methods = {r["method"] for r in rows}
+    assert {"none", "aa", "ebtl"} <= methods
+    aa = next(r for r in rows if r["method"] == "aa")
+    assert 0 <= aa["correct_rate_mean"] <= 1 and aa["seeds"] >= 1
+    res = ebtl("report", "compare", "--per-run", "--format", "csv", "--db", db)
+    assert res.exit_code == 0 and "auc" in res.output.splitlines()[0]
+
+
+def test_sweep_runs_then_skips(db):
+    args = ["sweep", TRANSFER, "--methods", "ebtl", "--seeds", "5", "--teacher", "tiny-teacher", "--prefix", "sw",
+            "--steps", "256", "--set", "train.eval_episodes=2", "--db", db]
+    res = ebtl(*args)
+    assert res.exit_code == 0, res.output
+    assert "done sw-ebtl-s5" in res.output
+    res = ebtl(*args)
+    assert res.exit_code == 0 and "skip sw-ebtl-s5: finished" in res.output
+    res = ebtl("sweep", TRANSFER, "--methods", "magic", "--teacher", "tiny-teacher", "--db", db)
+    assert res.exit_code == 1 and "unknown method" in res.output

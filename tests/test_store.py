@@ -571,16 +571,16 @@ def test_truncate_after(store):
         store.add_checkpoint(run_id, step, f"/ck/{step}.pt", "0" * 64)
     store.heartbeat(run_id, 8)
     deleted = store.truncate_after(run_id, 4)
-    assert deleted == {"steps": 24, "episodes": 1, "evaluations": 1, "metrics": 1, "checkpoints": 1}
-    assert store.steps(run_id)["global_step"].max() == 4
-    assert list(store.episodes(run_id)["global_step"]) == [1, 4]
+    assert deleted == {"steps": 32, "episodes": 2, "evaluations": 1, "metrics": 1, "checkpoints": 1}
+    assert store.steps(run_id)["global_step"].max() == 3   # rows of env steps 0..3: the first 4 steps
+    assert list(store.episodes(run_id)["global_step"]) == [1]
     assert list(store.evaluations(run_id)["step"]) == [2, 4]
     assert list(store.metrics(run_id)["step"]) == [2, 4]
     assert store.latest_checkpoint(run_id)["step"] == 4
     assert store.get_run(run_id)["current_step"] == 4
     # resuming writes the same global steps again without conflicts
-    store.add_steps(run_id, make_batch(24, 5))  # global steps 5, 6, 7
-    assert len(store.steps(run_id)) == 40 + 24
+    store.add_steps(run_id, make_batch(32, 4))  # global steps 4, 5, 6, 7
+    assert len(store.steps(run_id)) == 32 + 32
 
 
 # --------------------------------------------------------------------------------------------------

@@ -611,3 +611,36 @@ if __name__ == "__main__":  # python -m ebtl_core.envs.fourrooms  (throughput pr
             for obs in ("full", "agent_view"):
                 sps = _benchmark(task, variant, num_envs=n, observation=obs)
                 print(f"{task:12s} {variant:7s} {obs:10s} N={n}: {sps:,.0f} steps/s")
+
+
+_ARROWS = ">v<^"
+
+
+def render_text(env: FourRoomsEnv) -> str:
+    """A compact ASCII picture: # wall, G goal, k key, L locked door, D closed door, / open door,
+    the agent as an arrow of its facing, and a status line."""
+    from minigrid.core.world_object import Door, Goal, Key, Wall
+
+    rows = []
+    for y in range(env.height):
+        row = []
+        for x in range(env.width):
+            if (x, y) == tuple(env.agent_pos):
+                row.append(_ARROWS[env.agent_dir])
+                continue
+            cell = env.grid.get(x, y)
+            if isinstance(cell, Wall):
+                row.append("#")
+            elif isinstance(cell, Goal):
+                row.append("G")
+            elif isinstance(cell, Key):
+                row.append("k")
+            elif isinstance(cell, Door):
+                row.append("L" if cell.is_locked else "/" if cell.is_open else "D")
+            else:
+                row.append(".")
+        rows.append(" ".join(row))
+    carrying = type(env.carrying).__name__.lower() if env.carrying is not None else "nothing"
+    rows.append(f"task: {env.config.task}/{env.config.variant}   goal room: {getattr(env, 'goal_room', None)}   "
+                f"carrying: {carrying}   familiar: {env.is_familiar()}   step: {env.step_count}/{env.max_steps}")
+    return "\n".join(rows)

@@ -529,8 +529,12 @@ class Store:
             raise
         except sa_exc.IntegrityError as err:
             raise StoreError(f"cannot {what}: {_reason(err)}") from None
-        except sa_exc.DBAPIError as err:
-            raise StoreError(f"database error while trying to {what} in '{self.display_url}': {_reason(err)}") from None
+        except Exception as err:  # noqa: BLE001 - SQLAlchemy-wrapped and raw driver errors alike
+            if isinstance(err, (sa_exc.DBAPIError, *self._dbapi_error_types())):
+                raise StoreError(
+                    f"database error while trying to {what} in '{self.display_url}': {_reason(err)}"
+                ) from None
+            raise
 
     @contextlib.contextmanager
     def _read(self) -> Iterator[Connection]:
@@ -539,8 +543,10 @@ class Store:
                 yield conn
         except StoreError:
             raise
-        except sa_exc.DBAPIError as err:
-            raise StoreError(f"database error while reading '{self.display_url}': {_reason(err)}") from None
+        except Exception as err:  # noqa: BLE001
+            if isinstance(err, (sa_exc.DBAPIError, *self._dbapi_error_types())):
+                raise StoreError(f"database error while reading '{self.display_url}': {_reason(err)}") from None
+            raise
 
     @staticmethod
     def _require_run(conn: Connection, run_id: int, what: str) -> None:
@@ -839,9 +845,13 @@ class Store:
         return int(values.size)
 
     def truncate_after(self, run_id: int, step: int) -> dict[str, int]:
-        """Delete everything a run recorded after ``step`` (steps and episodes by global_step;
-        evaluations, metrics, checkpoints by step) and clamp current_step to ``step``; one transaction.
-        Returns the number of rows deleted per table."""
+        """Delete everything a run recorded after a checkpoint at ``step`` and clamp current_step to
+        ``step``; one transaction. Returns the number of rows deleted per table.
+
+        ``step`` counts env steps done. Step and episode rows carry the counter BEFORE their env step
+        (``global_step`` in [0, step) belongs to the first ``step`` steps), so those with
+        ``global_step >= step`` go; evaluations, metrics and checkpoints are recorded AT a step count,
+        so those with ``step > step`` go."""
         run_id, step = int(run_id), int(step)
         deleted: dict[str, int] = {}
         with self._write(f"truncate run {run_id} after step {step}") as conn:
@@ -853,7 +863,8 @@ class Store:
                 (m.metrics, "step"),
                 (m.checkpoints, "step"),
             ):
-                result = conn.execute(sa.delete(table).where(table.c.run_id == run_id, table.c[col] > step))
+                after = table.c[col] >= step if col == "global_step" else table.c[col] > step
+                result = conn.execute(sa.delete(table).where(table.c.run_id == run_id, after))
                 deleted[table.name] = int(result.rowcount)
             conn.execute(
                 sa.update(m.runs).where(m.runs.c.id == run_id, m.runs.c.current_step > step).values(current_step=step)

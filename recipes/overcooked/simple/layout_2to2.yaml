@@ -1,0 +1,18 @@
+# Recipe + Layout Shift (2 => 2), Simple Room: the teacher cooked onion and tomato soup in a kitchen
+# with onion and tomato dispensers (teacher_rl_ot.yaml or teacher_rl_ot_energy.yaml); the student's
+# kitchen has tomato and fish dispensers and it must cook tomato and fish soup. Only states whose
+# active recipe is tomato are familiar (source_recipes: the teacher's recipes, onion never occurs).
+#   ebtl transfer recipes/overcooked/simple/layout_2to2.yaml --method ebtl --teacher RUN
+extends: [_layout.yaml, ../_transfer.yaml]
+name: overcooked-simple-layout-2to2
+env:
+  ingredients: [tomato, fish]
+  recipes: [tomato, fish]
+  source_recipes: [onion, tomato]
+  shaping_horizon: 10000000    # appendix table: Simple Recipe + Layout (TF) horizon 10M
+train:
+  steps: 12000000             # appendix table "Transfer horizons": Simple Recipe + Layout (2 -> 2) 12M
+transfer:
+  # Paper's teacher: the checkpoint at 12,000,000 steps of the Recipe + Layout (OT) teacher;
+  # teacher_step stays null (= the teacher run's final checkpoint; see ../_transfer.yaml).
+  q: 0.2                # figure captions: q = 0.2 for the Recipe + Layout Shift

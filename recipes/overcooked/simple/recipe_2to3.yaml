@@ -1,0 +1,17 @@
+# Recipe Shift (2 => 3), Simple Room: the teacher cooked onion and tomato soup (teacher_ot.yaml or
+# teacher_ot_energy.yaml); the student must cook onion, tomato and fish soup in the same kitchen (all
+# three dispensers). States whose active recipe is onion or tomato are familiar (source_recipes).
+#   ebtl transfer recipes/overcooked/simple/recipe_2to3.yaml --method ebtl --teacher RUN
+extends: [_layout.yaml, ../_transfer.yaml]
+name: overcooked-simple-recipe-2to3
+env:
+  ingredients: [onion, tomato, fish]
+  recipes: [onion, tomato, fish]
+  source_recipes: [onion, tomato]
+  shaping_horizon: 25000000    # appendix table: Simple Recipe (OTF) horizon 25M
+train:
+  steps: 20000000             # appendix table "Transfer horizons": Simple Recipe (2 -> 3) 20M
+transfer:
+  # Paper's teacher: the checkpoint at 19,008,000 steps of the Recipe (OT) teacher; teacher_step
+  # stays null (= the teacher run's final checkpoint; see ../_transfer.yaml).
+  q: 0.5                # figure captions: q = 0.5 for Recipe Shift

@@ -1,0 +1,34 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from ebtl_core.analysis.metrics import aggregate, curve_auc, final_return, guidance_summary
+
+
+def test_auc_is_mean_return_over_training_by_trapezoids():
+    evals = pd.DataFrame({"step": [0, 100, 300], "mean_return": [0.0, 1.0, 1.0]})
+    # (0.5 * 100 * 1 + 200 * 1) / 300
+    assert curve_auc(evals) == pytest.approx(250 / 300)
+    assert curve_auc(evals.iloc[[2, 0, 1]]) == pytest.approx(250 / 300)  # order does not matter
+    assert curve_auc(evals, horizon=100) == pytest.approx(0.5)
+    assert np.isnan(curve_auc(evals.iloc[:0]))
+    assert final_return(evals) == 1.0
+
+
+def test_guidance_summary_counts_correct_guidance():
+    steps = pd.DataFrame({"guided": [True, True, True, False, False], "familiar": [True, False, True, True, False]})
+    g = guidance_summary(steps)
+    assert g["guided"] == 3 and g["guided_fraction"] == pytest.approx(0.6)
+    assert g["correct_rate"] == pytest.approx(2 / 3)
+    assert g["familiar_fraction"] == pytest.approx(0.6)
+    none = guidance_summary(pd.DataFrame({"guided": [None, None], "familiar": [True, False]}))
+    assert none["guided"] == 0 and np.isnan(none["correct_rate"])
+
+
+def test_aggregate_over_seeds():
+    per_run = pd.DataFrame({"method": ["a", "a", "b"], "auc": [0.2, 0.4, 0.9]})
+    out = aggregate(per_run, ["method"], ["auc"]).set_index("method")
+    assert out.loc["a", "auc_mean"] == pytest.approx(0.3)
+    assert out.loc["a", "auc_std"] == pytest.approx(np.std([0.2, 0.4], ddof=1))
+    assert out.loc["a", "seeds"] == 2 and out.loc["b", "seeds"] == 1
+    assert list(out.columns) == ["auc_mean", "auc_std", "seeds"]
