@@ -167,6 +167,10 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
                 os.environ.pop("EBTL_ARTIFACTS", None)
             else:
                 os.environ["EBTL_ARTIFACTS"] = old_art
+    missing = [k for k in ("rollout", "update", "env_step") if not phases.calls.get(k)]
+    if missing:  # the runner no longer calls what the timers wrap: the breakdown would read 0
+        print(f"warning: phase timers saw no {', '.join(missing)} calls; ebtl_core.runner's structure "
+              f"changed and the phase breakdown is incomplete (throughput figures are unaffected)", file=sys.stderr)
     done = int(summary["steps"])
     seconds = float(summary["seconds"])  # from after the build to the end (the runner's own clock)
     ev = phases.seconds.get("eval", 0.0)
@@ -407,6 +411,8 @@ def table(summary: dict) -> str:
     lines.append("")
     lines.append("Phase seconds are those of the best repeat. Ratios (excl. eval unless named):")
     for basis, rat in summary["ratios"].items():
+        if not rat:
+            continue
         parts = [f"{k} {v:+.1f}%" if k.endswith("_pct") else f"{k} {v:.2f}x" for k, v in rat.items()]
         lines.append(f"- {basis}: " + ", ".join(parts))
     return "\n".join(lines)

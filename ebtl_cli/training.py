@@ -97,16 +97,14 @@ def resume(
 ):
     """Continue an interrupted or failed run from its latest checkpoint (rows after it are discarded)."""
     with user_errors():
-        import yaml
-        from ebtl_core.recipe import validate
-        from ebtl_core.runner import load_teacher
+        from ebtl_core.runner import load_teacher, stored_recipe
         from ebtl_core.store import Store
         device = check_device(device)
         with Store.open(db) as store:
             info = store.get_run(run)
             if info["status"] == "finished":
                 raise UserError(f"run {info['id']} ({info['name']}) is already finished")
-            recipe = validate(yaml.safe_load(info["recipe_text"]), f"recipe of run {info['id']}")
+            recipe = stored_recipe(info)
             t = None
             if info["teacher_run_id"] is not None:
                 t = load_teacher(store, info["teacher_run_id"], recipe.transfer.teacher_step, recipe.env, device)

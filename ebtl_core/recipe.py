@@ -132,6 +132,13 @@ class Recipe(_Section):
             raise ValueError(f"ppo.minibatch_size ({self.ppo.minibatch_size}) must not exceed ppo.batch_size ({self.ppo.batch_size})")
         if self.kind == "transfer" and self.transfer is None:
             raise ValueError("a transfer recipe needs a `transfer:` section")
+        if self.energy.ood_env:
+            try:
+                ood_env_config(self)
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                loc = ".".join(str(p) for p in err["loc"])
+                raise ValueError(f"energy.ood_env.{loc}: {err['msg']}") from None
         return self
 
     def to_yaml(self) -> str:
@@ -246,6 +253,11 @@ def validate(data: dict, source: str = "recipe") -> Recipe:
 def load_recipe(path: str | Path, overrides: list[str] | None = None) -> Recipe:
     data = apply_overrides(load_raw(path), overrides or [])
     return validate(data, str(path))
+
+
+def ood_env_config(recipe: "Recipe"):
+    """The env of the teacher's OOD set: the run's env with ``energy.ood_env`` applied."""
+    return type(recipe.env).model_validate({**recipe.env.model_dump(), **(recipe.energy.ood_env or {})})
 
 
 def env_label(env: BaseModel) -> str:

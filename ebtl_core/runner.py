@@ -25,11 +25,10 @@ import torch
 from ebtl_core.energy import energy_regularization_loss, energy_score
 from ebtl_core.envs import episode_limit, make_env
 from ebtl_core.methods import METHODS, Method, Teacher
-from ebtl_core.nets import ActorCritic, build_actor_critic
+from ebtl_core.nets import ActorCritic, build_actor_critic, masked_log_probs
 from ebtl_core.ppo import build_loss, gae, ppo_update
-from ebtl_core.recipe import Recipe, env_label, validate
+from ebtl_core.recipe import Recipe, env_label, ood_env_config, validate
 from ebtl_core.rollout import EnvCursor, collect, sample
-from ebtl_core.nets import masked_log_probs
 
 
 class RunError(RuntimeError):
@@ -64,7 +63,8 @@ def build_net(recipe: Recipe, obs_shape, num_actions) -> ActorCritic:
 
 # ---------------------------------------------------------------- teachers
 
-def teacher_recipe(store, run: dict) -> Recipe:
+def stored_recipe(run: dict) -> Recipe:
+    """The resolved recipe a run stored."""
     import yaml
     return validate(yaml.safe_load(run["recipe_text"]), f"recipe of run {run['id']}")
 
@@ -76,7 +76,7 @@ def load_teacher(store, ref, step: int | None, target_env, device: torch.device)
         raise RunError(f"run {run['id']} ({run['name']}) is a {run['kind']} run, not a teacher; see `ebtl list runs --kind teacher`")
     if run["status"] != "finished":
         raise RunError(f"teacher run {run['id']} ({run['name']}) is {run['status']}, not finished; resume it with `ebtl resume {run['id']}`")
-    recipe = teacher_recipe(store, run)
+    recipe = stored_recipe(run)
     ckpts = store.checkpoints(run["id"])
     if ckpts.empty:
         raise RunError(f"teacher run {run['id']} has no checkpoints")
@@ -217,9 +217,8 @@ class Runner:
         self.ring = StateRing(keep, self.env.obs_shape, self.env.obs_dtype) if r.kind == "teacher" else None
         self.ood = None
         if r.kind == "teacher" and r.energy.regularize:
-            ood_cfg = r.env.model_copy(update=r.energy.ood_env or {})
-            ood_cfg = type(r.env).model_validate(ood_cfg.model_dump())
-            self.ood = torch.as_tensor(random_policy_states(ood_cfg, r.energy.ood_episodes, r.seed + OOD_SEED_OFFSET), device=self.device)
+            states = random_policy_states(ood_env_config(r), r.energy.ood_episodes, r.seed + OOD_SEED_OFFSET)
+            self.ood = torch.as_tensor(states, device=self.device)
         self.step = 0
         self.updates = 0
         self.next_eval = 0

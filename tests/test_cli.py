@@ -155,3 +155,36 @@ def test_sweep_runs_then_skips(db):
     assert res.exit_code == 0 and "skip sw-ebtl-s5: finished" in res.output
     res = ebtl("sweep", TRANSFER, "--methods", "magic", "--teacher", "tiny-teacher", "--db", db)
     assert res.exit_code == 1 and "unknown method" in res.output
+
+
+def test_finetune_keeps_the_frozen_trunk_bit_identical(db):
+    import torch
+    from ebtl_core.store import Store
+    res = ebtl("transfer", TRANSFER, "--method", "finetune", "--teacher", "tiny-teacher", *TINY, "--name", "ft", "--db", db)
+    assert res.exit_code == 0, res.output
+    with Store.open(db) as store:
+        student_ckpt = store.latest_checkpoint(store.get_run("ft")["id"])["path"]
+        teacher_ckpt = store.latest_checkpoint(store.get_run("tiny-teacher")["id"])["path"]
+    s = torch.load(student_ckpt, weights_only=False)["net"]
+    t = torch.load(teacher_ckpt, weights_only=False)["net"]
+    trunk = [k for k in s if k.startswith("trunk.")]
+    heads = [k for k in s if not k.startswith("trunk.")]
+    assert trunk and all(torch.equal(s[k], t[k]) for k in trunk)
+    assert any(not torch.equal(s[k], t[k]) for k in heads)  # the heads did learn
+
+
+LOCKED_TEACHER = str(ROOT / "recipes/minigrid/locked_room/teacher.yaml")
+LOCKED_TRANSFER = str(ROOT / "recipes/minigrid/locked_room/transfer.yaml")
+
+
+@pytest.fixture(scope="module")
+def locked_teacher(db):
+    res = ebtl("teacher", "train", LOCKED_TEACHER, *TINY, "--name", "tiny-locked-teacher", "--db", db)
+    assert res.exit_code == 0, res.output
+    return "tiny-locked-teacher"
+
+
+@pytest.mark.parametrize("method", ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"])
+def test_every_method_runs_on_locked_room(db, locked_teacher, method):
+    res = ebtl("transfer", LOCKED_TRANSFER, "--method", method, "--teacher", locked_teacher, *TINY, "--db", db)
+    assert res.exit_code == 0, res.output

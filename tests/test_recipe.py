@@ -87,3 +87,10 @@ def test_resolved_recipe_round_trips():
     r = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
     again = validate(yaml.safe_load(r.to_yaml()))
     assert again == r and again.hash() == r.hash()
+
+
+def test_bad_ood_env_is_refused_at_load_time(tmp_path):
+    p = write(tmp_path, "t.yaml", "kind: teacher\nenv: {family: minigrid, task: alt_goal}\n"
+                                  "energy: {regularize: true, ood_env: {variant: sideways}}\n")
+    with pytest.raises(RecipeError, match="energy.ood_env.variant"):
+        load_recipe(p)
