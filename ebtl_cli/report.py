@@ -1,11 +1,12 @@
 """`ebtl report ...`: tables rebuilt from the results database."""
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, console, user_errors
+from ebtl_cli.common import DbOption, UserError, console, user_errors
 from ebtl_cli.listing import Format, print_frame
 
 report_app = typer.Typer(help="Rebuild tables from the results database.", no_args_is_help=True)
@@ -28,8 +29,67 @@ def compare(
         with Store.open(db) as store:
             chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs)
             if chosen.empty:
-                console.print("no finished transfer runs match; see `ebtl list runs --kind transfer`")
-                return
+                raise UserError("no finished transfer runs match; see `ebtl list runs --kind transfer`")
             summaries = run_summaries(store, chosen)
         table = summaries if per_run else compare_methods(summaries)
         print_frame(table, fmt, title="transfer runs" if per_run else "methods over seeds")
+
+
+@report_app.command("plot")
+def plot(
+    out: Path = typer.Option(Path("ebtl-curves.png"), "--out", "-o", help="PNG file to write"),
+    env: Optional[str] = typer.Option(None, help="env label of the target task"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name"),
+    runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit run ids or names (repeatable)"),
+    db: Optional[str] = DbOption,
+):
+    """Evaluation-return curves per method (mean +- std over seeds), one panel per target env."""
+    with user_errors():
+        from ebtl_core.analysis.plots import curves_frame, plot_curves
+        from ebtl_core.analysis.tables import transfer_runs
+        from ebtl_core.store import Store
+        with Store.open(db) as store:
+            chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs)
+            if chosen.empty:
+                raise UserError("no finished transfer runs match; see `ebtl list runs --kind transfer`")
+            curves = curves_frame(store, chosen)
+        console.print(f"wrote {plot_curves(curves, out)}")
+
+
+@report_app.command("energy")
+def energy(
+    run: str = typer.Argument(..., help="a transfer run id or name (its step records hold phi and the familiar label)"),
+    out: Path = typer.Option(Path("ebtl-energy.png"), "--out", "-o", help="PNG file to write"),
+    q: Optional[float] = typer.Option(None, "--q", help="quantile for tau (default: the tau the run used, if any)"),
+    db: Optional[str] = DbOption,
+):
+    """Energy-score distributions: teacher training states vs the run's familiar and unfamiliar target states,
+    with how well tau separates them."""
+    with user_errors():
+        import numpy as np
+        from ebtl_core.analysis.plots import plot_energy
+        from ebtl_core.store import Store
+        with Store.open(db) as store:
+            info = store.get_run(run)
+            if info["teacher_run_id"] is None:
+                raise UserError(f"run {info['id']} has no teacher, so no teacher energy scores to show")
+            scores = store.energy_scores(info["teacher_run_id"])
+            steps = store.steps(info["id"], ["phi", "tau", "familiar"])
+        if steps.empty or steps["phi"].isna().all():
+            raise UserError(f"run {info['id']} has no recorded energy scores (was train.record_steps off?)")
+        from ebtl_core.energy import threshold
+        if q is not None:
+            try:
+                tau = threshold(scores, q)
+            except ValueError as exc:
+                raise UserError(f"--q: {exc}") from None
+        else:
+            tau = float(steps["tau"].dropna().iloc[0]) if steps["tau"].notna().any() else None
+        fam = steps["familiar"].fillna(False).astype(bool).to_numpy()
+        phi = steps["phi"].to_numpy(dtype=float)
+        if tau is not None and np.isfinite(tau):
+            ind = phi >= tau
+            console.print(f"tau = {tau:.3f}: in-distribution for {ind[fam].mean():.1%} of familiar and "
+                          f"{ind[~fam].mean():.1%} of unfamiliar target states; familiar share of in-distribution "
+                          f"states {fam[ind].mean():.1%} (base rate {fam.mean():.1%})", highlight=False)
+        console.print(f"wrote {plot_energy(scores, steps, tau, out, title=info['name'])}")

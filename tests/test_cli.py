@@ -133,7 +133,15 @@ def test_unfinished_teacher_is_refused(db):
     assert res.exit_code == 1 and "not finished" in res.output, res.output
 
 
-def test_report_compare_reads_the_runs(db):
+@pytest.fixture(scope="module")
+def guided_runs(db):
+    for method in ("aa", "ebtl"):
+        res = ebtl("transfer", TRANSFER, "--method", method, "--teacher", "tiny-teacher", *TINY, "--name", f"g-{method}", "--db", db)
+        assert res.exit_code == 0, res.output
+    return ["g-aa", "g-ebtl"]
+
+
+def test_report_compare_reads_the_runs(db, guided_runs):
     res = ebtl("report", "compare", "--env", "minigrid/alt_goal/target", "--format", "json", "--db", db)
     assert res.exit_code == 0, res.output
     rows = json.loads(res.output)
@@ -188,3 +196,14 @@ def locked_teacher(db):
 def test_every_method_runs_on_locked_room(db, locked_teacher, method):
     res = ebtl("transfer", LOCKED_TRANSFER, "--method", method, "--teacher", locked_teacher, *TINY, "--db", db)
     assert res.exit_code == 0, res.output
+
+
+def test_report_plot_and_energy_write_pngs(db, guided_runs, tmp_path):
+    res = ebtl("report", "plot", "--env", "minigrid/alt_goal/target", "--out", tmp_path / "c.png", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    res = ebtl("report", "energy", "g-ebtl", "--out", tmp_path / "e.png", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert "familiar share" in res.output and (tmp_path / "e.png").exists()
+    res = ebtl("report", "energy", "tiny-teacher", "--db", db)
+    assert res.exit_code == 1 and "no teacher" in res.output
