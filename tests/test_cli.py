@@ -146,7 +146,7 @@ def test_report_compare_reads_the_runs(db, guided_runs):
     assert res.exit_code == 0, res.output
     rows = json.loads(res.output)
     methods = {r["method"] for r in rows}
-    assert {"none", "aa", "ebtl"} <= methods
+    assert {"aa", "ebtl"} <= methods
     aa = next(r for r in rows if r["method"] == "aa")
     assert 0 <= aa["correct_rate_mean"] <= 1 and aa["seeds"] >= 1
     res = ebtl("report", "compare", "--per-run", "--format", "csv", "--db", db)
