@@ -16,6 +16,15 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, out: Path) -> Path:
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def method_label(row) -> str:
     q = row.get("q")
     return f"{row['method']} (q={q:g})" if q is not None and not (isinstance(q, float) and np.isnan(q)) else row["method"]
@@ -55,12 +64,7 @@ def plot_curves(curves: pd.DataFrame, out: Path, title: str | None = None) -> Pa
         ax.legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
 
 
 def plot_energy(teacher_scores: np.ndarray, steps: pd.DataFrame, tau: float | None, out: Path, title: str | None = None) -> Path:
@@ -81,9 +85,4 @@ def plot_energy(teacher_scores: np.ndarray, steps: pd.DataFrame, tau: float | No
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
