@@ -365,7 +365,8 @@ class Runner:
             while self.step < r.train.steps:
                 self.env.set_global_step(self.step)
                 batch = collect(self.env, self.cursor, self.net, self.method, self.teacher, horizon, self.step,
-                                r.train.steps, self.generator, self.device, r.train.record_steps, r.energy)
+                                r.train.steps, self.generator, self.device, r.train.record_steps,
+                                r.energy if r.kind == "teacher" else None)  # phi of its own states: teachers only
                 tns = batch.tensors
                 if self.ring is not None:
                     self.ring.add(tns["observation"].flatten(0, 1).cpu().numpy())
