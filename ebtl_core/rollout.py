@@ -5,6 +5,8 @@ and ITS log-prob are stored (the off-policy correction, see ppo.py). Per-step re
 returned alongside, so the runner can write them to the store without recomputing anything."""
 from __future__ import annotations
 
+import contextlib
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +15,24 @@ import torch
 from ebtl_core.energy import energy_score
 from ebtl_core.methods.base import Method, StepContext, Teacher
 from ebtl_core.nets import ActorCritic, masked_log_probs
+
+
+# Below this many env copies PyTorch's native convolution beats oneDNN's on our tiny grids (measured
+# on one CPU thread: 8 copies of a 9x9 grid, forward 0.47 ms native vs 0.84 ms oneDNN; at 16 copies
+# oneDNN wins), so small-batch rollouts switch oneDNN off. The update's minibatches keep it.
+ONEDNN_MIN_BATCH = 16
+
+
+@contextlib.contextmanager
+def onednn(enabled: bool):
+    """Switch oneDNN convolutions on or off for a block (only that flag; torch's own `flags()`
+    context also resets TF32 and precision settings)."""
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = enabled
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
 
 
 def sample(logp: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -48,7 +68,7 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
     episodes: list[dict] = []
     env_index = np.arange(n)
     step = global_step
-    with torch.no_grad():
+    with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
         for _ in range(horizon):
             obs_t = torch.as_tensor(cursor.obs, device=device)
             mask_t = torch.as_tensor(cursor.info["action_mask"], device=device)
