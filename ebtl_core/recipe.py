@@ -30,7 +30,7 @@ class _Section(BaseModel):
 
 
 class ModelConfig(_Section):
-    arch: Literal["auto", "grid_conv", "mlp"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors")
+    arch: Literal["auto", "grid_conv", "mlp", "overcooked"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors; overcooked: mlp + agent-relative station offsets (Overcooked only)")
     hidden: int = Field(64, ge=1, description="width of the policy and value heads")
     trunk_hidden: list[int] = Field([256, 256], description="layer widths of the mlp trunk")
 

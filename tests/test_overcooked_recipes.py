@@ -75,7 +75,7 @@ def test_shared_hyperparameters_are_the_appendix_table(path):
     assert r.env.family == "overcooked" and r.env.num_envs == 24 and r.env.cook_time == 20
     assert p.lr == LR[r.env.layout] and path.parent.name == r.env.layout
     assert (r.energy.m_in, r.energy.m_out) == (12.0, 14.0)
-    assert r.model.arch == "mlp"
+    assert r.model.arch == "overcooked"
     # an evaluation is eval_episodes x 400 forward-only steps: under 10% of the training frames
     # between two evaluations, which are 9 forward/backward passes each (docs/overcooked.md)
     assert r.train.eval_episodes * r.env.episode_length <= 0.1 * r.train.eval_every
@@ -149,3 +149,47 @@ def test_familiar_label_is_the_active_recipe_in_the_source_recipes(setup):
     t_env = make_env(teacher.env, seed=1, num_envs=64)
     _, t_info = t_env.reset(seed=1)
     assert t_info["familiar"].all()
+
+
+@pytest.mark.parametrize("layout", ["simple", "ring"])
+def test_overcooked_trunk_features_are_where_the_stations_are(layout):
+    """model.arch 'overcooked': the offsets to each station and the faced cell, checked against the env."""
+    import torch
+    from ebtl_core.envs.overcooked import DIRECTIONS, STATION_NAMES, get_layout
+
+    r = load(layout, "recipe_2to3")
+    assert r.model.arch == "overcooked"
+    env = make_env(r.env, seed=2, num_envs=32)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=2)
+    net = build_net(r, env.obs_shape, env.num_actions)
+    lay = get_layout(layout)
+    scale = max(lay.height, lay.width)
+    deltas = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1)}
+    faced_seen = 0
+    for _ in range(30):
+        feats = net.trunk.relational(torch.as_tensor(obs)).numpy()
+        for i in range(env.num_envs):
+            s = env.copy_state(i)
+            (ar, ac) = s["agent"]
+            offsets, present = feats[i, :14].reshape(7, 2) * scale, feats[i, 14:21]
+            for k, name in enumerate(STATION_NAMES):  # channels 0..5: the six stations
+                if name in s["stations"]:
+                    sr, sc = s["stations"][name]
+                    np.testing.assert_allclose(offsets[k], (sr - ar, sc - ac), atol=1e-5)
+                    assert present[k] == 1
+                else:
+                    assert present[k] == 0 and not offsets[k].any()
+            dr, dc = deltas[s["facing"]]
+            cell = (ar + dr, ac + dc)
+            faced, faces = feats[i, 21:28], feats[i, 28]
+            assert faces == (cell in lay.counters)
+            if cell in lay.counters:
+                q = lay.counters.index(cell)
+                np.testing.assert_array_equal(faced, obs[i, obs_slices(layout)["counters"]][7 * q:7 * q + 7])
+                faced_seen += int(faced.any())
+            else:
+                assert not faced.any()
+        obs, *_ = env.step(rng.integers(0, env.num_actions, env.num_envs))
+    assert faced_seen > 0
+    assert DIRECTIONS == tuple(deltas)

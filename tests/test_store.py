@@ -655,7 +655,16 @@ def test_alembic_command_line(tmp_path):
     """The documented developer workflow: alembic -c db/alembic.ini -x db=URL ..."""
     from ebtl_core.store import DB_DIR
 
-    from alembic.config import main as alembic_main
+    from alembic.config import CommandLine, Config
+
+    def alembic_main(argv):
+        # alembic's Config binds sys.stdout as a default argument when alembic.config is first
+        # imported; under CliRunner (other tests) that stream is closed later, so pass the live one.
+        cl = CommandLine()
+        options = cl.parser.parse_args(argv)
+        toml, ini = cl._inis_from_config(options)
+        cfg = Config(file_=ini, toml_file=toml, ini_section=options.name, cmd_opts=options, stdout=sys.stdout)
+        cl.run_cmd(cfg, options)
 
     db = tmp_path / "cli.db"
     base = ["-c", str(DB_DIR / "alembic.ini"), "-x", f"db={db}"]

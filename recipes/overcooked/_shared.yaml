@@ -9,12 +9,19 @@ env:
   randomize_positions: true   # section 5.2: ingredient, pot and serving locations are randomised
 model:
   # Figure 6b (not in our copy of the paper) is only described in words: "the dense layer input size
-  # is set to 182 for Simple layouts and 257 for Ring layouts". We read it as: the observation is a
-  # flat feature vector (ours is exactly 182 / 257 long, docs/overcooked.md) fed straight into dense
-  # layers, no convolution. The widths are not given; we use two 256-wide ReLU layers (RLlib's default
-  # fcnet_hiddens, the library the table's hyperparameter names come from) and the 64-wide Tanh policy
-  # and value heads every ebtl network has (ebtl_core/nets.py). Fine-tuning freezes the dense trunk.
-  arch: mlp
+  # is set to 182 for Simple layouts and 257 for Ring layouts". Our reading: the observation is a flat
+  # feature vector (ours is exactly 182 / 257 long, docs/overcooked.md) fed straight into dense layers,
+  # no convolution; widths not given. `arch: mlp` is exactly that, but with station cells drawn at
+  # every reset it did not learn to cook with the paper's PPO settings (Simple O: ~0 deliveries per
+  # episode after 4.8M steps, policy entropy still 1.72 of a maximal 1.79; with fixed stations the same
+  # net cooked ~9 soups per episode by 0.5M). `arch: overcooked` (ebtl_core/nets.py OvercookedTrunk) is
+  # the same dense trunk with 29 parameter-free inputs added: each station's offset from the agent and
+  # the faced cell (what overcooked-ai's featurisation gives its MLPs); the dense layer then takes
+  # 182 + 29 = 211 (Simple) / 257 + 29 = 286 (Ring) inputs. It cooked 2 correct soups per episode after
+  # 1.2M steps. Widths: two 256-wide ReLU layers (RLlib's default fcnet_hiddens, the library the
+  # table's hyperparameter names come from), then the 64-wide Tanh policy and value heads every ebtl
+  # network has. Fine-tuning freezes the whole dense trunk. --set model.arch=mlp gives the plain MLP.
+  arch: overcooked
   trunk_hidden: [256, 256]
   hidden: 64
 ppo:
