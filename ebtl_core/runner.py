@@ -106,7 +106,7 @@ def load_teacher(store, ref, step: int | None, target_env, device: torch.device)
     if int(row["step"]) == final_step:
         scores = store.energy_scores(run["id"])
     else:  # an earlier checkpoint scores the training states it kept itself
-        states = state["score_states"]
+        states = state["states"][-recipe.train.score_states:]
         with torch.no_grad():
             logits = net.logits(torch.as_tensor(states, device=device))
             scores = energy_score(logits, recipe.energy.temperature).cpu().numpy()
@@ -239,8 +239,9 @@ class Runner:
             "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
             "env": pickle.dumps(self.env), "cursor": pickle.dumps(self.cursor),
             "method": self.method.state_dict(),
-            "ring": (self.ring.data, self.ring.count) if self.ring is not None else None,
-            "score_states": self.ring.recent(self.recipe.train.score_states) if self.ring is not None else None,
+            # the teacher's recent training states, oldest first: resume refills the ring from them, and
+            # a transfer from this checkpoint scores the last train.score_states of them for tau
+            "states": self.ring.recent(len(self.ring.data)) if self.ring is not None else None,
         }
         tmp = path.with_suffix(".tmp")
         buf = io.BytesIO()
@@ -265,8 +266,8 @@ class Runner:
         self.env = pickle.loads(state["env"])
         self.cursor = pickle.loads(state["cursor"])
         self.method.load_state_dict(state["method"])
-        if self.ring is not None and state["ring"] is not None:
-            self.ring.data, self.ring.count = state["ring"]
+        if self.ring is not None and state["states"] is not None:
+            self.ring.add(state["states"])
         self.step, self.updates = state["step"], state["updates"]
         self.last_ckpt_step = self.step
         self.next_eval, self.next_ckpt = state["next_eval"], state["next_ckpt"]
@@ -287,6 +288,7 @@ class Runner:
         if not (method.needs_student_logits() or energy_on):
             return None
         step = self.step
+        ids = self.ring.recent(r.energy.in_frames) if energy_on else None  # the ID set for this update
 
         def extra(mb):
             total = None
@@ -294,7 +296,6 @@ class Runner:
                 total = method.extra_loss(self.net.logits(mb["observation"]), mb, step)
             if energy_on:
                 e = r.energy
-                ids = self.ring.recent(e.in_frames)
                 pick_in = torch.randint(len(ids), (e.batch,), generator=self.generator)
                 pick_out = torch.randint(len(self.ood), (e.batch,), generator=self.generator)
                 phi_in = energy_score(self.net.logits(torch.as_tensor(ids[pick_in.numpy()], device=self.device)), e.temperature)

@@ -25,7 +25,7 @@ def db(tmp_path_factory):
     d = tmp_path_factory.mktemp("ebtl")
     os.environ["EBTL_ARTIFACTS"] = str(d / "artifacts")
     url = f"sqlite:///{d / 'test.db'}"
-    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "tiny-teacher", "--db", url)
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--set", "train.checkpoint_every=256", "--name", "tiny-teacher", "--db", url)
     assert res.exit_code == 0, res.output
     yield url
     os.environ.pop("EBTL_ARTIFACTS", None)
@@ -38,7 +38,7 @@ def test_teacher_run_is_recorded(db):
     assert info["status"] == "finished" and info["kind"] == "teacher"
     assert info["energy_scores"]["count"] == 512
     assert [e["step"] for e in info["evaluations"]] == [0, 256, 512]
-    assert info["checkpoints"][-1]["step"] == 512
+    assert [c["step"] for c in info["checkpoints"]] == [256, 512]
     assert "ppo:" in info["recipe_text"]
 
 
@@ -207,3 +207,17 @@ def test_report_plot_and_energy_write_pngs(db, guided_runs, tmp_path):
     assert "familiar share" in res.output and (tmp_path / "e.png").exists()
     res = ebtl("report", "energy", "tiny-teacher", "--db", db)
     assert res.exit_code == 1 and "no teacher" in res.output
+
+
+def test_transfer_from_an_earlier_teacher_checkpoint(db, guided_runs):
+    from ebtl_core.store import Store
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", *TINY,
+               "--set", "transfer.teacher_step=256", "--name", "early", "--db", db)
+    assert res.exit_code == 0, res.output
+    with Store.open(db) as store:
+        early = store.steps(store.get_run("early")["id"], ["tau"])["tau"].iloc[0]
+        final = store.steps(store.get_run("g-ebtl")["id"], ["tau"])["tau"].iloc[0]
+    assert early != final  # tau comes from the 256-step network's scores of the states it kept
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", *TINY,
+               "--set", "transfer.teacher_step=300", "--db", db)
+    assert res.exit_code == 1 and "no checkpoint at step 300" in res.output
