@@ -93,3 +93,31 @@ def energy(
                           f"{ind[~fam].mean():.1%} of unfamiliar target states; familiar share of in-distribution "
                           f"states {fam[ind].mean():.1%} (base rate {fam.mean():.1%})", highlight=False)
         console.print(f"wrote {plot_energy(scores, steps, tau, out, title=info['name'])}")
+
+
+@report_app.command("sensitivity")
+def sensitivity(
+    recipe: Optional[str] = typer.Option(None, help="substring of the teachers' recipe path or run name"),
+    runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit teacher run ids or names (repeatable)"),
+    per_teacher: bool = typer.Option(False, "--per-teacher", help="also print each teacher's divergences"),
+    bins: int = typer.Option(50, "--bins", min=2, help="histogram bins for the divergences"),
+    fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
+    db: Optional[str] = DbOption,
+):
+    """Is the separation of false-OOD from true-OOD states robust to the energy margins (m_in, m_out)?
+    Divergences per energy-regularised teacher, then ANOVA / Kruskal-Wallis across margin settings."""
+    with user_errors():
+        import pandas as pd
+        from ebtl_core.analysis.sensitivity import margin_tests, teacher_separation
+        from ebtl_core.runner import stored_recipe
+        from ebtl_core.store import Store
+        with Store.open(db) as store:
+            chosen = [store.get_run(r) for r in runs] if runs else \
+                store.list_runs(kind="teacher", status="finished", recipe=recipe).to_dict("records")
+            chosen = [r for r in chosen if stored_recipe(r).energy.regularize]
+            if not chosen:
+                raise UserError("no finished energy-regularised teacher runs match (energy.regularize: true)")
+            per = pd.DataFrame([teacher_separation(store, r, bins) for r in chosen])
+        if per_teacher:
+            print_frame(per, fmt, title="false-OOD vs true-OOD divergence per teacher")
+        print_frame(margin_tests(per), fmt, title="margin sensitivity (p-values across (m_in, m_out) groups)")

@@ -140,20 +140,22 @@ def evaluate(net: ActorCritic, env_config, episodes: int, seed: int, device: tor
     return out
 
 
-def random_policy_states(env_config, episodes: int, seed: int) -> np.ndarray:
-    """Observations of ``episodes`` uniform-random-policy episodes (over valid actions): the OOD set."""
+def random_policy_states(env_config, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Observations of ``episodes`` uniform-random-policy episodes (over valid actions), the teacher's
+    OOD set, with each state's ground-truth familiar label."""
     env = make_env(env_config, seed)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
-    states, done_count = [], 0
+    states, familiar, done_count = [], [], 0
     while done_count < episodes:
         states.append(obs.copy())
+        familiar.append(np.asarray(info["familiar"], dtype=bool).copy())
         mask = info["action_mask"]
         scores = rng.random(mask.shape) * mask
         obs, _, term, trunc, info = env.step(scores.argmax(-1))
         done_count += int((term | trunc).sum())
     env.close()
-    return np.concatenate(states)
+    return np.concatenate(states), np.concatenate(familiar)
 
 
 class StateRing:
@@ -217,7 +219,7 @@ class Runner:
         self.ring = StateRing(keep, self.env.obs_shape, self.env.obs_dtype) if r.kind == "teacher" else None
         self.ood = None
         if r.kind == "teacher" and r.energy.regularize:
-            states = random_policy_states(ood_env_config(r), r.energy.ood_episodes, r.seed + OOD_SEED_OFFSET)
+            states, _ = random_policy_states(ood_env_config(r), r.energy.ood_episodes, r.seed + OOD_SEED_OFFSET)
             self.ood = torch.as_tensor(states, device=self.device)
         self.step = 0
         self.updates = 0
