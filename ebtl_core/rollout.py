@@ -71,7 +71,7 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
     with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
         for _ in range(horizon):
             obs_t = torch.as_tensor(cursor.obs, device=device)
-            mask_t = torch.as_tensor(cursor.info["action_mask"], device=device)
+            mask_t = torch.tensor(cursor.info["action_mask"], device=device)  # a copy: envs may share a read-only mask
             logits, value = student(obs_t)
             s_logp = masked_log_probs(logits, mask_t)
             action = sample(s_logp, generator)

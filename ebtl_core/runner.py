@@ -127,7 +127,7 @@ def evaluate(net: ActorCritic, env_config, episodes: int, seed: int, device: tor
     with torch.no_grad():
         while not finished.all():
             logits, _ = net(torch.as_tensor(obs, device=device))
-            action = sample(masked_log_probs(logits, torch.as_tensor(info["action_mask"], device=device)), gen)
+            action = sample(masked_log_probs(logits, torch.tensor(info["action_mask"], device=device)), gen)
             obs, _, term, trunc, info = env.step(action.cpu().numpy())
             newly = (term | trunc) & ~finished
             for key, values in info["episode"].items():

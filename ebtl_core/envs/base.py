@@ -18,6 +18,8 @@ Conventions (all arrays have leading dimension ``num_envs``):
 * ``info["episode"]``: dict of float arrays ``[N]`` valid where done: at least ``"return"`` and
   ``"length"``, plus family metrics (MiniGrid ``"success"``; Overcooked ``"correct_deliveries"``, ...).
 * ``reward`` float32, ``terminated``/``truncated`` bool.
+* Every returned ``obs`` is a fresh array the caller may keep (the rollout stores it without a
+  copy); ``info`` arrays may be shared and read-only.
 """
 from __future__ import annotations
 
