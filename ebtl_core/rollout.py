@@ -36,7 +36,8 @@ def onednn(enabled: bool):
 
 
 def sample(logp: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    return torch.multinomial(logp.exp(), 1, generator=generator).squeeze(-1)
+    """One action per row from log-probs, drawn with the run's CPU generator (same draws on any device)."""
+    return torch.multinomial(logp.exp().cpu(), 1, generator=generator).squeeze(-1).to(logp.device)
 
 
 @dataclass
@@ -85,6 +86,7 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
                 phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
                 ep_step = torch.as_tensor(cursor.info["episode_step"])
                 guided, fields = method.teacher_acts(StepContext(step, total_steps, ep_step, phi, generator))
+                guided = guided.to(device)  # methods decide on the CPU generator
                 if guided.any():
                     action = torch.where(guided, sample(t_logp, generator), action)
                 tlogp_buf.append(t_logp)

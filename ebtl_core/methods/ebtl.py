@@ -26,7 +26,7 @@ class EBTL(Method):
     def teacher_acts(self, ctx: StepContext):
         delta = self.delta(ctx.global_step)
         in_distribution = ctx.phi >= self.tau
-        p = torch.rand(ctx.phi.shape[0], generator=ctx.generator)
+        p = torch.rand(ctx.phi.shape[0], generator=ctx.generator).to(ctx.phi.device)
         guided = in_distribution & (p < delta)
         return guided, {"tau": self.tau, "delta": delta, "in_distribution": in_distribution}
 

@@ -17,10 +17,11 @@ model:
   # net cooked ~9 soups per episode by 0.5M). `arch: overcooked` (ebtl_core/nets.py OvercookedTrunk) is
   # the same dense trunk with 29 parameter-free inputs added: each station's offset from the agent and
   # the faced cell (what overcooked-ai's featurisation gives its MLPs); the dense layer then takes
-  # 182 + 29 = 211 (Simple) / 257 + 29 = 286 (Ring) inputs. It cooked 2 correct soups per episode after
-  # 1.2M steps. Widths: two 256-wide ReLU layers (RLlib's default fcnet_hiddens, the library the
-  # table's hyperparameter names come from), then the 64-wide Tanh policy and value heads every ebtl
-  # network has. Fine-tuning freezes the whole dense trunk. --set model.arch=mlp gives the plain MLP.
+  # 182 + 29 = 211 (Simple) / 257 + 29 = 286 (Ring) inputs. It cooks ~4 correct soups per episode
+  # after 1.4M steps (docs/overcooked.md "Training"). Widths: two 256-wide ReLU layers (RLlib's
+  # default fcnet_hiddens; the table's hyperparameter names are RLlib's), then the 64-wide Tanh policy
+  # and value heads every ebtl network has. Fine-tuning freezes the whole dense trunk.
+  # --set model.arch=mlp gives the plain MLP on the 182 / 257 inputs.
   arch: overcooked
   trunk_hidden: [256, 256]
   hidden: 64

@@ -8,9 +8,11 @@ env:
   recipes: [onion, tomato]
   shaping_horizon: 15000000    # appendix table: Ring Recipe + Layout (OT) LR 0.0006, horizon 15M
 train:
-  steps: 18000000             # the paper's selected teacher checkpoint for Recipe + Layout Shift (2 => 2) (18,000,000)
+  # the paper's selected teacher checkpoint for Recipe + Layout Shift (2 => 2): the budget ends
+  # there, so the run's final checkpoint (transfer.teacher_step null) is the paper's teacher
+  steps: 18000000
 energy:
-  # OOD set of the energy-regularised variant (teacher_rl_ot_energy.yaml): 100 random-policy episodes in
-  # the Recipe + Layout (TF) target: tomato and fish dispensers, tomato and fish soups. Positions are drawn at every reset anyway
-  # (MiniGrid's "agent started in any room" has no Overcooked counterpart).
+  # OOD set of the energy-regularised variant (teacher_rl_ot_energy.yaml): 100 random-policy episodes
+  # in the Recipe + Layout (TF) target (tomato and fish dispensers, tomato and fish soups). Positions
+  # are drawn at every reset anyway (MiniGrid's "agent started in any room" has no counterpart here).
   ood_env: {ingredients: [tomato, fish], recipes: [tomato, fish]}

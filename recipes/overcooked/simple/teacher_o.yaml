@@ -8,9 +8,11 @@ env:
   recipes: [onion]
   shaping_horizon: 8000000     # appendix table: Simple Recipe (O) LR 0.001, horizon 8M
 train:
-  steps: 9004800              # the paper's selected teacher checkpoint for Recipe Shift (1 => 3) (9,004,800)
+  # the paper's selected teacher checkpoint for Recipe Shift (1 => 3): the budget ends there, so the
+  # run's final checkpoint (transfer.teacher_step null) is the paper's teacher
+  steps: 9004800
 energy:
-  # OOD set of the energy-regularised variant (teacher_o_energy.yaml): 100 random-policy episodes in
-  # the Recipe (OTF) target. Positions are drawn at every reset anyway
-  # (MiniGrid's "agent started in any room" has no Overcooked counterpart).
+  # OOD set of the energy-regularised variant (teacher_o_energy.yaml): 100 random-policy episodes
+  # in the Recipe (OTF) target. Positions are drawn at every reset anyway (MiniGrid's "agent started
+  # in any room" has no counterpart here).
   ood_env: {recipes: [onion, tomato, fish]}

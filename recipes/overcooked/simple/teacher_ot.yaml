@@ -8,9 +8,11 @@ env:
   recipes: [onion, tomato]
   shaping_horizon: 15000000    # appendix table: Simple Recipe (OT) LR 0.001, horizon 15M
 train:
-  steps: 19008000             # the paper's selected teacher checkpoint for Recipe Shift (2 => 3) (19,008,000)
+  # the paper's selected teacher checkpoint for Recipe Shift (2 => 3): the budget ends there, so the
+  # run's final checkpoint (transfer.teacher_step null) is the paper's teacher
+  steps: 19008000
 energy:
-  # OOD set of the energy-regularised variant (teacher_ot_energy.yaml): 100 random-policy episodes in
-  # the Recipe (OTF) target. Positions are drawn at every reset anyway
-  # (MiniGrid's "agent started in any room" has no Overcooked counterpart).
+  # OOD set of the energy-regularised variant (teacher_ot_energy.yaml): 100 random-policy episodes
+  # in the Recipe (OTF) target. Positions are drawn at every reset anyway (MiniGrid's "agent started
+  # in any room" has no counterpart here).
   ood_env: {recipes: [onion, tomato, fish]}
