@@ -117,9 +117,13 @@ def load_teacher(store, ref, step: int | None, target_env, device: torch.device)
 
 # ---------------------------------------------------------------- evaluation and state sets
 
-def evaluate(net: ActorCritic, env_config, episodes: int, seed: int, device: torch.device) -> dict:
-    """The policy acting alone (sampled actions) for exactly one episode in each of ``episodes`` copies."""
+def evaluate(net: ActorCritic, env_config, episodes: int, seed: int, device: torch.device, global_step: int = 0) -> dict:
+    """The policy acting alone (sampled actions) for exactly one episode in each of ``episodes`` copies.
+
+    The env's clock is set to ``global_step``, so a decaying reward shaping (Overcooked) pays what
+    training pays at that point; ``extra.sparse_return`` holds the undecayed task reward."""
     env = make_env(env_config, seed, num_envs=episodes)
+    env.set_global_step(global_step)
     gen = torch.Generator().manual_seed(seed)
     obs, info = env.reset(seed=seed)
     finished = np.zeros(episodes, dtype=bool)
@@ -278,7 +282,7 @@ class Runner:
     # -------------------------------------------------------- pieces of the loop
     def _evaluate(self) -> dict:
         r = self.recipe
-        result = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET, self.device)
+        result = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET, self.device, self.step)
         self.store.add_evaluation(self.run_id, self.step, episodes=result["episodes"], mean_return=result["mean_return"],
                                   std_return=result["std_return"], success_rate=result["success_rate"], extra=result["extra"] or None)
         self.method.on_evaluation(self.step, result["mean_return"])
