@@ -334,26 +334,26 @@ class Runner:
         self.store.add_energy_scores(self.run_id, phi.cpu().numpy())
 
     # -------------------------------------------------------- main loop
-    def _install_sigint(self):
-        """First Ctrl-C: stop at the next update boundary (checkpoint, mark interrupted). Second: stop now."""
+    def _install_stop_handlers(self) -> dict:
+        """First Ctrl-C (or SIGTERM, as batch schedulers send): stop at the next update boundary,
+        checkpoint, mark the run interrupted. A second signal: stop at once."""
         self.stop_requested = False
         if threading.current_thread() is not threading.main_thread():
-            return None
+            return {}
 
         def handler(signum, frame):
             if self.stop_requested:
                 raise KeyboardInterrupt
             self.stop_requested = True
-        return signal.signal(signal.SIGINT, handler)
+        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def run(self, resume: bool = False) -> dict:
-        r = self.recipe
-        previous_handler = self._install_sigint()
+        previous = self._install_stop_handlers()
         try:
             return self._run(resume)
         finally:
-            if previous_handler is not None:
-                signal.signal(signal.SIGINT, previous_handler)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
     def _run(self, resume: bool) -> dict:
         r = self.recipe

@@ -44,3 +44,38 @@ def test_interrupted_run_resumes_to_identical_results(tmp_path):
         assert ea["mean_return"].tolist() == eb["mean_return"].tolist()
         assert list(store.energy_scores(full)) == pytest.approx(list(store.energy_scores(cut)))
         assert store.checkpoints(cut)["step"].tolist() == [512, 1024, 1536]
+
+
+def test_a_signal_stops_the_cli_cleanly(tmp_path):
+    """SIGTERM/Ctrl-C: the run stops at an update boundary, checkpoints there and is marked interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    db = f"sqlite:///{tmp_path / 'sig.db'}"
+    env = {**os.environ, "EBTL_ARTIFACTS": str(tmp_path / "art")}
+    proc = subprocess.Popen([sys.executable, "-m", "ebtl_cli.main", "teacher", "train",
+                             str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml"), "--steps", "1000000",
+                             "--name", "sig", "--db", db], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            time.sleep(0.5)
+            with Store.open(db) as store:
+                try:
+                    if (store.get_run("sig")["current_step"] or 0) > 0:
+                        break
+                except Exception:
+                    pass
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err.decode()
+    assert b"Traceback" not in err
+    with Store.open(db) as store:
+        run = store.get_run("sig")
+        assert run["status"] == "interrupted"
+        assert store.latest_checkpoint(run["id"])["step"] == run["current_step"] > 0
