@@ -34,10 +34,14 @@ def curves_frame(store, runs: pd.DataFrame) -> pd.DataFrame:
     """Long frame of evaluation curves: label, seed, step, mean_return (one row per evaluation)."""
     from ebtl_core.analysis.tables import run_summaries
     summaries = run_summaries(store, runs, guidance=False)
+    several_teachers = summaries["teacher"].dropna().nunique() > 1
     parts = []
     for row in summaries.to_dict("records"):
         e = store.evaluations(row["id"])[["step", "mean_return"]].copy()
-        e["label"], e["method"], e["seed"], e["env"] = method_label(row), row["method"], row["seed"], row["env"]
+        label = method_label(row)
+        if several_teachers and row["teacher"] is not None and row["teacher"] == row["teacher"]:
+            label += f" [teacher {store.get_run(int(row['teacher']))['name']}]"
+        e["label"], e["method"], e["seed"], e["env"] = label, row["method"], row["seed"], row["env"]
         parts.append(e)
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 

@@ -44,6 +44,6 @@ def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
     if summaries.empty:
         return summaries
     values = [c for c in ("auc", "final_return", "final_success", "guided_fraction", "correct_rate") if c in summaries]
-    out = aggregate(summaries, ["env", "method", "q"], values)
+    out = aggregate(summaries, ["env", "method", "q", "teacher"], values)
     out["_order"] = out["method"].map({m: i for i, m in enumerate(METHOD_ORDER)})
     return out.sort_values(["env", "_order"]).drop(columns="_order").reset_index(drop=True)
