@@ -53,7 +53,6 @@ class Batch:
     tensors: dict[str, torch.Tensor]                 # [T, N, ...]
     records: dict[str, np.ndarray]                   # [T * N] columns for the steps table
     episodes: list[dict] = field(default_factory=list)
-    states: np.ndarray | None = None                 # observations, for the teacher's state buffers
 
 
 def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teacher: Teacher | None,
@@ -76,10 +75,10 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
             logits, value = student(obs_t)
             s_logp = masked_log_probs(logits, mask_t)
             action = sample(s_logp, generator)
-            guided = None
+            guided, phi = None, None
             fields: dict = {}
-            phi = energy_score(logits, energy_cfg.temperature, mask_t if energy_cfg.masked else None) if (
-                teacher is None and energy_cfg is not None) else None
+            if teacher is None and energy_cfg is not None:  # a teacher's own run: its own familiarity
+                phi = energy_score(logits, energy_cfg.temperature, mask_t if energy_cfg.masked else None)
             if teacher is not None:
                 t_logits = teacher.net.logits(obs_t)
                 t_logp = masked_log_probs(t_logits, mask_t)
