@@ -6,7 +6,10 @@ hits all three alike), env steps per second of
 * ``ebtl-record``   -- ebtl's PPO teacher run (``recipes/minigrid/alt_goal/teacher.yaml``) with the
   per-step rows written to the store (``train.record_steps=true``, the default);
 * ``ebtl-norecord`` -- the same with ``train.record_steps=false``;
-* ``sb3``           -- Stable-Baselines3 PPO on the same env and hyperparameters (the peer).
+* ``sb3``           -- Stable-Baselines3 PPO on the same env and hyperparameters (the peer);
+* ``sb3-nodnn``     -- opt-in (``--only sb3-nodnn`` or ``--with-sb3-nodnn``): the same SB3 run with oneDNN
+  convolutions switched off inside ``collect_rollouts``, the setting ebtl's rollout uses below 16 env
+  copies (``ebtl_core.rollout.ONEDNN_MIN_BATCH``), so the two rollouts run the same kernels.
 
 All on CPU with one torch thread. Each ebtl run gets a fresh temporary SQLite database and artifacts
 directory and goes through the real ``create_run`` + ``Runner.run`` path (store writes, the final
@@ -56,7 +59,8 @@ import torch  # noqa: E402
 from torch import nn  # noqa: E402
 
 RECIPE = ROOT / "recipes" / "minigrid" / "alt_goal" / "teacher.yaml"
-CONFIGS = ("ebtl-record", "ebtl-norecord", "sb3")
+CONFIGS = ("ebtl-record", "ebtl-norecord", "sb3", "sb3-nodnn")
+DEFAULT_CONFIGS = CONFIGS[:3]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -245,14 +249,31 @@ def sb3_model(seed: int, hp: dict):
     )
 
 
-def run_sb3(steps: int, seed: int, hp: dict) -> dict:
+@contextlib.contextmanager
+def onednn_enabled(enabled: bool):
+    before = torch.backends.mkldnn.enabled
+    torch.backends.mkldnn.enabled = enabled
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = before
+
+
+def run_sb3(steps: int, seed: int, hp: dict, rollout_onednn: bool = True) -> dict:
+    """SB3's ``learn``; ``rollout_onednn=False`` switches oneDNN convolutions off inside
+    ``collect_rollouts`` only (as ebtl's rollout does below 16 env copies), the update keeps them."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     torch.set_num_threads(1)
     model = sb3_model(seed, hp)
     phases = Phases()
+    collect = model.collect_rollouts
+    if not rollout_onednn:
+        def collect(*args, _inner=model.collect_rollouts, **kwargs):
+            with onednn_enabled(False):
+                return _inner(*args, **kwargs)
     with contextlib.ExitStack() as stack:
-        stack.enter_context(patched(model, "collect_rollouts", phases.wrap("rollout", model.collect_rollouts)))
+        stack.enter_context(patched(model, "collect_rollouts", phases.wrap("rollout", collect)))
         stack.enter_context(patched(model, "train", phases.wrap("update", model.train)))
         stack.enter_context(patched(DummyVecEnv, "step_wait", phases.wrap("env_step", DummyVecEnv.step_wait)))
         t0, c0 = time.perf_counter(), time.process_time()
@@ -350,10 +371,13 @@ def _ratios(rate: dict[str, float]) -> dict[str, float]:
     if "ebtl-record" in rate and "ebtl-norecord" in rate:
         on, off = rate["ebtl-record"], rate["ebtl-norecord"]
         out["record_overhead_pct"] = 100.0 * (off / on - 1.0)  # extra time per step when recording
-    if "sb3" in rate:
-        for k in ("ebtl-record", "ebtl-norecord"):
-            if k in rate:
-                out[f"{k}/sb3"] = rate[k] / rate["sb3"]
+    for peer in ("sb3", "sb3-nodnn"):
+        if peer in rate:
+            for k in ("ebtl-record", "ebtl-norecord"):
+                if k in rate:
+                    out[f"{k}/{peer}"] = rate[k] / rate[peer]
+    if "sb3" in rate and "sb3-nodnn" in rate:
+        out["sb3-nodnn/sb3"] = rate["sb3-nodnn"] / rate["sb3"]
     return out
 
 
@@ -403,7 +427,7 @@ def table(summary: dict) -> str:
         if k not in b:
             continue
         r, p = b[k], b[k]["phases"]
-        e2e = f"{r['steps_per_s']:,.0f}" if k != "sb3" else f"{r['steps_per_s']:,.0f} (no eval)"
+        e2e = f"{r['steps_per_s']:,.0f}" if not k.startswith("sb3") else f"{r['steps_per_s']:,.0f} (no eval)"
         lines.append(f"| {k} | {r['steps']:,} | {e2e} | {r['steps_per_s_excl_eval']:,.0f} | "
                      f"{r['median_steps_per_s_excl_eval']:,.0f} | {r['best_steps_per_cpu_s_excl_eval']:,.0f} | "
                      f"{p['env_step']:.2f} | {p['rollout_policy_etc']:.2f} | {p['update']:.2f} | "
@@ -425,6 +449,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="repeats per config; the best is reported (default 2; 0 with --profile: profile only)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", choices=CONFIGS, action="append", help="run only these configs (repeatable)")
+    ap.add_argument("--with-sb3-nodnn", action="store_true",
+                    help="add the opt-in sb3-nodnn config (SB3 with oneDNN off in its rollout) to the default ones")
     ap.add_argument("--no-warmup", action="store_true", help="skip the short untimed warm-up run of each config")
     ap.add_argument("--json", type=Path, help="write all runs, best, ratios and conditions as JSON")
     ap.add_argument("--markdown", type=Path, help="write the result table as markdown")
@@ -434,14 +460,14 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     args.code_hashes = code_hashes()
-    configs = args.only or list(CONFIGS)
+    configs = args.only or list(DEFAULT_CONFIGS) + (["sb3-nodnn"] if args.with_sb3_nodnn else [])
     hp = recipe_hparams()
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical), torch {torch.__version__}, 1 thread; "
           f"{args.steps} steps x {args.repeats} repeats, interleaved", flush=True)
 
     def one(cfg: str, steps: int) -> dict:
-        if cfg == "sb3":
-            return run_sb3(steps, args.seed, hp)
+        if cfg.startswith("sb3"):
+            return run_sb3(steps, args.seed, hp, rollout_onednn=(cfg == "sb3"))
         return run_ebtl(steps, record=(cfg == "ebtl-record"), seed=args.seed)
 
     if not args.no_warmup and args.repeats > 0:
