@@ -63,10 +63,9 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
     n = env.num_envs
     obs_buf, mask_buf, act_buf, logp_buf, slogp_buf, val_buf, nval_buf = [], [], [], [], [], [], []
     rew_buf, term_buf, done_buf, guided_buf, tlogp_buf = [], [], [], [], []
-    rec: dict[str, list] = {k: [] for k in ("global_step", "env_index", "episode_step", "phi", "tau", "delta",
-                                            "in_distribution", "guided", "familiar", "correct", "action", "reward", "done")}
+    # per-step record columns the rollout buffers above do not already hold
+    rec: dict[str, list] = {k: [] for k in ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution")}
     episodes: list[dict] = []
-    env_index = np.arange(n)
     step = global_step
     with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
         for _ in range(horizon):
@@ -107,19 +106,13 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
             slogp_buf.append(student_logp); val_buf.append(value); nval_buf.append(torch.as_tensor(next_value))
             rew_buf.append(torch.as_tensor(reward)); term_buf.append(torch.as_tensor(terminated))
             done_buf.append(torch.as_tensor(done)); guided_buf.append(guided if guided is not None else torch.zeros(n, dtype=torch.bool))
-            if record:
-                rec["global_step"].append(np.full(n, step)); rec["env_index"].append(env_index)
+            if record:  # only appends here: the columns are built once per rollout, below
                 rec["episode_step"].append(episode_step); rec["familiar"].append(familiar)
-                if guided is not None:
-                    g = guided.cpu().numpy()
-                    rec["guided"].append(g); rec["correct"].append(g & familiar)
-                rec["action"].append(act_np); rec["reward"].append(reward); rec["done"].append(done)
                 if phi is not None:
-                    rec["phi"].append(phi.cpu().numpy())
+                    rec["phi"].append(phi)
                 if "tau" in fields:
-                    rec["tau"].append(np.full(n, fields["tau"], dtype=np.float64))
-                    rec["delta"].append(np.full(n, fields["delta"], dtype=np.float64))
-                    rec["in_distribution"].append(fields["in_distribution"].cpu().numpy())
+                    rec["tau"].append(fields["tau"]); rec["delta"].append(fields["delta"])
+                    rec["in_distribution"].append(fields["in_distribution"])
             if done.any():
                 ep = info["episode"]
                 for i in np.flatnonzero(done):
@@ -143,6 +136,33 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
     }
     if tlogp_buf:
         tensors["teacher_logp"] = torch.stack(tlogp_buf)
-    # columns a method does not produce stay out (NULL in the store)
-    records = {k: np.concatenate(v) for k, v in rec.items() if v} if record else {}
+    records = step_records(rec, tensors, global_step, n, teacher is not None) if record else {}
     return Batch(tensors, records, episodes)
+
+
+def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_step: int, n: int,
+                 has_teacher: bool) -> dict[str, np.ndarray]:
+    """The per-step rows of one rollout, time-major (step t, copy i at row t * n + i). Columns a run
+    does not produce (phi without a teacher or energy, tau/delta/in_distribution without a gate,
+    guided/correct without a teacher) stay out: NULL in the store."""
+    horizon = len(rec["familiar"])
+    familiar = np.concatenate(rec["familiar"]).astype(bool)
+    out = {
+        "global_step": np.repeat(first_step + n * np.arange(horizon, dtype=np.int64), n),
+        "env_index": np.tile(np.arange(n, dtype=np.int64), horizon),
+        "episode_step": np.concatenate(rec["episode_step"]),
+        "familiar": familiar,
+        "action": tensors["action"].reshape(-1).cpu().numpy(),
+        "reward": tensors["reward"].reshape(-1).cpu().numpy(),
+        "done": tensors["done"].reshape(-1).cpu().numpy(),
+    }
+    if has_teacher:
+        guided = tensors["guided"].reshape(-1).cpu().numpy()
+        out["guided"], out["correct"] = guided, guided & familiar
+    if rec["phi"]:
+        out["phi"] = torch.stack(rec["phi"]).reshape(-1).cpu().numpy()
+    if rec["tau"]:
+        out["tau"] = np.repeat(np.asarray(rec["tau"], dtype=np.float64), n)
+        out["delta"] = np.repeat(np.asarray(rec["delta"], dtype=np.float64), n)
+        out["in_distribution"] = torch.stack(rec["in_distribution"]).reshape(-1).cpu().numpy()
+    return out
