@@ -121,22 +121,9 @@ def run_ebtl(cfg: str, steps: int, seed: int) -> dict:
             rows = count_rows(store, "steps", run_id)
             episodes = count_rows(store, "episodes", run_id)
             params = sum(p.numel() for p in runner.net.parameters())
-    missing = [k for k in ("rollout", "update", "env_step") if not phases.calls.get(k)]
-    if missing:  # the runner no longer calls what the timers wrap: the breakdown would read 0
-        print(f"warning: phase timers saw no {', '.join(missing)} calls; ebtl_core's structure changed and the "
-              f"phase breakdown is incomplete (throughput figures are unaffected)", file=sys.stderr)
-    done = int(summary["steps"])
-    seconds = float(summary["seconds"])  # from after the build to the end (the runner's own clock)
-    ev = phases.seconds.get("eval", 0.0)
     last_eval = summary.get("last_eval") or {}
-    return {
-        "steps": done, "seconds": seconds, "wall_incl_build": wall, "cpu_seconds_incl_build": cpu,
-        "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / max(seconds - ev, 1e-9),
-        "steps_per_cpu_s_excl_eval": done / max(cpu - phases.cpu.get("eval", 0.0), 1e-9),
-        "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "step_rows": rows,
-        "episode_rows": episodes, "parameters": params,
-        "final_mean_return": last_eval.get("mean_return"), "threads": torch.get_num_threads(),
-    }
+    return tt.run_result(summary, phases, wall, cpu, step_rows=rows, episode_rows=episodes, parameters=params,
+                         final_mean_return=last_eval.get("mean_return"))
 
 
 # --------------------------------------------------------------------------------------------------

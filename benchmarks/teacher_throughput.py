@@ -111,6 +111,26 @@ def patched(obj, attr: str, value):
         setattr(obj, attr, old)
 
 
+def run_result(summary: dict, phases: "Phases", wall: float, cpu: float,
+               required: tuple[str, ...] = ("rollout", "update", "env_step"), **extra) -> dict:
+    """One timed ebtl run as the benchmarks report it: throughput end-to-end (the runner's own clock,
+    from after the build to the end), excluding evaluation, per CPU-second, and the phase breakdown;
+    ``extra`` adds the script's own fields. Warns when a phase timer in ``required`` saw no calls."""
+    missing = [k for k in required if not phases.calls.get(k)]
+    if missing:  # the runner no longer calls what the timers wrap: the breakdown would read 0
+        print(f"warning: phase timers saw no {', '.join(missing)} calls; ebtl_core's structure changed and the "
+              f"phase breakdown is incomplete (throughput figures are unaffected)", file=sys.stderr)
+    done, seconds = int(summary["steps"]), float(summary["seconds"])
+    ev = phases.seconds.get("eval", 0.0)
+    return {
+        "steps": done, "seconds": seconds, "wall_incl_build": wall, "cpu_seconds_incl_build": cpu,
+        "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / max(seconds - ev, 1e-9),
+        "steps_per_cpu_s_excl_eval": done / max(cpu - phases.cpu.get("eval", 0.0), 1e-9),
+        "phases": dict(phases.seconds), "phase_calls": dict(phases.calls),
+        **extra, "threads": torch.get_num_threads(),
+    }
+
+
 # --------------------------------------------------------------------------------------------------
 # ebtl
 # --------------------------------------------------------------------------------------------------
@@ -171,21 +191,8 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
                 os.environ.pop("EBTL_ARTIFACTS", None)
             else:
                 os.environ["EBTL_ARTIFACTS"] = old_art
-    missing = [k for k in ("rollout", "update", "env_step") if not phases.calls.get(k)]
-    if missing:  # the runner no longer calls what the timers wrap: the breakdown would read 0
-        print(f"warning: phase timers saw no {', '.join(missing)} calls; ebtl_core.runner's structure "
-              f"changed and the phase breakdown is incomplete (throughput figures are unaffected)", file=sys.stderr)
-    done = int(summary["steps"])
-    seconds = float(summary["seconds"])  # from after the build to the end (the runner's own clock)
-    ev = phases.seconds.get("eval", 0.0)
     last_eval = summary.get("last_eval") or {}
-    return {
-        "steps": done, "seconds": seconds, "wall_incl_build": wall, "cpu_seconds_incl_build": cpu,
-        "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / max(seconds - ev, 1e-9),
-        "steps_per_cpu_s_excl_eval": done / max(cpu - phases.cpu.get("eval", 0.0), 1e-9),
-        "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "step_rows": rows,
-        "final_success_rate": last_eval.get("success_rate"), "threads": torch.get_num_threads(),
-    }
+    return run_result(summary, phases, wall, cpu, step_rows=rows, final_success_rate=last_eval.get("success_rate"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -249,20 +256,12 @@ def sb3_model(seed: int, hp: dict):
     )
 
 
-@contextlib.contextmanager
-def onednn_enabled(enabled: bool):
-    before = torch.backends.mkldnn.enabled
-    torch.backends.mkldnn.enabled = enabled
-    try:
-        yield
-    finally:
-        torch.backends.mkldnn.enabled = before
-
-
 def run_sb3(steps: int, seed: int, hp: dict, rollout_onednn: bool = True) -> dict:
     """SB3's ``learn``; ``rollout_onednn=False`` switches oneDNN convolutions off inside
     ``collect_rollouts`` only (as ebtl's rollout does below 16 env copies), the update keeps them."""
     from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from ebtl_core.rollout import onednn
 
     torch.set_num_threads(1)
     model = sb3_model(seed, hp)
@@ -270,7 +269,7 @@ def run_sb3(steps: int, seed: int, hp: dict, rollout_onednn: bool = True) -> dic
     collect = model.collect_rollouts
     if not rollout_onednn:
         def collect(*args, _inner=model.collect_rollouts, **kwargs):
-            with onednn_enabled(False):
+            with onednn(False):
                 return _inner(*args, **kwargs)
     with contextlib.ExitStack() as stack:
         stack.enter_context(patched(model, "collect_rollouts", phases.wrap("rollout", collect)))

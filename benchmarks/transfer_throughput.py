@@ -179,23 +179,11 @@ def run_transfer(cfg: str, steps: int, seed: int, t: dict, fine: bool = True) ->
             episodes = count_rows(store, "episodes", run_id)
             gf = store.metrics(run_id, "guided_fraction")
             guided = float(gf["value"].mean()) if len(gf) else None
-    missing = [k for k in ("rollout", "update") + (("env_step",) if fine else ()) if not phases.calls.get(k)]
-    if missing:
-        print(f"warning: phase timers saw no {', '.join(missing)} calls; ebtl_core's structure changed and the "
-              f"phase breakdown is incomplete (throughput figures are unaffected)", file=sys.stderr)
-    done = int(summary["steps"])
-    seconds = float(summary["seconds"])
-    ev = phases.seconds.get("eval", 0.0)
     last_eval = summary.get("last_eval") or {}
-    return {
-        "steps": done, "seconds": seconds, "wall_incl_build": wall, "cpu_seconds_incl_build": cpu,
-        "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / max(seconds - ev, 1e-9),
-        "steps_per_cpu_s_excl_eval": done / max(cpu - phases.cpu.get("eval", 0.0), 1e-9),
-        "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "step_rows": rows,
-        "episode_rows": episodes, "guided_fraction": guided,
-        "final_success_rate": last_eval.get("success_rate"), "final_mean_return": last_eval.get("mean_return"),
-        "threads": torch.get_num_threads(),
-    }
+    return tt.run_result(summary, phases, wall, cpu, ("rollout", "update") + (("env_step",) if fine else ()),
+                         step_rows=rows, episode_rows=episodes, guided_fraction=guided,
+                         final_success_rate=last_eval.get("success_rate"),
+                         final_mean_return=last_eval.get("mean_return"))
 
 
 def timer_cost(n: int = 20_000) -> float:
