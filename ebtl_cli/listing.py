@@ -42,7 +42,7 @@ RUN_COLUMNS = ["id", "name", "kind", "method", "env", "seed", "status", "current
 def list_runs(
     kind: Optional[str] = typer.Option(None, help="teacher | transfer"),
     status: Optional[str] = typer.Option(None, help="created | running | finished | failed | interrupted"),
-    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     method: Optional[str] = typer.Option(None, help="transfer method"),
     env: Optional[str] = typer.Option(None, help="env label, e.g. minigrid/alt_goal/target"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),

@@ -15,7 +15,7 @@ report_app = typer.Typer(help="Rebuild tables from the results database.", no_ar
 @report_app.command("compare")
 def compare(
     env: Optional[str] = typer.Option(None, help="env label of the target task, e.g. minigrid/alt_goal/target"),
-    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit run ids or names (repeatable)"),
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of mean/std over seeds"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
@@ -39,7 +39,7 @@ def compare(
 def plot(
     out: Path = typer.Option(Path("ebtl-curves.png"), "--out", "-o", help="PNG file to write"),
     env: Optional[str] = typer.Option(None, help="env label of the target task"),
-    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit run ids or names (repeatable)"),
     db: Optional[str] = DbOption,
 ):
@@ -97,7 +97,7 @@ def energy(
 
 @report_app.command("sensitivity")
 def sensitivity(
-    recipe: Optional[str] = typer.Option(None, help="substring of the teachers' recipe path or run name"),
+    recipe: Optional[str] = typer.Option(None, help="substring of the teachers' recipe path or run name, or a pattern such as '*energy*'"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit teacher run ids or names (repeatable)"),
     per_teacher: bool = typer.Option(False, "--per-teacher", help="also print each teacher's divergences"),
     bins: int = typer.Option(50, "--bins", min=2, help="histogram bins for the divergences"),

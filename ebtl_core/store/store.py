@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import fnmatch
 import itertools
 import json
 import math
@@ -900,7 +901,8 @@ class Store:
         method: str | None = None,
         env: str | None = None,
     ) -> pd.DataFrame:
-        """Runs (all columns), oldest first. ``recipe`` matches a substring of recipe_path or name;
+        """Runs (all columns), oldest first. ``recipe`` matches a substring of recipe_path or name,
+        or, when it holds ``*``, ``?`` or ``[``, the whole name or path as a shell-style pattern;
         ``env`` matches exactly or as a path prefix ('minigrid/alt_goal' matches '.../source');
         ``status`` may be one status or several."""
         r = m.runs.c
@@ -914,11 +916,17 @@ class Store:
         if env is not None:
             prefix = env.rstrip("/")
             stmt = stmt.where(sa.or_(r.env == prefix, r.env.startswith(prefix + "/", autoescape=True)))
-        if recipe is not None:
+        is_glob = recipe is not None and any(c in recipe for c in "*?[")
+        if recipe is not None and not is_glob:
             stmt = stmt.where(
                 sa.or_(r.recipe_path.contains(recipe, autoescape=True), r.name.contains(recipe, autoescape=True))
             )
-        return self._select_frame(stmt, list(m.runs.columns))
+        frame = self._select_frame(stmt, list(m.runs.columns))
+        if is_glob:  # shell-style pattern over the whole name or path (fnmatch: * ? [seq] [!seq])
+            hit = [fnmatch.fnmatchcase(str(n), recipe) or fnmatch.fnmatchcase(str(p or ""), recipe)
+                   for n, p in zip(frame["name"], frame["recipe_path"])]
+            frame = frame[hit].reset_index(drop=True)
+        return frame
 
     def _select_frame(self, stmt, cols: Sequence[sa.Column], *, raw: bool = False) -> pd.DataFrame:
         """Run ``stmt`` and build a typed frame. ``raw`` (SQLite, columns without result processing
