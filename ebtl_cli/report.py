@@ -17,6 +17,7 @@ def compare(
     env: Optional[str] = typer.Option(None, help="env label of the target task, e.g. minigrid/alt_goal/target"),
     recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit run ids or names (repeatable)"),
+    teacher: Optional[str] = typer.Option(None, "--teacher", "-t", help="only students of this teacher run (id or name)"),
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of mean/std over seeds"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
@@ -27,7 +28,7 @@ def compare(
         from ebtl_core.analysis.tables import compare_methods, run_summaries, transfer_runs
         from ebtl_core.store import Store
         with Store.open(db) as store:
-            chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs)
+            chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
             if chosen.empty:
                 raise UserError("no finished transfer runs match; see `ebtl list runs --kind transfer`")
             summaries = run_summaries(store, chosen)
@@ -41,6 +42,7 @@ def plot(
     env: Optional[str] = typer.Option(None, help="env label of the target task"),
     recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="explicit run ids or names (repeatable)"),
+    teacher: Optional[str] = typer.Option(None, "--teacher", "-t", help="only students of this teacher run (id or name)"),
     db: Optional[str] = DbOption,
 ):
     """Evaluation-return curves per method (mean +- std over seeds), one panel per target env."""
@@ -49,7 +51,7 @@ def plot(
         from ebtl_core.analysis.tables import transfer_runs
         from ebtl_core.store import Store
         with Store.open(db) as store:
-            chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs)
+            chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
             if chosen.empty:
                 raise UserError("no finished transfer runs match; see `ebtl list runs --kind transfer`")
             curves = curves_frame(store, chosen)

@@ -153,6 +153,20 @@ def test_report_compare_reads_the_runs(db, guided_runs):
     assert res.exit_code == 0 and "auc" in res.output.splitlines()[0]
 
 
+def test_report_compare_keeps_to_one_teachers_students(db, guided_runs):
+    from ebtl_core.store import Store
+    res = ebtl("report", "compare", "--teacher", "tiny-teacher", "--recipe", "g-*", "--per-run", "--format", "json", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert sorted(r["name"] for r in json.loads(res.output)) == sorted(guided_runs)
+    with Store.open(db) as store:
+        store.create_run(kind="teacher", name="lonely-teacher", env="minigrid/alt_goal/source", seed=0,
+                         recipe_text="{}", recipe_hash="x", total_steps=10)
+    res = ebtl("report", "compare", "--teacher", "lonely-teacher", "--db", db)
+    assert res.exit_code != 0 and "no finished transfer runs match" in res.output, res.output
+    res = ebtl("report", "plot", "--teacher", "no-such-teacher", "--db", db)
+    assert res.exit_code != 0 and "no run" in res.output.lower() and "Traceback" not in res.output, res.output
+
+
 def test_sweep_runs_then_skips(db):
     args = ["sweep", TRANSFER, "--methods", "ebtl", "--seeds", "5", "--teacher", "tiny-teacher", "--prefix", "sw",
             "--steps", "256", "--set", "train.eval_episodes=2", "--db", db]

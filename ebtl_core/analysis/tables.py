@@ -9,10 +9,15 @@ METHOD_ORDER = ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"]
 
 
 def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs: list[str] | None = None,
-                  status: str = "finished") -> pd.DataFrame:
+                  status: str = "finished", teacher: str | None = None) -> pd.DataFrame:
+    """The transfer runs a report covers: ``runs`` by id or name, else every ``status`` run that
+    matches ``env``, ``recipe`` and (id or name of) ``teacher``."""
     if runs:
         return pd.DataFrame([store.get_run(r) for r in runs])
-    return store.list_runs(kind="transfer", status=status, env=env, recipe=recipe)
+    chosen = store.list_runs(kind="transfer", status=status, env=env, recipe=recipe)
+    if teacher is not None:
+        chosen = chosen[chosen["teacher_run_id"] == store.get_run(teacher)["id"]].reset_index(drop=True)
+    return chosen
 
 
 def run_summaries(store, runs: pd.DataFrame, guidance: bool = True) -> pd.DataFrame:
