@@ -1,7 +1,7 @@
 """Teacher-training throughput on the MiniGrid Alternating Goal source task.
 
 Measures, in ONE process and interleaved repeat by repeat (so a busy neighbour on a shared machine
-hits all three alike), env steps per second of
+hits all of them alike), env steps per second of
 
 * ``ebtl-record``   -- ebtl's PPO teacher run (``recipes/minigrid/alt_goal/teacher.yaml``) with the
   per-step rows written to the store (``train.record_steps=true``, the default);
@@ -266,11 +266,13 @@ def run_sb3(steps: int, seed: int, hp: dict, rollout_onednn: bool = True) -> dic
     torch.set_num_threads(1)
     model = sb3_model(seed, hp)
     phases = Phases()
-    collect = model.collect_rollouts
-    if not rollout_onednn:
-        def collect(*args, _inner=model.collect_rollouts, **kwargs):
-            with onednn(False):
-                return _inner(*args, **kwargs)
+    inner = model.collect_rollouts
+
+    def collect_without_onednn(*args, **kwargs):
+        with onednn(False):
+            return inner(*args, **kwargs)
+
+    collect = inner if rollout_onednn else collect_without_onednn
     with contextlib.ExitStack() as stack:
         stack.enter_context(patched(model, "collect_rollouts", phases.wrap("rollout", collect)))
         stack.enter_context(patched(model, "train", phases.wrap("update", model.train)))

@@ -349,8 +349,7 @@ def test_list_runs_filters(store):
     assert list(store.list_runs(env="minigrid/alt_goal/target")["name"]) == ["ebtl-alt", "aa-alt"]
     assert list(store.list_runs(recipe="locked_room")["name"]) == ["teacher-locked"]
     assert list(store.list_runs(recipe="ebtl-")["name"]) == ["ebtl-alt"]  # name substring
-    # a pattern matches the whole name or path, so "*-alt" keeps "ebtl-alt" but "teacher-alt" too,
-    # and "teacher-*" is not a substring match of "ebtl-alt"
+    # with * ? or [ the text is a shell-style pattern over the whole name or recipe path, not a substring
     assert list(store.list_runs(recipe="*-alt")["name"]) == ["teacher-alt", "ebtl-alt", "aa-alt"]
     assert list(store.list_runs(recipe="[!t]*-alt")["name"]) == ["ebtl-alt", "aa-alt"]
     assert list(store.list_runs(recipe="teacher-*", kind="teacher")["name"]) == ["teacher-alt", "teacher-locked"]
