@@ -66,6 +66,40 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
+#: ``Field(..., json_schema_extra=ADDED_LATER)`` (or the literal ``{"added_later": True}`` in a module
+#: that does not import this one) marks a key added after runs already existed: at its
+#: default it stays out of the recipe hash, so a new knob does not change the identity of the runs
+#: made before it (studies still find them); set to anything else, it is part of the hash as usual.
+ADDED_LATER = {"added_later": True}
+
+
+def identity_dump(model: BaseModel) -> Any:
+    """``model_dump(mode="json")`` without the ADDED_LATER fields that hold their default: what the
+    recipe hash is taken over."""
+    data = model.model_dump(mode="json")
+
+    def prune(obj: Any, dumped: Any) -> Any:
+        if isinstance(obj, BaseModel) and isinstance(dumped, dict):
+            out = {}
+            for name, value in dumped.items():
+                info = type(obj).model_fields.get(name)
+                extra = info.json_schema_extra if info is not None else None
+                if isinstance(extra, dict) and extra.get("added_later") and getattr(obj, name) == info.get_default(call_default_factory=True):
+                    continue
+                # the active method's section is serialised under its name from the excluded `options`
+                child = getattr(obj, name, None) if info is not None else (
+                    getattr(obj, "options", None) if name == getattr(obj, "method", None) else None)
+                out[name] = prune(child, value)
+            return out
+        if isinstance(obj, dict) and isinstance(dumped, dict):
+            return {k: prune(obj.get(k), v) for k, v in dumped.items()}
+        if isinstance(obj, (list, tuple)) and isinstance(dumped, list):
+            return [prune(o, d) for o, d in zip(obj, dumped)]
+        return dumped
+
+    return prune(model, data)
+
+
 #: sizes past these are refused before anything is allocated (a typo, not an experiment)
 MAX_NUM_ENVS = 65_536
 MAX_BATCH_SIZE = 4_000_000
@@ -230,7 +264,8 @@ class Recipe(_Section):
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
 
     def hash(self) -> str:
-        return hashlib.sha256(self.to_yaml().encode()).hexdigest()[:16]
+        """Run identity: the resolved recipe, less the keys added later that hold their default."""
+        return hashlib.sha256(yaml.safe_dump(identity_dump(self), sort_keys=False).encode()).hexdigest()[:16]
 
 
 # ---------------------------------------------------------------- loading and composition

@@ -150,3 +150,21 @@ def test_python_yaml_tags_are_refused_in_one_line(tmp_path):
     evil.write_text(f"extends: {TRANSFER}\nseed: !!python/object/apply:os.system ['echo hi']\n")
     with pytest.raises(RecipeError, match="malformed YAML"):
         load_recipe(evil)
+
+
+def test_keys_added_later_stay_out_of_the_hash_at_their_default(monkeypatch):
+    """A knob added after runs exist must not change their identity at its default (studies find
+    them), and must change it when set."""
+    from pydantic import Field, create_model
+    from ebtl_core import recipe as rmod
+    base = rmod.load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
+    before = base.hash()
+    Extended = create_model("PPOExtended", __base__=rmod.PPOConfig,
+                            new_knob=(int, Field(3, json_schema_extra=rmod.ADDED_LATER)))
+    RecipeX = create_model("RecipeX", __base__=rmod.Recipe, ppo=(Extended, Extended()))
+    data = base.model_dump(mode="json")
+    with_default = RecipeX.model_validate(data)
+    assert "new_knob" in with_default.to_yaml()          # the stored recipe still shows it
+    assert with_default.hash() == before
+    changed = RecipeX.model_validate({**data, "ppo": {**data["ppo"], "new_knob": 4}})
+    assert changed.hash() != before
