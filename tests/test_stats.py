@@ -205,3 +205,17 @@ def test_agrees_with_rliable_where_it_imports():
         mine = stratified_interval({i: x[:, i] for i in range(3)}, stat, reps=50000)
         assert mine[0] == pytest.approx(float(pt["k"][0]))
         np.testing.assert_allclose(mine[1:], np.ravel(ci["k"]), atol=0.03)
+
+
+def test_auroc_is_the_mann_whitney_probability():
+    from ebtl_core.analysis.stats import auroc
+    assert auroc([3, 4, 5], [0, 1, 2]) == 1.0
+    assert auroc([0, 1], [2, 3]) == 0.0
+    assert auroc([1, 1], [1, 1]) == 0.5                       # ties count a half
+    # by hand: pairs (2>1), (2=2 half), (2<3), (4>1), (4>2), (4>3) -> 4.5 / 6
+    assert auroc([2, 4], [1, 2, 3]) == pytest.approx(4.5 / 6)
+    assert np.isnan(auroc([], [1.0]))
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(1, 1, 400), rng.normal(0, 1, 300)
+    brute = np.mean(a[:, None] > b[None, :]) + 0.5 * np.mean(a[:, None] == b[None, :])
+    assert auroc(a, b) == pytest.approx(brute)

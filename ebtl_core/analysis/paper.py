@@ -306,51 +306,78 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
 
 
 def item_energy(store, runs, env, out_dir, cmd) -> Section:
+    """One panel per teacher: its training-state scores (source) beside the target states its
+    students visited, familiar and unfamiliar; per teacher, how well phi separates the two (AUROC
+    over each student run's states, and over the teacher's labelled random-policy OOD set) and the
+    source-target divergences."""
     sec = Section("energy", f"Energy-score distributions, source vs target — {env}", "Fig. 3c/4c, 6",
                   command=cmd(["report", "energy"]))
     chosen = runs[(runs["env"] == env) & runs["teacher_run_id"].notna()]
-    frames, teacher_scores, teachers = [], [], set()
+    per_teacher: dict[int, dict] = {}
     for run in chosen.to_dict("records"):
         st = store.steps(run["id"], ["phi", "familiar"])
         if st.empty or st["phi"].isna().all():
             continue
-        frames.append(st)
-        tid = int(run["teacher_run_id"])
-        if tid not in teachers:
-            teachers.add(tid)
-            teacher_scores.append(store.energy_scores(tid))
-    if not frames or not any(len(s) for s in teacher_scores):
+        st = st.dropna(subset=["phi"])
+        fam = st["familiar"].fillna(False).astype(bool).to_numpy()
+        phi = st["phi"].to_numpy(float)
+        entry = per_teacher.setdefault(int(run["teacher_run_id"]), {"phi": [], "fam": [], "auroc": [], "runs": []})
+        entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
+        entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
+    teachers = {tid: e for tid, e in per_teacher.items() if len(store.energy_scores(tid))}
+    if not teachers:
         sec.missing = "needs transfer runs with a teacher and step records (phi, familiar)"
         return sec
-    st = pd.concat(frames, ignore_index=True)
-    src = np.concatenate(teacher_scores)
-    fam = st["familiar"].fillna(False).astype(bool).to_numpy()
-    phi = st["phi"].to_numpy(float)
+    flags = _teacher_flags(store, list(teachers))
+    order = sorted(teachers, key=lambda tid: (flags[tid][1], flags[tid][0]))   # plain teachers first
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    lo, hi = np.nanmin([src.min(), phi.min()]), np.nanmax([src.max(), phi.max()])
-    bins = np.linspace(lo, hi, 60)
-    for data, label, c in ((src, "source: teacher's training states", "#1f77b4"),
-                           (phi[fam], "target: familiar (shared sub-task)", "#ff7f0e"),
-                           (phi[~fam], "target: unfamiliar", "#9467bd")):
-        if len(data):
-            ax.hist(data, bins=bins, density=True, histtype="stepfilled", alpha=0.25, color=c)
-            ax.hist(data, bins=bins, density=True, histtype="step", lw=1.4, color=c, label=f"{label} (n={len(data):,})")
-    ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
-    ax.set_ylabel("density")
-    ax.set_title(f"{env}: {len(frames)} runs, {len(teachers)} teacher(s)", fontsize=9)
-    ax.legend(fontsize=7)
-    sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
+    fig, axes = plt.subplots(1, len(order), figsize=(5.2 * len(order), 3.6), squeeze=False)
     rows = []
-    for name, target in (("target (all)", phi), ("target familiar", phi[fam]), ("target unfamiliar", phi[~fam])):
-        if len(target):
-            d = divergences(src, target)
-            rows.append({"source vs": name, "states": f"{len(target):,}", "KL(source || target)": f"{d['kullback_leibler']:.3f}",
-                         "Jensen-Shannon": f"{d['jensen_shannon']:.3f}"})
+    for ax, tid in zip(axes[0], order):
+        e = teachers[tid]
+        src = store.energy_scores(tid)
+        phi, fam = np.concatenate(e["phi"]), np.concatenate(e["fam"])
+        lo, hi = min(src.min(), phi.min()), max(src.max(), phi.max())
+        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 60)
+        for data, label, c in ((src, "source: teacher's training states", "#1f77b4"),
+                               (phi[fam], "target: familiar (shared sub-task)", "#ff7f0e"),
+                               (phi[~fam], "target: unfamiliar", "#9467bd")):
+            if len(data):
+                ax.hist(data, bins=bins, density=True, histtype="stepfilled", alpha=0.25, color=c)
+                ax.hist(data, bins=bins, density=True, histtype="step", lw=1.4, color=c, label=f"{label} (n={len(data):,})")
+        name, regularised = flags[tid]
+        ax.set_title(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", fontsize=8)
+        ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
+        ax.set_ylabel("density")
+        ax.legend(fontsize=6)
+        point, low, high = stats.interval(e["auroc"], "mean")
+        ood = store.ood_scores(tid)
+        ood_fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
+        ood_auc = stats.auroc(ood["phi"].to_numpy(float)[ood_fam], ood["phi"].to_numpy(float)[~ood_fam]) if len(ood) else float("nan")
+        d_all = divergences(src, phi)
+        d_fam = divergences(src, phi[fam]) if fam.any() else None
+        d_unf = divergences(src, phi[~fam]) if (~fam).any() else None
+        rows.append({"teacher": name, "energy loss": "yes" if regularised else "no",
+                     "AUROC, students' states [95% CI]": _fmt_ci(point, low, high),
+                     "runs": len(e["runs"]),
+                     "AUROC, OOD set": "–" if ood_auc != ood_auc else f"{ood_auc:.3f}",
+                     "KL(source || target)": f"{d_all['kullback_leibler']:.3f}",
+                     "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
+                     "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",
+                     "states": f"{len(phi):,}"})
+    fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
+    fig.tight_layout()
+    sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
     sec.rows = rows
-    sec.body = (_table(rows, list(rows[0])) + "\nKL estimator: both samples binned on a shared 50-bin histogram over "
-                "their joint range, empty bins smoothed by 1e-10 (`ebtl_core/analysis/divergence.py`).\n")
-    sec.runs = sorted(chosen["name"])
+    sec.body = (_table(rows, list(rows[0])) +
+                "\nAUROC: the probability that a familiar state scores a higher phi than an unfamiliar one (ties "
+                "half; 0.5 = no separation, 1 = perfect), per student run over the target states it visited "
+                "(the teacher's phi and the env's familiar label of every recorded step), then the mean over "
+                "runs with its 95% bootstrap interval; 'OOD set': the same over the teacher's stored "
+                "random-policy target states (`energy.ood_episodes`). KL estimator: both samples binned on a "
+                "shared 50-bin histogram over their joint range, empty bins smoothed by 1e-10 "
+                "(`ebtl_core/analysis/divergence.py`).\n")
+    sec.runs = sorted(n for e in teachers.values() for n in e["runs"])
     return sec
 
 

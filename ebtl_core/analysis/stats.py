@@ -198,3 +198,18 @@ def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: 
 
 
 __all__ = ["STATISTICS", "DEFAULT_REPS", "iqm", "interval", "stratified_interval", "summarize", "curve_band"]
+
+
+def auroc(positive, negative) -> float:
+    """Area under the ROC curve of a score that should be higher for ``positive`` than for
+    ``negative`` values: P(X_pos > X_neg) + P(X_pos = X_neg) / 2, the Mann-Whitney U statistic over
+    n_pos * n_neg (average ranks, so ties count a half). 0.5 = no separation, 1 = every positive
+    above every negative. NaN when either side is empty (or all NaN)."""
+    from scipy.stats import rankdata
+
+    pos, neg = _values(positive), _values(negative)
+    if pos.size == 0 or neg.size == 0:
+        return float("nan")
+    ranks = rankdata(np.concatenate([pos, neg]))
+    u = ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0
+    return float(u / (pos.size * neg.size))
