@@ -146,14 +146,14 @@ class Runner:
     # -------------------------------------------------------- pieces of the loop
     def _evaluate(self) -> dict:
         r = self.recipe
-        result = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET, self.device, self.step)
+        result = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET, self.device, self.step, actions=r.train.eval_actions)
         self.store.add_evaluation(self.run_id, self.step, episodes=result["episodes"], mean_return=result["mean_return"],
                                   std_return=result["std_return"], success_rate=result["success_rate"], extra=result["extra"] or None)
         self.method.on_evaluation(self.step, result["mean_return"])
         guide = self.method.eval_guidance(self.step)
         if guide is not None:  # the combined policy (JSRL's curriculum is judged on it), own seed
             combined = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET + 1, self.device,
-                                self.step, self.teacher.net, guide)
+                                self.step, self.teacher.net, guide, actions=r.train.eval_actions)
             self.store.add_metrics(self.run_id, self.step, {"combined_eval_return": combined["mean_return"]})
             self.method.on_guided_evaluation(self.step, combined["mean_return"])
         return result
