@@ -1,5 +1,9 @@
 """Actor-critic networks. Both heads read one trunk; ``forward`` returns RAW policy logits
-(the energy score needs them) and the state value."""
+(the energy score needs them) and the state value.
+
+Every network is an :class:`ActorCritic`: ``trunk`` (what both heads read), ``policy_head`` and
+``value_head``; ``model.arch: towers`` puts a whole conv tower inside each head and makes the trunk
+the parameter-free input layout, so the same three pieces (and the PPO loss built from them) fit it."""
 from __future__ import annotations
 
 import math
@@ -10,6 +14,9 @@ from torch import nn
 
 class ActorCritic(nn.Module):
     """trunk -> (policy head -> logits, value head -> value). ``trunk`` is what fine-tuning freezes."""
+
+    #: the ``model.arch`` that built it (``build_actor_critic`` sets it; for error messages)
+    arch: str = "custom"
 
     def __init__(self, trunk: nn.Module, features: int, num_actions: int, hidden: int = 64):
         super().__init__()
@@ -24,6 +31,29 @@ class ActorCritic(nn.Module):
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.policy_head(self.trunk(obs))
 
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        """What fine-tuning freezes (``transfer.finetune.freeze_trunk``): the shared trunk."""
+        return list(self.trunk.parameters())
+
+
+def grid_conv_stack(channels: int) -> nn.Sequential:
+    """Three 2x2 convs (16-32-64) with a max-pool after the first, flattened: the MiniGrid encoder."""
+    return nn.Sequential(
+        nn.Conv2d(channels, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
+        nn.Conv2d(16, 32, 2), nn.ReLU(),
+        nn.Conv2d(32, 64, 2), nn.ReLU(),
+        nn.Flatten(),
+    )
+
+
+def grid_conv_features(obs_shape: tuple[int, int, int]) -> int:
+    """Width of :func:`grid_conv_stack`'s output on an (H, W, C) grid (64 x 2 x 2 = 256 on 9x9)."""
+    h, w, _ = obs_shape
+    features = 64 * (((h - 1) // 2) - 2) * (((w - 1) // 2) - 2)
+    if features <= 0:
+        raise ValueError(f"grid observation {obs_shape} is too small for the 2x2 conv stack (needs >= 7x7)")
+    return features
+
 
 class GridConvTrunk(nn.Module):
     """The widely used MiniGrid PPO encoder: three 2x2 convs (16-32-64) with a max-pool after the first.
@@ -32,19 +62,51 @@ class GridConvTrunk(nn.Module):
 
     def __init__(self, obs_shape: tuple[int, int, int]):
         super().__init__()
-        h, w, c = obs_shape
-        self.convs = nn.Sequential(
-            nn.Conv2d(c, 16, 2), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(16, 32, 2), nn.ReLU(),
-            nn.Conv2d(32, 64, 2), nn.ReLU(),
-            nn.Flatten(),
-        )
-        self.features = 64 * (((h - 1) // 2) - 2) * (((w - 1) // 2) - 2)
-        if self.features <= 0:
-            raise ValueError(f"grid observation {obs_shape} is too small for the 2x2 conv stack (needs >= 7x7)")
+        self.features = grid_conv_features(obs_shape)
+        self.convs = grid_conv_stack(obs_shape[2])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.convs(obs.float().permute(0, 3, 1, 2))
+
+
+class GridInput(nn.Module):
+    """(B, H, W, C) integer grid -> (B, C, H, W) floats: the towers' shared, parameter-free trunk."""
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.float().permute(0, 3, 1, 2)
+
+
+class ConvTower(nn.Module):
+    """One tower of ``model.arch: towers``: its own conv stack, then one linear layer."""
+
+    def __init__(self, channels: int, features: int, outputs: int):
+        super().__init__()
+        self.convs = grid_conv_stack(channels)
+        self.out = nn.Linear(features, outputs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.convs(x))
+
+
+class TowersActorCritic(ActorCritic):
+    """``model.arch: towers``, the paper's GridWorld network (appendix Fig. 8a as a public
+    reproduction read it): separate actor and critic conv towers (each the 16-32-64 stack), each
+    with a linear head, nothing shared. 23,144 parameters on the 9x9x3 MiniGrid observation with 7
+    actions (25,704 on an 11x11 grid: the paper's "about 25.7K"), against grid_conv's 43,960.
+
+    As an ActorCritic: ``trunk`` = the input layout (no parameters), ``policy_head`` = actor tower,
+    ``value_head`` = critic tower, so code that runs trunk -> heads computes exactly ``forward``.
+    Fine-tuning freezes both towers' convs (the paper: "convolutional layers are frozen")."""
+
+    def __init__(self, obs_shape: tuple[int, int, int], num_actions: int):
+        nn.Module.__init__(self)
+        features = grid_conv_features(obs_shape)
+        self.trunk = GridInput()
+        self.policy_head = ConvTower(obs_shape[2], features, num_actions)
+        self.value_head = ConvTower(obs_shape[2], features, 1)
+
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        return [*self.policy_head.convs.parameters(), *self.value_head.convs.parameters()]
 
 
 class MLPTrunk(nn.Module):
@@ -122,10 +184,20 @@ class OvercookedTrunk(nn.Module):
         return self.mlp(torch.cat([obs, self.relational(obs)], 1))
 
 
+ARCHS = ("auto", "grid_conv", "towers", "mlp", "overcooked")
+
+
 def build_actor_critic(arch: str, obs_shape: tuple[int, ...], num_actions: int, hidden: int = 64,
                        trunk_hidden: tuple[int, ...] = (256, 256)) -> ActorCritic:
+    """The network of ``model.arch`` (``hidden``: head width; ``towers`` has linear heads and ignores it)."""
     if arch == "auto":
         arch = "grid_conv" if len(obs_shape) == 3 else "mlp"
+    if arch == "towers":
+        if len(obs_shape) != 3:
+            raise ValueError(f"model.arch 'towers' needs an (H, W, C) observation, got shape {obs_shape}")
+        net: ActorCritic = TowersActorCritic(obs_shape, num_actions)  # type: ignore[arg-type]
+        net.arch = arch
+        return net
     if arch == "grid_conv":
         if len(obs_shape) != 3:
             raise ValueError(f"model.arch 'grid_conv' needs an (H, W, C) observation, got shape {obs_shape}")
@@ -135,8 +207,23 @@ def build_actor_critic(arch: str, obs_shape: tuple[int, ...], num_actions: int, 
     elif arch == "overcooked":
         trunk = OvercookedTrunk(math.prod(obs_shape), trunk_hidden)
     else:
-        raise ValueError(f"unknown model.arch {arch!r}; accepted: auto, grid_conv, mlp, overcooked")
-    return ActorCritic(trunk, trunk.features, num_actions, hidden)
+        raise ValueError(f"unknown model.arch {arch!r}; accepted: {', '.join(ARCHS)}")
+    net = ActorCritic(trunk, trunk.features, num_actions, hidden)
+    net.arch = arch
+    return net
+
+
+def weights_mismatch(student: nn.Module, teacher: nn.Module) -> str | None:
+    """None when the teacher's weights load into the student (same tensor names and shapes), else
+    the first difference in words (a caller refuses in one line instead of torch's many)."""
+    a, b = student.state_dict(), teacher.state_dict()
+    missing, extra = [k for k in a if k not in b], [k for k in b if k not in a]
+    if missing or extra:
+        return f"the networks have different layers ({(missing or extra)[0]!r} is in only one)"
+    for k in a:
+        if a[k].shape != b[k].shape:
+            return f"{k!r} is {tuple(b[k].shape)} in the teacher but {tuple(a[k].shape)} in the student"
+    return None
 
 
 def masked_log_probs(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -106,7 +106,7 @@ MAX_BATCH_SIZE = 4_000_000
 
 
 class ModelConfig(_Section):
-    arch: Literal["auto", "grid_conv", "mlp", "overcooked"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors; overcooked: mlp + agent-relative station offsets (Overcooked only)")
+    arch: Literal["auto", "grid_conv", "towers", "mlp", "overcooked"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors; grid_conv: one 16-32-64 conv trunk shared by two `hidden`-wide tanh heads (43,960 parameters on the 9x9x3 MiniGrid grid); towers: the paper's GridWorld net, separate actor and critic conv towers with linear heads (23,144 parameters on 9x9x3, 25,704 on 11x11x3; `hidden` unused); overcooked: mlp + agent-relative station offsets (Overcooked only)")
     hidden: int = Field(64, ge=1, description="width of the policy and value heads")
     trunk_hidden: list[int] = Field([256, 256], description="layer widths of the mlp trunk")
 
@@ -136,6 +136,7 @@ class TrainConfig(_Section):
     record_flush: int = Field(8192, ge=1, description="buffered step rows per database write")
     score_states: int = Field(10_000, ge=1, le=1_000_000, description="recent training states kept to score the final teacher (tau)")
     threads: int = Field(1, ge=1, le=1024, description="torch CPU threads")
+    eval_actions: Literal["sample", "greedy"] = Field("sample", json_schema_extra=ADDED_LATER, description="evaluation actions: sample from the masked policy, or greedy = argmax of the masked logits")
 
 
 class EnergyConfig(_Section):

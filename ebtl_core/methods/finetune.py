@@ -1,14 +1,18 @@
-"""Fine-tuning: the student starts as a copy of the teacher; the trunk (conv layers) stays frozen."""
+"""Fine-tuning: the student starts as a copy of the teacher; the trunk (conv layers) stays frozen.
+
+What is frozen is the network's ``encoder_parameters()``: the shared trunk, or for ``model.arch:
+towers`` both towers' convs (only the two linear heads learn)."""
 from __future__ import annotations
 
 from pydantic import Field
 
+from ebtl_core.errors import RecipeError, RunError
 from ebtl_core.methods.base import Method, MethodConfig
-from ebtl_core.nets import ActorCritic
+from ebtl_core.nets import ActorCritic, weights_mismatch
 
 
 class FineTuneConfig(MethodConfig):
-    freeze_trunk: bool = Field(True, description="freeze the trunk (conv layers), as the paper's baseline does")
+    freeze_trunk: bool = Field(True, description="freeze the trunk (conv layers; both conv towers for model.arch towers), as the paper's baseline does")
 
 
 class FineTune(Method):
@@ -19,7 +23,18 @@ class FineTune(Method):
     Config = FineTuneConfig
 
     def init_student(self, student: ActorCritic) -> None:
-        student.load_state_dict(self.teacher.net.state_dict())
+        teacher = self.teacher.net
+        problem = weights_mismatch(student, teacher)
+        if problem is not None:  # torch's own error is a page of key names
+            raise RunError(f"fine-tuning starts the student as a copy of teacher run {self.teacher.run_id}, but the "
+                           f"teacher's network (model.arch {teacher.arch}) does not fit the student's "
+                           f"(model.arch {student.arch}): {problem}; use a teacher trained with the "
+                           f"student's model settings")
+        student.load_state_dict(teacher.state_dict())
         if self.config.freeze_trunk:
-            for p in student.trunk.parameters():
+            frozen = student.encoder_parameters()
+            if not frozen:
+                raise RecipeError(f"transfer.finetune.freeze_trunk: the student's network (model.arch "
+                                  f"{student.arch}) has no trunk to freeze; set it to false")
+            for p in frozen:
                 p.requires_grad_(False)
