@@ -258,9 +258,10 @@ def _item(name: str):
         "regularisation": "Students of energy-regularised vs plain teachers (paper Fig. 5a).",
         "heatmap": "Average energy quantile per agent cell (paper Fig. 5b).",
         "tables": "Teacher checkpoints, transfer horizons and hyperparameters (appendix tables).",
+        "teachers": "Teachers over seeds: source success and energy separation (AUROC on the OOD set).",
     }[name]
     return command
 
 
-for _name in ("transfer-grid", "guidance", "curves", "regularisation", "heatmap", "tables"):
+for _name in ("transfer-grid", "guidance", "curves", "regularisation", "heatmap", "tables", "teachers"):
     report_app.command(_name)(_item(_name))

@@ -60,8 +60,10 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     md = (out / "report.md").read_text()
     for title in ("Relative transfer performance", "Correct and incorrect guidance", "Evaluation returns",
                   "Energy-score distributions", "With vs without energy regularisation", "Energy quantile per cell",
-                  "Teacher checkpoints"):
+                  "Teacher checkpoints", "Teachers over seeds"):
         assert title in md, title
+    assert "AUROC, OOD set" in md and "AUROC, students' states" in md
+    assert "| no |" in md and "| yes, lambda 0.1, margins (10.0, 15.0)" in md   # both teachers, apart
     # one margin setting only: the sensitivity item says what to run; on Locked Room 256 steps are too few
     # for no transfer to score at all, so relative performance is undefined, and the item says why
     assert md.count("Not filled") == (1 if task == "alt_goal" else 2) and "Sensitivity" in md

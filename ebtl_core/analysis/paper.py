@@ -464,6 +464,53 @@ def item_tables(store, runs: pd.DataFrame, teachers: pd.DataFrame) -> Section:
     return sec
 
 
+def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
+    """Teachers over seeds: source-task success and how well their energy separates familiar from
+    unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
+    sec = Section("teachers", "Teachers over seeds: source success and energy separation",
+                  "Sec. 5 (teachers), claim C2", command=cmd(["report", "teachers"]))
+    per = []
+    for t in teachers.to_dict("records"):
+        cfg = flat_config(t["recipe_text"])
+        ev = store.evaluations(t["id"])
+        ood = store.ood_scores(t["id"])
+        if ev.empty:
+            continue
+        ev = ev.sort_values("step")
+        succ = ev["success_rate"] if ev["success_rate"].notna().any() else None
+        first = ev.loc[succ >= 0.9, "step"] if succ is not None else pd.Series(dtype=float)
+        fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
+        phi = ood["phi"].to_numpy(float) if len(ood) else np.zeros(0)
+        regularised = bool(cfg.get("energy.regularize"))
+        per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
+                                                     f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
+                    "steps": t["current_step"], "seed": t["seed"],
+                    "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
+                    "first_09": float(first.iloc[0]) if len(first) else float("nan"),
+                    "auroc": stats.auroc(phi[fam], phi[~fam])})
+    if not per:
+        sec.missing = "needs finished teacher runs with evaluations"
+        return sec
+    frame = pd.DataFrame(per)
+    rows = []
+    for keys, g in frame.groupby(["env", "energy loss", "steps"], sort=True):
+        row = dict(zip(["env", "energy loss", "steps"], keys))
+        row["steps"] = f"{int(row['steps']):,}"
+        for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
+            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean"))
+        reached = g["first_09"].dropna()
+        row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
+        row["seeds"] = len(g)
+        rows.append(row)
+    sec.rows, sec.body = rows, (_table(rows, list(rows[0])) +
+                                "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
+                                "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
+                                "than an unfamiliar one, over the teacher's labelled random-policy target states "
+                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% bootstrap interval.\n")
+    sec.runs = sorted(teachers["name"])
+    return sec
+
+
 def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
     from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, teacher_separation
     sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
@@ -508,6 +555,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str]) ->
         if family == "minigrid":
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
     if not teachers.empty:
+        sections.append(item_teachers(store, teachers, cmd))
         sections.append(item_tables(store, transfers if not transfers.empty else teachers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
     return sections
