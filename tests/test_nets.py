@@ -201,3 +201,30 @@ def test_finetune_with_a_teacher_of_another_arch_fails_in_one_line(db):
     res = ebtl("transfer", TRANSFER, "--method", "ksrl", "--teacher", "towers-teacher", *TINY,
                "--set", "model.arch=grid_conv", "--name", "ksrl-grid-student", "--db", db)
     assert res.exit_code == 0, res.output
+
+
+def test_5x5_rooms_teacher_passes_the_teacher_envs_check(db):
+    rooms5 = ["--set", "env.room_size=5"]
+    res = ebtl("teacher", "train", TEACHER, *TINY, *TOWERS, *rooms5, "--name", "towers-teacher-r5", "--db", db)
+    assert res.exit_code == 0, res.output
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "towers-teacher-r5", *TINY, *TOWERS, *rooms5,
+               "--name", "towers-ebtl-r5", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert _net(db, "towers-ebtl-r5")["policy_head.out.weight"].shape == (7, 64 * 4 * 4)   # 13x13 grid
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "studies/ablations").glob("*.yaml")), ids=lambda p: p.stem)
+def test_ablation_studies_plan_what_their_headers_say(path):
+    import re
+    from ebtl_core.studies import load_study
+    study = load_study(path)
+    header = re.search(r"(\d+) runs \((\d+) teachers? \+ (\d+) students\)", path.read_text())
+    assert header, f"{path.name}: header lacks 'N runs (T teachers + S students)'"
+    runs, teachers, students = map(int, header.groups())
+    assert (len(study.items), len(study.teachers), len(study.items) - len(study.teachers)) == (runs, teachers, students)
+    steps = sum(i.steps for i in study.items)
+    assert f"~{steps / 1e6:.1f}M env steps" in path.read_text()
+    for item in study.items:
+        if item.kind == "transfer" and isinstance(item.teacher, type(item)):
+            s, t = item.resolve(), item.teacher.resolve()
+            assert s.model.arch == t.model.arch and s.env.room_size == t.env.room_size, item.name
