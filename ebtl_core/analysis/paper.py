@@ -154,7 +154,7 @@ def _summary_rows(table: pd.DataFrame, by: list[str], values: list[str]) -> list
     summ = stats.summarize(table, by, values)
     rows = []
     for r in summ.to_dict("records"):
-        row = {k: r[k] for k in by}
+        row = {k: ("–" if isinstance(r[k], float) and r[k] != r[k] else r[k]) for k in by}   # NaN: not this method's key
         for v in values:
             row[f"{v} mean [95% CI]"] = _fmt_ci(r[f"{v}_mean"], r[f"{v}_mean_low"], r[f"{v}_mean_high"])
             row[f"{v} IQM [95% CI]"] = _fmt_ci(r[f"{v}_iqm"], r[f"{v}_iqm_low"], r[f"{v}_iqm_high"])
