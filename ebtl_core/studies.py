@@ -128,7 +128,8 @@ def _label(axes: dict[str, Any]) -> str:
             parts.extend(f"{k.split('.')[-1]}{_fmt(v)}" for k, v in value.items())
         else:
             parts.append(f"{ABBREV.get(key, key.split('.')[-1])}{_fmt(value)}")
-    return "-".join(parts) or "run"
+    # paired keys with one value (model.arch + teacher.model.arch) say it once
+    return "-".join(dict.fromkeys(parts)) or "run"
 
 
 def _expand(grid: dict[str, list]) -> list[dict[str, Any]]:

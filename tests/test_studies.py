@@ -170,3 +170,10 @@ grids:
         store.update_run(b["id"], current_step=128)
     res = ebtl("report", "compare", "--run", a["name"], "--run", b["name"], "--db", db)
     assert res.exit_code == 1 and "different budgets" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_paired_keys_with_one_value_are_named_once():
+    from ebtl_core.studies import _label
+    axes = {"transfer.method": "none", "arch": {"model.arch": "towers", "teacher.model.arch": "towers"}, "seed": 0}
+    assert _label(axes) == "none-archtowers-s0"
+    assert _label({"m": {"energy.m_in": 10, "energy.m_out": 15}}) == "m_in10-m_out15"
