@@ -1,55 +1,91 @@
-"""PPO update on TorchRL's ClipPPOLoss and GAE, with EBTL's off-policy correction (paper eq. 3).
+"""PPO update: a clipped-PPO loss on the plain actor-critic (the maths of TorchRL 0.14's
+``ClipPPOLoss``, op for op) and TorchRL's GAE, with EBTL's off-policy correction (paper eq. 3).
 
-Off-policy correction. The rollout stores, as ``action_log_prob`` (ClipPPOLoss's sample log-prob),
-the log-prob of whichever policy acted: the student's at collection time on student steps, the
-teacher's on teacher steps. ClipPPOLoss's ratio exp(log pi_S - action_log_prob) is then
-pi_S/pi_old on student steps and pi_S/pi_T on teacher steps, clipped to [1-eps, 1+eps] as usual.
-The value loss is weighted per sample by the same ratio, DETACHED and evaluated at the start of the
-update (pi_old/pi_behaviour: exactly 1 on student steps, pi_old/pi_T on teacher steps), then clamped
-to at most ``ppo.value_ratio_max``. Advantages come from GAE on the stored values and are not
-reweighted.
+Off-policy correction. The rollout stores, as ``action_log_prob`` (the sample log-prob), the
+log-prob of whichever policy acted: the student's at collection time on student steps, the
+teacher's on teacher steps. The ratio exp(log pi_S - action_log_prob) is then pi_S/pi_old on
+student steps and pi_S/pi_T on teacher steps, clipped to [1-eps, 1+eps] as usual. The value loss is
+weighted per sample by the same ratio, DETACHED and evaluated at the start of the update
+(pi_old/pi_behaviour: exactly 1 on student steps, pi_old/pi_T on teacher steps), then clamped to at
+most ``ppo.value_ratio_max``. Advantages come from GAE on the stored values and are not reweighted.
+
+Why not ``ClipPPOLoss`` itself: on our small networks its TensorDict and distribution plumbing cost
+about as much as the network's own work. ``PPOLoss`` below performs the same tensor operations in
+the same order (masked log-softmax as ``MaskedCategorical`` builds it, log-prob through
+``cross_entropy``, the masked entropy, the clipped surrogate via stack + min, value clipping via
+maximum), so losses and gradients are bit-identical to ``ClipPPOLoss(reduction="none")``
+(tests/test_ppo.py checks it with ``torch.equal``).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.modules import MaskedCategorical, ProbabilisticActor
-from torchrl.objectives import ClipPPOLoss
+import torch.nn.functional as F
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from ebtl_core.nets import ActorCritic
 
+#: ClipPPOLoss's advantage-standardisation floor (torchrl._utils._standardize: float32 resolution)
+_STD_EPS = torch.finfo(torch.float).resolution
 
-def build_loss(net: ActorCritic, cfg) -> ClipPPOLoss:
-    """ClipPPOLoss over the actor-critic (its trunk feeds both heads), per-sample (reduction='none')."""
-    trunk = TensorDictModule(net.trunk, in_keys=["observation"], out_keys=["hidden"])
-    actor = ProbabilisticActor(
-        TensorDictSequential(trunk, TensorDictModule(net.policy_head, in_keys=["hidden"], out_keys=["logits"])),
-        in_keys={"logits": "logits", "mask": "action_mask"},
-        out_keys=["action"],
-        distribution_class=MaskedCategorical,
-        return_log_prob=True,
-    )
-    # The critic reads the "hidden" features the actor has just written into the loss's tensordict
-    # (ClipPPOLoss evaluates the actor first), so the trunk runs once per minibatch, not twice:
-    # measured 2.5x faster per update than a critic with its own copy of the trunk in the graph.
-    critic = TensorDictModule(net.value_head, in_keys=["hidden"], out_keys=["state_value"])
-    loss = ClipPPOLoss(
-        actor, critic,
-        clip_epsilon=cfg.clip_epsilon,
-        entropy_coeff=cfg.entropy_coef,
-        critic_coeff=cfg.vf_coef,
-        loss_critic_type="l2",
-        normalize_advantage=cfg.normalize_advantage,
-        clip_value=cfg.vf_clip if cfg.vf_clip is not None else False,
-        reduction="none",
-        functional=False,
-    )
-    loss.set_keys(sample_log_prob="action_log_prob")
-    return loss
+
+class PPOLoss:
+    """The per-sample clipped-PPO loss of one minibatch. The coefficients are float32 tensors, as
+    ClipPPOLoss keeps them (buffers), so every product rounds the same way."""
+
+    def __init__(self, cfg, device: torch.device | str = "cpu"):
+        def t(x):
+            return torch.tensor(x, device=device)
+        eps = t(cfg.clip_epsilon)
+        self.clip_low, self.clip_high = (-eps).log1p(), eps.log1p()   # bounds on the log-ratio
+        self.neg_entropy_coef = -t(cfg.entropy_coef)
+        self.vf_coef = t(cfg.vf_coef) if cfg.vf_coef > 0 else None   # ClipPPOLoss drops the critic at 0
+        self.vf_clip = t(cfg.vf_clip) if cfg.vf_clip is not None else None
+        self.normalize_advantage = cfg.normalize_advantage
+
+    def __call__(self, net: ActorCritic, mb: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Per-sample ``loss_objective``, ``loss_critic`` (vf_coef included, not yet weighted) and
+        ``loss_entropy`` as [B] tensors; ``entropy``, ``clip_fraction``, ``kl_approx`` as detached
+        means; ``logits`` (raw, with grad)."""
+        advantage = mb["advantage"].unsqueeze(-1)
+        if self.normalize_advantage and advantage.numel() > 1:
+            advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(_STD_EPS)
+        mask = mb["action_mask"]
+        logits, value = net(mb["observation"])
+        # MaskedCategorical(logits, mask): masked_fill, then Categorical's normalisation
+        masked = logits.masked_fill(~mask, float("-inf"))
+        logp_all = masked - masked.logsumexp(dim=-1, keepdim=True)
+        log_prob = -F.cross_entropy(logp_all, mb["action"], reduction="none")
+        log_prob = torch.where(torch.isfinite(log_prob), log_prob, float("-inf"))
+        prev = mb["action_log_prob"]
+        log_weight = (log_prob - prev).unsqueeze(-1)
+        kl_approx = (prev - log_prob).unsqueeze(-1)
+        gain1 = log_weight.exp() * advantage
+        log_weight_clip = log_weight.clamp(self.clip_low, self.clip_high)
+        clip_fraction = (log_weight_clip != log_weight).to(log_weight.dtype).mean()
+        gain2 = log_weight_clip.exp() * advantage
+        # stack + min as ClipPPOLoss (on ties, i.e. unclipped ratios, min sends the whole gradient to one
+        # side where torch.minimum would send half to each: the same sum but for subnormals)
+        gain = torch.stack([gain1, gain2], -1).min(dim=-1).values
+        out = {"loss_objective": (-gain).squeeze(-1), "clip_fraction": clip_fraction,
+               "kl_approx": kl_approx.detach().mean(), "logits": logits}
+        # MaskedCategorical.entropy over the valid actions
+        lp = torch.masked_fill(logp_all, (~mask) | (~logp_all.isfinite()), torch.finfo(logp_all.dtype).min)
+        lp = lp - lp.logsumexp(-1, keepdim=True)
+        entropy = (-(lp * lp.exp()).sum(-1)).unsqueeze(-1)
+        out["entropy"] = entropy.detach().mean()
+        out["loss_entropy"] = (self.neg_entropy_coef * entropy).squeeze(-1)
+        if self.vf_coef is not None:
+            target, value = mb["value_target"].unsqueeze(-1), value.unsqueeze(-1)
+            loss_value = F.mse_loss(target, value, reduction="none")
+            if self.vf_clip is not None:
+                old = mb["state_value"].unsqueeze(-1)
+                clipped = (value - old).clamp(-self.vf_clip, self.vf_clip)
+                loss_value = torch.maximum(loss_value, F.mse_loss(target, old + clipped, reduction="none"))
+            out["loss_critic"] = (self.vf_coef * loss_value).squeeze(-1)
+        return out
 
 
 def gae(cfg, value: torch.Tensor, next_value: torch.Tensor, reward: torch.Tensor,
@@ -66,6 +102,22 @@ def gae(cfg, value: torch.Tensor, next_value: torch.Tensor, reward: torch.Tensor
     return adv.squeeze(-1).transpose(0, 1), target.squeeze(-1).transpose(0, 1)
 
 
+def make_optimizer(net: ActorCritic, cfg) -> torch.optim.Optimizer:
+    """Adam over the trainable parameters; foreach (multi-tensor) steps give the same numbers as
+    the single-tensor loop in fewer ops (tests/test_ppo.py checks both)."""
+    return torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=cfg.lr, foreach=True)
+
+
+def restore_optimizer(optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """Load a checkpoint's optimizer state, keeping this optimizer's implementation choice (a saved
+    param group carries its own ``foreach``/``fused`` flags, and checkpoints written before
+    ``make_optimizer`` chose one say ``None``)."""
+    keep = [{k: g.get(k) for k in ("foreach", "fused")} for g in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for group, flags in zip(optimizer.param_groups, keep):
+        group.update(flags)
+
+
 @dataclass
 class UpdateStats:
     loss_objective: float
@@ -80,7 +132,35 @@ class UpdateStats:
         return dict(self.__dict__)
 
 
-def ppo_update(loss_module: ClipPPOLoss, optimizer: torch.optim.Optimizer, net: ActorCritic, batch: dict[str, torch.Tensor],
+class _Minibatch(Mapping):
+    """The minibatch the loss terms see: a key is gathered from the batch in the epoch's shuffled
+    order on first read (minibatches are slices of that gather), so the update pays only for the
+    keys something reads; plugins may still read any batch key."""
+
+    def __init__(self, batch: dict[str, torch.Tensor], perm: torch.Tensor, sl: slice, shuffled: dict):
+        self._batch, self._perm, self._sl, self._shuffled = batch, perm, sl, shuffled
+        self._rows: dict[str, torch.Tensor] = {}
+
+    def __getitem__(self, key: str) -> torch.Tensor:
+        rows = self._rows.get(key)
+        if rows is None:
+            full = self._shuffled.get(key)
+            if full is None:
+                full = self._shuffled[key] = self._batch[key][self._perm]
+            rows = self._rows[key] = full[self._sl]
+        return rows
+
+    def __iter__(self):
+        return iter(self._batch)
+
+    def __len__(self) -> int:
+        return len(self._batch)
+
+
+_STATS = tuple(UpdateStats.__dataclass_fields__)
+
+
+def ppo_update(loss_fn: PPOLoss, optimizer: torch.optim.Optimizer, net: ActorCritic, batch: dict[str, torch.Tensor],
                cfg, generator: torch.Generator, terms=(), global_step: int = 0) -> UpdateStats:
     """``epochs`` passes of shuffled minibatches over a flat batch.
 
@@ -88,31 +168,34 @@ def ppo_update(loss_module: ClipPPOLoss, optimizer: torch.optim.Optimizer, net: 
     advantage, value_target, state_value, value_weight (+ whatever the loss terms read).
     ``terms`` are loss terms (``methods.base.LossTerm``: the method, the energy regularisation);
     each minibatch adds, in order, every ``term.extra_loss(logits, minibatch, global_step)`` that is
-    not None, ``logits`` being the student's (with grad) when some term needs them."""
+    not None, ``logits`` being the student's (with grad) when some term needs them.
+
+    The statistics are kept as tensors and read once per update (one sync, not seven per
+    minibatch), then averaged in Python floats in minibatch order."""
     terms = list(terms)
     for term in terms:
         term.begin_update(global_step)
     want_logits = any(t.needs_student_logits() for t in terms)
     size = batch["action"].shape[0]
     params = [p for p in net.parameters() if p.requires_grad]
-    sums = dict.fromkeys(UpdateStats.__dataclass_fields__, 0.0)
-    count = 0
-    td_keys = ("observation", "action_mask", "action", "action_log_prob", "state_value", "value_target", "advantage")
+    zero = torch.zeros((), device=batch["action"].device)
+    rows: list[torch.Tensor] = []
     for _ in range(cfg.epochs):
-        perm = torch.randperm(size, generator=generator)
+        perm = torch.randperm(size, generator=generator).to(batch["action"].device)
+        shuffled: dict[str, torch.Tensor] = {}
         for start in range(0, size, cfg.minibatch_size):
-            idx = perm[start:start + cfg.minibatch_size]
-            mb = {k: v[idx] for k, v in batch.items()}
-            td = TensorDict(
-                {k: mb[k].unsqueeze(-1) if k in ("state_value", "value_target", "advantage") else mb[k] for k in td_keys},
-                batch_size=[idx.shape[0]],
-            )
-            out = loss_module(td)
+            mb = _Minibatch(batch, perm, slice(start, start + cfg.minibatch_size), shuffled)
+            out = loss_fn(net, mb)
             loss_objective = out["loss_objective"].mean()
-            loss_critic = (mb["value_weight"] * out["loss_critic"]).mean()
             loss_entropy = out["loss_entropy"].mean()
-            loss = loss_objective + loss_critic + loss_entropy
+            if "loss_critic" in out:
+                loss_critic = (mb["value_weight"] * out["loss_critic"]).mean()
+                loss = loss_objective + loss_critic + loss_entropy
+            else:  # vf_coef = 0: no critic term at all
+                loss_critic, loss = zero, loss_objective + loss_entropy
             extra = None
+            # a second student forward, as the ClipPPOLoss path had: reusing the loss's logits would
+            # save it but sums the trunk's gradient in another order (not bit-identical)
             logits = net.logits(mb["observation"]) if want_logits else None
             for term in terms:
                 part = term.extra_loss(logits, mb, global_step)
@@ -125,12 +208,13 @@ def ppo_update(loss_module: ClipPPOLoss, optimizer: torch.optim.Optimizer, net: 
             if cfg.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             optimizer.step()
-            count += 1
-            sums["loss_objective"] += loss_objective.item()
-            sums["loss_critic"] += loss_critic.item()
-            sums["loss_entropy"] += loss_entropy.item()
-            sums["loss_extra"] += extra.item() if extra is not None else 0.0
-            sums["entropy"] += out["entropy"].mean().item()
-            sums["clip_fraction"] += out["clip_fraction"].mean().item()
-            sums["kl_approx"] += out["kl_approx"].mean().item()
-    return UpdateStats(**{k: v / max(count, 1) for k, v in sums.items()})
+            rows.append(torch.stack([loss_objective.detach(), loss_critic.detach(), loss_entropy.detach(),
+                                     extra.detach() if extra is not None else zero, out["entropy"],
+                                     out["clip_fraction"].detach(), out["kl_approx"]]))
+    if not rows:
+        return UpdateStats(**dict.fromkeys(_STATS, 0.0))
+    sums = dict.fromkeys(_STATS, 0.0)
+    for row in torch.stack(rows).tolist():
+        for k, v in zip(_STATS, row):
+            sums[k] += v
+    return UpdateStats(**{k: v / len(rows) for k, v in sums.items()})

@@ -27,7 +27,7 @@ from ebtl_core.errors import RunError  # noqa: F401  (re-exported: runner errors
 from ebtl_core.evaluation import EVAL_SEED_OFFSET, evaluate
 from ebtl_core.methods import Method, Teacher, get
 from ebtl_core.nets import ActorCritic, build_actor_critic
-from ebtl_core.ppo import build_loss, gae, ppo_update
+from ebtl_core.ppo import PPOLoss, gae, make_optimizer, ppo_update, restore_optimizer
 from ebtl_core.recipe import Recipe
 from ebtl_core.rollout import EnvCursor, collect
 from ebtl_core.states import StateRing, ood_set
@@ -74,8 +74,8 @@ class Runner:
         options = r.transfer.options if r.kind == "transfer" else None
         self.method: Method = get(self.method_name)(options, self.teacher, r.train.steps, episode_limit(r.env))
         self.method.init_student(self.net)
-        self.loss = build_loss(self.net, r.ppo)
-        self.optimizer = torch.optim.Adam([p for p in self.net.parameters() if p.requires_grad], lr=r.ppo.lr)
+        self.loss = PPOLoss(r.ppo, self.device)
+        self.optimizer = make_optimizer(self.net, r.ppo)
         keep = max(r.train.score_states, r.energy.in_frames if r.energy.regularize else 0)
         self.ring = StateRing(keep, self.env.obs_shape, self.env.obs_dtype) if r.kind == "teacher" else None
         self.ood = None  # the teacher's fixed OOD set: (states, familiar labels)
@@ -130,7 +130,7 @@ class Runner:
             self.store.truncate_after(self.run_id, -1)
             return
         self.net.load_state_dict(state["net"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        restore_optimizer(self.optimizer, state["optimizer"])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.env.load_state_dict(state["env"])
