@@ -59,7 +59,13 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
             horizon: int, global_step: int, total_steps: int, generator: torch.Generator,
             device: torch.device, record: bool, energy_cfg=None) -> Batch:
     """Step ``horizon`` times. ``phi`` is the teacher's energy score, or, in a teacher's own run
-    (no teacher), the training network's score of its own states, with ``energy_cfg``'s settings."""
+    (no teacher), the training network's score of its own states, with ``energy_cfg``'s settings.
+
+    The teacher's forward pass is skipped for the whole rollout when nothing can use it: no step is
+    recorded (so no phi is stored) and the method says the teacher is out of use from
+    ``global_step`` on (``Method.teacher_in_use``: it can no longer act and the update reads no
+    teacher log-probs). ``teacher_acts`` is still called, with ``phi=None``, so the method draws the
+    same random numbers as when the teacher runs: skipping changes no number."""
     n = env.num_envs
     obs_buf, mask_buf, act_buf, logp_buf, slogp_buf, val_buf, nval_buf = [], [], [], [], [], [], []
     rew_buf, term_buf, done_buf, guided_buf, tlogp_buf = [], [], [], [], []
@@ -68,6 +74,8 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
                                             "agent_cell", "agent_dir")}
     episodes: list[dict] = []
     step = global_step
+    run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
+    own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
     with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
         for _ in range(horizon):
             obs_t = torch.as_tensor(cursor.obs, device=device)
@@ -77,9 +85,9 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
             action = sample(s_logp, generator)
             guided, phi = None, None
             fields: dict = {}
-            if teacher is None and energy_cfg is not None:  # a teacher's own run: its own familiarity
+            if own_phi:  # a teacher's own run: its own familiarity
                 phi = energy_score(logits, energy_cfg.temperature, mask_t if energy_cfg.masked else None)
-            if teacher is not None:
+            if run_teacher:
                 t_logits = teacher.net.logits(obs_t)
                 t_logp = masked_log_probs(t_logits, mask_t)
                 phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
@@ -89,6 +97,13 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
                 if guided.any():
                     action = torch.where(guided, sample(t_logp, generator), action)
                 tlogp_buf.append(t_logp)
+            elif teacher is not None:  # teacher out of use: the method still draws what it always draws
+                ep_step = torch.as_tensor(cursor.info["episode_step"])
+                guided, _ = method.teacher_acts(StepContext(step, total_steps, ep_step, None, generator))
+                if guided.any():
+                    raise RuntimeError(f"method {method.name!r} said the teacher is out of use from step {global_step} "
+                                       f"(teacher_in_use) but let it act at step {step}")
+                guided = guided.to(device)
             behaviour = s_logp.gather(-1, action[:, None]).squeeze(-1)
             student_logp = behaviour
             if guided is not None and guided.any():

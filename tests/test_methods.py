@@ -144,3 +144,63 @@ def test_jsrl_judges_the_combined_policy_and_reads_the_old_patience_key():
         warnings.simplefilter("always")
         old = JSRLConfig.model_validate({"patience": 3})
     assert old.window == 3 and any("patience" in str(w.message) for w in caught)
+
+
+# -- teacher_in_use: when the rollout may skip the teacher's forward pass
+
+
+def test_guidance_methods_use_the_teacher_until_delta_is_zero():
+    for m in (EBTL(EBTLConfig(q=0.5, delta0=0.8, decay_fraction=0.5), make_teacher(), total_steps=1000),
+              ActionAdvising(GuidanceConfig(delta0=0.8, decay_fraction=0.5), make_teacher(), total_steps=1000)):
+        assert m.teacher_in_use(0) and m.teacher_in_use(499)
+        assert not m.teacher_in_use(500) and not m.teacher_in_use(10_000)
+
+
+def test_ebtl_without_phi_guides_nowhere_and_draws_the_same_numbers():
+    m = EBTL(EBTLConfig(q=0.5, delta0=1.0, decay_fraction=0.5), make_teacher(), total_steps=1000)
+    with_phi, without = ctx([10.0, 60.0, 99.0], step=600, seed=3), ctx([10.0, 60.0, 99.0], step=600, seed=3)
+    without.phi = None
+    m.teacher_acts(with_phi)
+    guided, fields = m.teacher_acts(without)
+    assert not guided.any() and guided.shape == (3,) and fields == {}
+    assert torch.equal(with_phi.generator.get_state(), without.generator.get_state())
+
+
+def test_jsrl_uses_the_teacher_while_its_horizon_is_positive():
+    lin = JumpStart(JSRLConfig(schedule="linear", h0=40, decay_fraction=0.5), make_teacher(), 1000, episode_limit=100)
+    assert lin.teacher_in_use(0) and lin.teacher_in_use(480)      # h(480) = 1
+    assert not lin.teacher_in_use(500)
+    cur = JumpStart(JSRLConfig(schedule="curriculum", stages=2, window=1), make_teacher(), 1000, episode_limit=100)
+    assert cur.teacher_in_use(10_000)                               # stage 0 whatever the step
+    for r in (0.5, 0.5, 0.5):
+        cur.on_guided_evaluation(0, r)
+    assert cur.stage == 2 and not cur.teacher_in_use(0)
+    guided, _ = cur.teacher_acts(StepContext(0, 1000, torch.zeros(3, dtype=torch.long), None, torch.Generator()))
+    assert not guided.any()                                          # and it needs no phi to say so
+
+
+def test_ksrl_uses_the_teacher_and_the_student_logits_while_its_weight_is_positive():
+    m = Kickstarting(KSRLConfig(weight0=1.0, decay_fraction=0.5), make_teacher(), total_steps=1000)
+    assert m.teacher_in_use(0) and m.teacher_in_use(499) and not m.teacher_in_use(500)
+    assert m.needs_student_logits()
+    m.begin_update(500)
+    assert not m.needs_student_logits()  # no second student forward for a term that adds nothing
+    m.begin_update(100)
+    assert m.needs_student_logits()
+
+
+def test_finetune_and_no_transfer_never_use_the_teacher_in_the_rollout():
+    assert not FineTune(FineTuneConfig(), make_teacher(), 10).teacher_in_use(0)
+    assert not Method(None, make_teacher(), 10).teacher_in_use(0)
+
+
+def test_a_plugin_that_guides_or_asks_for_a_teacher_is_assumed_to_use_it():
+    class Guiding(Method):
+        def teacher_acts(self, ctx):
+            return ctx.phi > 0, {}
+
+    class Needing(Method):
+        needs_teacher = True
+
+    assert Guiding(None, make_teacher(), 10).teacher_in_use(10**9)
+    assert Needing(None, make_teacher(), 10).teacher_in_use(10**9)

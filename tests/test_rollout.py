@@ -1,11 +1,16 @@
-"""The rollout's per-step records: one row per env copy and step, each column what happened then."""
+"""The rollout: its per-step records (one row per env copy and step, each column what happened then)
+and when it skips the teacher's forward pass."""
+from types import SimpleNamespace
+
 import numpy as np
+import pytest
 import torch
 
 from ebtl_core.envs.fourrooms import FourRoomsConfig, make_batched
-from ebtl_core.methods import EBTL, Method, Teacher
+from ebtl_core.methods import EBTL, Kickstarting, Method, Teacher
 from ebtl_core.nets import build_actor_critic
 from ebtl_core.methods.ebtl import EBTLConfig
+from ebtl_core.methods.ksrl import KSRLConfig
 from ebtl_core.rollout import EnvCursor, collect
 
 N, HORIZON, FIRST = 4, 40, 1000
@@ -70,3 +75,88 @@ def test_without_teacher_there_are_no_guidance_columns():
     batch, _ = rollout(record=True, with_teacher=False)
     assert set(batch.records) == {"global_step", "env_index", "episode_step", "familiar", "action", "reward", "done",
                                   "cell_x", "cell_y", "facing"}  # env state, not guidance
+
+
+# -- skipping the teacher's forward pass once nothing can use it
+
+def run_with(method_for, record: bool, first: int = FIRST, energy_cfg=None, with_teacher: bool = True):
+    """One rollout with ``method_for(teacher)``; returns the batch, how often the teacher's network
+    ran, and the generator's final state."""
+    torch.manual_seed(0)
+    student = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    teacher = Teacher(build_actor_critic("grid_conv", (9, 9, 3), 7), np.linspace(1.0, 3.0, 100)) if with_teacher else None
+    calls = []
+    if teacher is not None:
+        logits = teacher.net.logits
+        teacher.net.logits = lambda obs: calls.append(1) or logits(obs)
+    env = make_batched(FourRoomsConfig(task="alt_goal", variant="target", num_envs=N, max_steps=12), seed=0)
+    obs, info = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    batch = collect(env, EnvCursor(obs, info), student, method_for(teacher), teacher, HORIZON, first, 4000, gen,
+                    torch.device("cpu"), record, energy_cfg)
+    return batch, len(calls), gen.get_state()
+
+
+def ebtl_until(zero_at: float):
+    return lambda teacher: EBTL(EBTLConfig(q=0.3, delta0=0.7, decay_fraction=zero_at), teacher, total_steps=4000)
+
+
+class AlwaysTeacher(EBTL):
+    """EBTL that never lets the rollout skip its teacher (the reference for skipping)."""
+
+    def teacher_in_use(self, global_step):
+        return True
+
+
+def test_teacher_is_skipped_once_delta_is_zero_and_nothing_is_recorded_and_nothing_changes():
+    # delta reaches 0 at 500 steps, the rollout starts at 1000: no step can be guided
+    skipped, calls, state = run_with(ebtl_until(0.125), record=False)
+    assert calls == 0 and "teacher_logp" not in skipped.tensors and not skipped.tensors["guided"].any()
+    ran, ref_calls, ref_state = run_with(lambda t: AlwaysTeacher(EBTLConfig(q=0.3, delta0=0.7, decay_fraction=0.125), t, 4000),
+                                         record=False)
+    assert ref_calls == HORIZON
+    for k, v in skipped.tensors.items():
+        assert torch.equal(v, ran.tensors[k]), k
+    assert torch.equal(state, ref_state)  # the method drew the same random numbers either way
+
+
+def test_teacher_runs_while_it_may_act_or_while_its_phi_is_recorded():
+    _, calls, _ = run_with(ebtl_until(1.0), record=False)       # delta > 0
+    assert calls == HORIZON
+    batch, calls, _ = run_with(ebtl_until(0.125), record=True)  # delta = 0, but phi goes into the step rows
+    assert calls == HORIZON and "phi" in batch.records and not batch.records["guided"].any()
+
+
+def test_kickstarting_keeps_the_teacher_log_probs_while_its_weight_is_positive():
+    def ksrl(zero_at):
+        return lambda teacher: Kickstarting(KSRLConfig(decay_fraction=zero_at), teacher, total_steps=4000)
+    batch, calls, _ = run_with(ksrl(1.0), record=False)
+    assert calls == HORIZON and batch.tensors["teacher_logp"].shape == (HORIZON, N, 7)
+    batch, calls, _ = run_with(ksrl(0.125), record=False)
+    assert calls == 0 and "teacher_logp" not in batch.tensors
+
+
+def test_a_method_that_guides_after_saying_the_teacher_is_out_of_use_is_an_error():
+    class Liar(Method):
+        def teacher_in_use(self, global_step):
+            return False
+
+        def teacher_acts(self, ctx):
+            return torch.ones(ctx.episode_step.shape[0], dtype=torch.bool), {}
+
+    with pytest.raises(RuntimeError, match="out of use from step 1000"):
+        run_with(lambda teacher: Liar(None, teacher, 4000), record=False)
+
+
+def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
+    import ebtl_core.rollout as rollout_mod
+    calls = []
+    score = rollout_mod.energy_score
+    monkeypatch.setattr(rollout_mod, "energy_score", lambda *a: calls.append(1) or score(*a))
+    energy_cfg = SimpleNamespace(temperature=1.0, masked=False)
+    off, _, _ = run_with(lambda t: Method(None, None, 4000), record=False, energy_cfg=energy_cfg, with_teacher=False)
+    assert calls == []
+    on, _, _ = run_with(lambda t: Method(None, None, 4000), record=True, energy_cfg=energy_cfg, with_teacher=False)
+    assert len(calls) == HORIZON and on.records["phi"].shape == (N * HORIZON,)
+    for k, v in off.tensors.items():
+        assert torch.equal(v, on.tensors[k]), k

@@ -56,7 +56,8 @@ class StepContext:
     global_step: int                # env steps so far (all copies)
     total_steps: int                # the run's budget
     episode_step: torch.Tensor      # [N] step index of the current state within its episode
-    phi: torch.Tensor | None        # [N] teacher energy score (None without a teacher)
+    phi: torch.Tensor | None        # [N] teacher energy score (None without a teacher, or when the rollout
+                                    # skips it: see Method.teacher_in_use)
     generator: torch.Generator      # the run's seeded generator (guidance draws)
 
 
@@ -115,6 +116,17 @@ class Method(LossTerm):
     def teacher_acts(self, ctx: StepContext) -> tuple[torch.Tensor, dict[str, Any]]:
         n = ctx.episode_step.shape[0]
         return torch.zeros(n, dtype=torch.bool), {}
+
+    def teacher_in_use(self, global_step: int) -> bool:
+        """Whether the rollout that starts at ``global_step`` needs the teacher's forward pass for this
+        method: the teacher may still act there, or the update reads ``teacher_logp``. Once False it
+        must stay False for every later step (the schedules only decay). When it is False and no step
+        is recorded, the rollout skips the teacher and calls ``teacher_acts`` with ``ctx.phi=None``:
+        the method must then guide nowhere and draw the same random numbers as it would otherwise.
+
+        Default: a method that asks for a teacher (``needs_teacher``) or decides where it acts
+        (overrides ``teacher_acts``) is assumed to need it on every step."""
+        return self.needs_teacher or type(self).teacher_acts is not Method.teacher_acts
 
     # -- what to add to the loss: LossTerm.extra_loss (the minibatch holds observation, action_mask,
     #    teacher_logp, ...)

@@ -47,10 +47,18 @@ class EBTL(Method):
 
     def teacher_acts(self, ctx: StepContext):
         delta = self.delta(ctx.global_step)
+        n = ctx.episode_step.shape[0]
+        # p is drawn on every step, also once delta is 0 and the rollout skips the teacher (phi None),
+        # so the run's random stream never depends on whether the teacher ran
+        p = torch.rand(n, generator=ctx.generator)
+        if ctx.phi is None:
+            return torch.zeros(n, dtype=torch.bool), {}
         in_distribution = ctx.phi >= self.tau
-        p = torch.rand(ctx.phi.shape[0], generator=ctx.generator).to(ctx.phi.device)
-        guided = in_distribution & (p < delta)
+        guided = in_distribution & (p.to(ctx.phi.device) < delta)
         return guided, {"tau": self.tau, "delta": delta, "in_distribution": in_distribution}
+
+    def teacher_in_use(self, global_step: int) -> bool:
+        return self.delta(global_step) > 0  # delta only decays: once 0, no later step can be guided
 
     def metrics(self, global_step: int):
         return {"delta": self.delta(global_step), "tau": self.tau}

@@ -22,6 +22,9 @@ class FineTune(Method):
     needs_teacher = True
     Config = FineTuneConfig
 
+    def teacher_in_use(self, global_step: int) -> bool:
+        return False  # the teacher only gives the student its start
+
     def init_student(self, student: ActorCritic) -> None:
         teacher = self.teacher.net
         problem = weights_mismatch(student, teacher)

@@ -79,6 +79,10 @@ class JumpStart(Method):
     def teacher_acts(self, ctx: StepContext):
         return ctx.episode_step < self.horizon(ctx.global_step), {}
 
+    def teacher_in_use(self, global_step: int) -> bool:
+        # h only shrinks (the stage only advances, between rollouts; the linear schedule decays)
+        return self.horizon(global_step) > 0
+
     def eval_guidance(self, global_step: int):
         """The curriculum is judged on the combined policy: the guide acts where this mask says."""
         if self.config.schedule != "curriculum":

@@ -1,6 +1,7 @@
 """Kickstarting (Schmitt et al. 2018): PPO plus w(t) H(pi_T || pi_S), with w decaying linearly to 0.
 
-The teacher never acts; its (masked) log-probs are stored by the rollout, so the loss needs no extra
+The teacher never acts; its (masked) log-probs are stored by the rollout while the weight is above 0
+(once it is 0, and no step is recorded, the rollout skips the teacher), so the loss needs no extra
 teacher forward pass."""
 from __future__ import annotations
 
@@ -28,13 +29,21 @@ class Kickstarting(Method):
     order = 3
     needs_teacher = True
     Config = KSRLConfig
+    update_step = 0  # the global step of the update in progress (begin_update)
 
     def weight(self, global_step: int) -> float:
         cfg = self.config
         return linear_decay(cfg.weight0, global_step, cfg.decay_fraction * self.total_steps)
 
+    def begin_update(self, global_step: int) -> None:
+        self.update_step = global_step
+
     def needs_student_logits(self) -> bool:
-        return True
+        # once the weight is 0 the term adds nothing: no student forward pass for it
+        return self.weight(self.update_step) > 0
+
+    def teacher_in_use(self, global_step: int) -> bool:
+        return self.weight(global_step) > 0  # the teacher never acts; its log-probs serve the loss only
 
     def extra_loss(self, logits, minibatch, global_step):
         w = self.weight(global_step)
