@@ -356,6 +356,120 @@ def run_sb3(model, steps: int, collect=None, **extra) -> dict:
 
 
 # --------------------------------------------------------------------------------------------------
+# the pure-PyTorch bound
+# --------------------------------------------------------------------------------------------------
+
+
+def recipe_network(recipe) -> tuple[tuple[int, ...], int, str]:
+    """A recipe's observation shape, action count and ``model.arch`` (asked of its env, never stepped)."""
+    from ebtl_core.envs import family, make_env
+
+    env = make_env(recipe.env, 0)
+    try:
+        arch = family(recipe.env).default_arch if recipe.model.arch == "auto" else recipe.model.arch
+        return tuple(env.obs_shape), int(env.num_actions), arch
+    finally:
+        env.close()
+
+
+def bound_run(recipe, steps: int, seed: int = 0, adam: str = "foreach") -> dict:
+    """:func:`torch_bound` with a recipe's network and PPO hyperparameters."""
+    shape, actions, arch = recipe_network(recipe)
+    return torch_bound(steps, ppo_hparams(recipe), shape, actions, seed, arch, adam)
+
+
+def torch_bound(steps: int, hp: dict, obs_shape: tuple[int, ...], num_actions: int, seed: int = 0,
+                arch: str = "grid_conv", adam: str = "foreach", obs_high: int = 11) -> dict:
+    """The network's own work of a PPO run, in plain PyTorch: no env, no TorchRL, no store, no
+    masking, one thread. Per batch of ``hp["batch_size"]`` env steps: ``batch / num_envs`` rollout
+    forwards at ``num_envs`` copies (no grad, oneDNN off below 16 copies as ebtl's rollout) with
+    log-softmax + multinomial sampling, one bootstrap forward, GAE as a backward loop over time, then
+    ``epochs`` x shuffled minibatches of forward + clipped-PPO loss (ratio clip, value clip, entropy)
+    + backward + Adam (``adam``: single, foreach or fused), and one ``.item()`` per update.
+    Observations are random integer codes in [0, ``obs_high``) (the grid encoding's range), drawn
+    up front; rewards and terminations are drawn too, so GAE does its usual work. Stops at the first
+    whole batch past ``steps``, as ebtl and SB3 do. Returns the result fields of :func:`run_result`
+    (phases: rollout, update)."""
+    import torch
+
+    from ebtl_core.nets import build_actor_critic
+    from ebtl_core.rollout import ONEDNN_MIN_BATCH, onednn
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    n, batch, mbs, epochs = hp["num_envs"], hp["batch_size"], hp["minibatch_size"], hp["epochs"]
+    horizon = batch // n
+    updates = -(-steps // batch)
+    net = build_actor_critic(arch, tuple(obs_shape), num_actions, hp["hidden"])
+    params = [p for p in net.parameters() if p.requires_grad]
+    adam_kw = {"single": {"foreach": False}, "foreach": {"foreach": True}, "fused": {"fused": True}}[adam]
+    opt = torch.optim.Adam(params, lr=hp["lr"], **adam_kw)
+    pool = torch.randint(0, obs_high, (4 * horizon + 1, n, *obs_shape), dtype=torch.uint8, generator=gen)
+    rewards = (torch.rand(4 * horizon, n, generator=gen) < 0.02).float()
+    dones = torch.rand(4 * horizon, n, generator=gen) < 0.03
+    gamma, lam, eps, vclip = hp["gamma"], hp["gae_lambda"], hp["clip_epsilon"], hp.get("vf_clip_ebtl") or 10.0
+    phases = Phases()
+
+    def rollout(u: int):
+        off = (u % 4) * horizon
+        obs_b = pool[off:off + horizon]
+        act_b = torch.empty(horizon, n, dtype=torch.long)
+        logp_b, val_b = torch.empty(horizon, n), torch.empty(horizon + 1, n)
+        with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
+            for t in range(horizon):
+                logits, value = net(obs_b[t])
+                logp = torch.log_softmax(logits, -1)
+                a = torch.multinomial(logp.exp(), 1, generator=gen).squeeze(-1)
+                act_b[t], logp_b[t], val_b[t] = a, logp.gather(-1, a[:, None]).squeeze(-1), value
+            val_b[horizon] = net(pool[off + horizon])[1]
+            rew, done = rewards[off:off + horizon], dones[off:off + horizon]
+            adv = torch.empty(horizon, n)
+            last = torch.zeros(n)
+            for t in range(horizon - 1, -1, -1):
+                keep = (~done[t]).float()
+                delta = rew[t] + gamma * val_b[t + 1] * keep - val_b[t]
+                last = delta + gamma * lam * keep * last
+                adv[t] = last
+        return (obs_b.flatten(0, 1), act_b.flatten(), logp_b.flatten(), adv.flatten(),
+                (adv + val_b[:horizon]).flatten(), val_b[:horizon].flatten())
+
+    def update(data):
+        obs, act, old_logp, adv, target, old_v = data
+        stats = []
+        for _ in range(epochs):
+            perm = torch.randperm(batch, generator=gen)
+            for start in range(0, batch, mbs):
+                idx = perm[start:start + mbs]
+                logits, value = net(obs[idx])
+                logp_all = torch.log_softmax(logits, -1)
+                logp = logp_all.gather(-1, act[idx, None]).squeeze(-1)
+                ratio = (logp - old_logp[idx]).exp()
+                a = adv[idx]
+                pg = -torch.min(ratio * a, ratio.clamp(1 - eps, 1 + eps) * a).mean()
+                v_clipped = old_v[idx] + (value - old_v[idx]).clamp(-vclip, vclip)
+                vl = torch.max((value - target[idx]) ** 2, (v_clipped - target[idx]) ** 2).mean()
+                ent = -(logp_all.exp() * logp_all).sum(-1).mean()
+                loss = pg + hp["vf_coef"] * vl - hp["entropy_coef"] * ent
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                stats.append(loss.detach())
+        return torch.stack(stats).mean().item()
+
+    timed_rollout, timed_update = phases.wrap("rollout", rollout), phases.wrap("update", update)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for u in range(updates):
+        timed_update(timed_rollout(u))
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    done = updates * batch
+    return {"steps": done, "seconds": seconds, "steps_per_s": done / seconds, "steps_per_s_excl_eval": done / seconds,
+            "cpu_seconds": cpu, "steps_per_cpu_s_excl_eval": done / cpu, "adam": adam,
+            "params": sum(p.numel() for p in params),
+            "phases": dict(phases.seconds), "phase_calls": dict(phases.calls), "threads": torch.get_num_threads()}
+
+
+# --------------------------------------------------------------------------------------------------
 # command line and the interleaved loop
 # --------------------------------------------------------------------------------------------------
 

@@ -7,6 +7,10 @@ hits all of them alike), env steps per second of
   per-step rows written to the store (``train.record_steps=true``, the default);
 * ``ebtl-norecord`` -- the same with ``train.record_steps=false``;
 * ``sb3``           -- Stable-Baselines3 PPO on the same env and hyperparameters (the peer);
+* ``torch-bound``   -- the pure-PyTorch bound: the same network's work per 256 steps (32 rollout
+  forwards at 8 copies with sampling, the update's minibatch forward / backward / Adam steps) in
+  plain PyTorch, no env, no TorchRL, no store (``harness.torch_bound``; ``benchmarks/torch_bound.py``
+  runs it alone);
 * ``sb3-nodnn``     -- opt-in (``--only sb3-nodnn`` or ``--with-sb3-nodnn``): the same SB3 run with oneDNN
   convolutions switched off inside ``collect_rollouts``, the setting ebtl's rollout uses below 16 env
   copies (``ebtl_core.rollout.ONEDNN_MIN_BATCH``), so the two rollouts run the same kernels.
@@ -31,7 +35,7 @@ SB3 peer, differences that remain (documented in docs/benchmarks.md): SB3 PPO ha
 (ebtl samples from masked logits: one masked_fill + log_softmax per step more); SB3 always computes
 the gradient norm (max_grad_norm is set huge so it never clips; ebtl has no clipping);
 clip_range_vf=None in SB3 while ebtl's recipe has vf_clip=10 (with returns in [0, 1] it never binds,
-but ClipPPOLoss still computes it); SB3 transposes the (9, 9, 3) observation to channels-first in a
+but ebtl's loss still computes it); SB3 transposes the (9, 9, 3) observation to channels-first in a
 VecTransposeImage wrapper, ebtl permutes inside the network; Monitor wraps each SB3 env (episode
 statistics, as ebtl records them).
 """
@@ -47,8 +51,9 @@ from torch import nn
 import harness as h
 
 RECIPE = h.ROOT / "recipes" / "minigrid" / "alt_goal" / "teacher.yaml"
-CONFIGS = ("ebtl-record", "ebtl-norecord", "sb3", "sb3-nodnn")
-DEFAULT_CONFIGS = CONFIGS[:3]
+CONFIGS = ("ebtl-record", "ebtl-norecord", "sb3", "torch-bound", "sb3-nodnn")
+DEFAULT_CONFIGS = CONFIGS[:4]
+PEERS = ("sb3", "sb3-nodnn", "torch-bound")
 CODE_FILES = h.TRAINING_CODE_FILES
 
 
@@ -193,13 +198,15 @@ def _ratios(rate: dict[str, float]) -> dict[str, float]:
     out: dict[str, float] = {}
     if "ebtl-record" in rate and "ebtl-norecord" in rate:
         out["record_overhead_pct"] = h.pct_extra(rate["ebtl-norecord"], rate["ebtl-record"])
-    for peer in ("sb3", "sb3-nodnn"):
+    for peer in PEERS:
         if peer in rate:
             for k in ("ebtl-record", "ebtl-norecord"):
                 if k in rate:
                     out[f"{k}/{peer}"] = rate[k] / rate[peer]
     if "sb3" in rate and "sb3-nodnn" in rate:
         out["sb3-nodnn/sb3"] = rate["sb3-nodnn"] / rate["sb3"]
+    if "sb3" in rate and "torch-bound" in rate:
+        out["sb3/torch-bound"] = rate["sb3"] / rate["torch-bound"]
     return out
 
 
@@ -213,7 +220,7 @@ def summarise(results: dict[str, list[dict]], args, hp: dict) -> dict:
 def table(summary: dict) -> str:
     def cells(k: str, r: dict) -> list[str]:
         p = r["phases"]
-        e2e = f"{r['steps_per_s']:,.0f}" if not k.startswith("sb3") else f"{r['steps_per_s']:,.0f} (no eval)"
+        e2e = f"{r['steps_per_s']:,.0f}" if k not in PEERS else f"{r['steps_per_s']:,.0f} (no eval)"
         return [f"{r['steps']:,}", e2e, f"{r['steps_per_s_excl_eval']:,.0f}", f"{r['median_steps_per_s_excl_eval']:,.0f}",
                 f"{r['best_steps_per_cpu_s_excl_eval']:,.0f}",
                 *(f"{p[c]:.2f}" for c in ("env_step", "rollout_policy_etc", "update", "store_write", "eval", "other"))]
@@ -248,7 +255,11 @@ def main(argv: list[str] | None = None) -> int:
     hp = recipe_hparams()
     print(h.start_line(args), flush=True)
 
+    bound_recipe = h.load(RECIPE)
+
     def one(cfg: str, steps: int) -> dict:
+        if cfg == "torch-bound":
+            return h.bound_run(bound_recipe, steps, args.seed)
         if cfg.startswith("sb3"):
             return run_sb3(steps, args.seed, hp, rollout_onednn=(cfg == "sb3"))
         return run_ebtl(steps, record=(cfg == "ebtl-record"), seed=args.seed)

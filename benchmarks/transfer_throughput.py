@@ -12,7 +12,10 @@ neighbour on a shared machine hits all of them alike), env steps per second of t
   recording keeps the run within 10% of this throughput);
 * ``aa-record``     -- ``transfer.method=aa`` (action advising: the teacher may act in every state);
 * ``none-record``   -- ``transfer.method=none`` with NO teacher (plain PPO on the target task), the
-  no-teacher reference: ebtl-record vs none-record is what the teacher costs.
+  no-teacher reference: ebtl-record vs none-record is what the teacher costs;
+* ``torch-bound``   -- the pure-PyTorch bound of the student's own network work (``harness.torch_bound``:
+  rollout forwards with sampling and the update's minibatch steps, no env, no TorchRL, no store, no
+  teacher).
 
 All on CPU with one torch thread, the same seed for every run. Every transfer run gets a fresh copy of
 the teacher's database (so it starts from the same store: the teacher's run row, FK target of the
@@ -50,7 +53,7 @@ SPECS = {
     "aa-record": ("aa", True, True),
     "none-record": ("none", True, False),
 }
-CONFIGS = tuple(SPECS)
+CONFIGS = (*SPECS, "torch-bound")
 CODE_FILES = h.TRAINING_CODE_FILES + ("ebtl_core/methods/base.py", "ebtl_core/methods/ebtl.py",
                                       "ebtl_core/methods/aa.py", "ebtl_core/recipe.py")
 FINE = ("env_step", "teacher_net", "energy", "decide", "sample")
@@ -144,6 +147,11 @@ def _ratios(rate: dict[str, float]) -> dict[str, float]:
     if "ebtl-record" in rate and "ebtl-norecord" in rate:
         out["ebtl record/norecord"] = rate["ebtl-record"] / rate["ebtl-norecord"]
         out["record_overhead_pct"] = h.pct_extra(rate["ebtl-norecord"], rate["ebtl-record"])
+    for k in ("ebtl-record", "ebtl-norecord", "none-record"):
+        if k in rate and "torch-bound" in rate:
+            out[f"{k}/torch-bound"] = rate[k] / rate["torch-bound"]
+    if "ebtl-norecord" in rate and "none-record" in rate:
+        out["ebtl-norecord/none-record"] = rate["ebtl-norecord"] / rate["none-record"]
     for k in ("ebtl-record", "aa-record"):
         if k in rate and "none-record" in rate:
             out[f"{k}/none-record"] = rate[k] / rate["none-record"]
@@ -202,12 +210,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"teacher: run {t['run_id']}, {t['steps']:,} steps in {t['seconds']:.1f} s, final success "
               f"{t['success_rate']}, {t['scores']:,} energy scores", flush=True)
         batch = 256
+        student = h.load(TRANSFER_RECIPE)
+
+        def one(cfg: str, steps: int) -> dict:
+            if cfg == "torch-bound":
+                return {**h.bound_run(student, steps, args.seed), "step_rows": 0, "episode_rows": 0,
+                        "guided_fraction": None, "final_success_rate": None}
+            return run_transfer(cfg, steps, args.seed, t, fine=not args.coarse)
+
         if not args.no_warmup:
             for cfg in configs:
-                run_transfer(cfg, 2 * batch, args.seed, t, fine=not args.coarse)
-        results = h.interleave(configs, args.repeats,
-                               lambda cfg: run_transfer(cfg, args.steps, args.seed, t, fine=not args.coarse),
-                               widths=(14, 7, 6), loads=loads)
+                one(cfg, 2 * batch)
+        results = h.interleave(configs, args.repeats, lambda cfg: one(cfg, args.steps), widths=(14, 7, 6), loads=loads)
     summary = summarise(results, args, t, loads)
     c = summary["conditions"]
     h.report(args, summary, table(summary),
