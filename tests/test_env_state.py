@@ -1,4 +1,5 @@
-"""Env state for checkpoints: ``state_dict()`` / ``load_state_dict()`` of both batched envs.
+"""Env state for checkpoints: ``state_dict()`` / ``load_state_dict()`` of the batched envs (MiniGrid's
+two engines, native and minigrid, and Overcooked).
 
 A state taken mid-run, saved with ``torch.save`` and read back with ``torch.load(weights_only=True)``
 (numpy arrays travel as tensors through ``ebtl_core.safe_state``), restores into a freshly built env
@@ -81,20 +82,23 @@ def fourrooms_actions(rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
 
 MINIGRID = [(task, variant, obs) for task in ("alt_goal", "locked_room") for variant in ("source", "target")
             for obs in ("full", "agent_view")]
+ENGINES = ["native", "minigrid"]
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("task,variant,observation", MINIGRID)
-def test_fourrooms_state_round_trip(task, variant, observation):
+def test_fourrooms_state_round_trip(task, variant, observation, engine):
     n = 6 if observation == "full" else 3
-    cfg = FourRoomsConfig(task=task, variant=variant, observation=observation, num_envs=n, max_steps=60)
+    cfg = FourRoomsConfig(task=task, variant=variant, observation=observation, num_envs=n, max_steps=60, engine=engine)
     env = make_fourrooms(cfg, seed=3)
     rng = np.random.default_rng(0)
     _, info = env.reset()
     locked = task == "locked_room" and variant == "target"
 
     def key_and_door_used() -> bool:  # some copy carries the key and some door is unlocked
-        return (any(e.carrying is not None for e in env.envs)
-                and any(not e.grid.get(*e.door_pos).is_locked for e in env.envs))
+        copies = env.envs
+        return (any(e.carrying is not None for e in copies)
+                and any(not e.grid.get(*e.door_pos).is_locked for e in copies))
 
     for t in range(3000):  # a few hundred steps; in the locked target on until the key and door are in use
         if t >= 300 and not (locked and not key_and_door_used()):
@@ -106,8 +110,8 @@ def test_fourrooms_state_round_trip(task, variant, observation):
     assert_plain(state)
     fresh = make_fourrooms(cfg, seed=99)  # a different construction seed: the state overrides it
     fresh.load_state_dict(save_load(state))
-    assert_same(fresh._obs_batch(), env._obs_batch())
-    assert_same(fresh._state_info(), env._state_info())
+    assert_same(fresh.observe(), env.observe())
+    assert_same(fresh.state_dict(), env.state_dict())
 
     info_now = info
     dones = 0
@@ -125,8 +129,9 @@ def test_fourrooms_state_round_trip(task, variant, observation):
     assert_same(env.reset(), fresh.reset())
 
 
-def test_fourrooms_state_before_first_reset():
-    cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=3)
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fourrooms_state_before_first_reset(engine):
+    cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=3, engine=engine)
     env = make_fourrooms(cfg, seed=5)
     state = save_load(env.state_dict())
     fresh = make_fourrooms(cfg, seed=6)
@@ -148,8 +153,9 @@ def test_fourrooms_single_env_state():
         assert_same(i1, i2)
 
 
-def test_fourrooms_state_is_a_snapshot():
-    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=2)
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fourrooms_state_is_a_snapshot(engine):
+    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=2, engine=engine)
     env = make_fourrooms(cfg, seed=0)
     env.reset()
     state = env.state_dict()
@@ -159,10 +165,11 @@ def test_fourrooms_state_is_a_snapshot():
     assert_same(state, frozen)
 
 
-def test_fourrooms_state_refuses_another_size():
-    state = make_fourrooms(FourRoomsConfig(task="alt_goal", num_envs=2), seed=0).state_dict()
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fourrooms_state_refuses_another_size(engine):
+    state = make_fourrooms(FourRoomsConfig(task="alt_goal", num_envs=2, engine=engine), seed=0).state_dict()
     with pytest.raises(ValueError):
-        make_fourrooms(FourRoomsConfig(task="alt_goal", num_envs=3), seed=0).load_state_dict(state)
+        make_fourrooms(FourRoomsConfig(task="alt_goal", num_envs=3, engine=engine), seed=0).load_state_dict(state)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -25,7 +25,9 @@ Three layers:
 * :class:`FourRoomsEnv` -- one gymnasium/minigrid env (the reference implementation), registered by
   ``ebtl_core.envs`` under the canonical task names, e.g. ``EBTL/minigrid-alt_goal-target-v0``;
 * :class:`FourRoomsBatched` -- the :class:`ebtl_core.envs.base.BatchedEnv` over N copies (a plain loop
-  with same-step autoreset), built by :func:`make_batched`.
+  with same-step autoreset), the reference of the native engine
+  (:class:`ebtl_core.envs.fourrooms_native.FourRoomsNative`, array operations over all copies, the
+  same data for the same seed); :func:`make_batched` builds the one ``config.engine`` names.
 
 See docs/envs_minigrid.md for the task definitions, the mask rules, the familiarity labels and the
 measured throughput.
@@ -194,6 +196,24 @@ class FourRoomsConfig(BaseModel):
             "alt_goal any of 1-4, locked_room the upper rooms 1 and 2."
         ),
     )
+    # keys added after runs existed: at their default they stay out of the recipe hash (recipe.ADDED_LATER)
+    reward: Literal["constant", "minigrid"] = Field(
+        "constant",
+        description=(
+            "Reward on reaching the goal: 'constant' exactly 1.0; 'minigrid' MiniGrid's own "
+            "1 - 0.9 * step_count / max_steps (0 elsewhere either way)."
+        ),
+        json_schema_extra={"added_later": True},
+    )
+    engine: Literal["native", "minigrid"] = Field(
+        "native",
+        description=(
+            "Batched implementation used for training: 'native' array operations over all copies "
+            "(FourRoomsNative), 'minigrid' a loop over minigrid env copies (FourRoomsBatched, the "
+            "reference). Both return identical data for the same seed."
+        ),
+        json_schema_extra={"added_later": True},
+    )
 
     @field_validator("start_rooms")
     @classmethod
@@ -238,7 +258,8 @@ class FourRoomsEnv(MiniGridEnv):
 
     Differences from a stock MiniGridEnv, all deliberate:
 
-    * reward is exactly 1.0 on reaching the goal (not ``1 - 0.9 t/T``), 0 otherwise;
+    * reward is exactly 1.0 on reaching the goal (not ``1 - 0.9 t/T``), 0 otherwise, unless
+      ``config.reward`` is ``"minigrid"``;
     * the observation is an array (``observation_space`` is a Box), not minigrid's dict;
     * reset/step infos carry ``action_mask`` (bool (7,)), ``familiar`` (bool), and on step ``success``;
     * ``step`` re-implements ``MiniGridEnv.step`` with plain ints (same transitions, tested step for
@@ -267,6 +288,7 @@ class FourRoomsEnv(MiniGridEnv):
         self._room_cells = {k: room_cells(k, config.room_size) for k in (1, 2, 3, 4)}
         self._locked = config.task == "locked_room" and config.variant == "target"
         self._full_obs = config.observation == "full"
+        self._minigrid_reward = config.reward == "minigrid"
         side = grid_side(config.room_size)
         mission_func = _mission_alt_goal if config.task == "alt_goal" else _mission_locked_room
         super().__init__(
@@ -341,6 +363,8 @@ class FourRoomsEnv(MiniGridEnv):
             self.key_pos = (kx, ky)
 
     def _reward(self) -> float:
+        if self._minigrid_reward:
+            return super()._reward()  # 1 - 0.9 * step_count / max_steps
         return 1.0
 
     # ---- observation, mask, labels -------------------------------------------------------------------
@@ -410,7 +434,7 @@ class FourRoomsEnv(MiniGridEnv):
         return obs, {"action_mask": self.action_mask(), "familiar": self.is_familiar()}
 
     def _step_core(self, action: int) -> tuple[float, bool, bool]:
-        """Advance one step (``MiniGridEnv.step``'s transition with reward 1.0); no observation."""
+        """Advance one step (``MiniGridEnv.step``'s transition with :meth:`_reward`); no observation."""
         self.step_count += 1
         reward = 0.0
         terminated = False
@@ -648,6 +672,10 @@ class FourRoomsBatched:
         info["episode"] = {"return": ep_return, "length": ep_length, "success": ep_success}
         return self._obs_batch(), reward, terminated, truncated, info
 
+    def observe(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """The current observation batch and state info (no step taken)."""
+        return self._obs_batch(), self._state_info()
+
     def set_global_step(self, step: int) -> None:
         """No reward shaping in MiniGrid: nothing to do."""
 
@@ -680,9 +708,13 @@ class FourRoomsBatched:
             env.load_state_dict(st)
 
 
-def make_batched(config: FourRoomsConfig, seed: int) -> FourRoomsBatched:
-    """The batched env for ``config``; its first ``reset()`` seeds copy i with ``seed + i``."""
-    return FourRoomsBatched(config, seed=seed)
+def make_batched(config: FourRoomsConfig, seed: int):
+    """The batched env for ``config`` (``config.engine``: :class:`FourRoomsNative` or
+    :class:`FourRoomsBatched`); its first ``reset()`` seeds copy i with ``seed + i``."""
+    if config.engine == "minigrid":
+        return FourRoomsBatched(config, seed=seed)
+    from ebtl_core.envs.fourrooms_native import FourRoomsNative  # imports this module
+    return FourRoomsNative(config, seed=seed)
 
 
 # --------------------------------------------------------------------------------------------------
