@@ -15,7 +15,6 @@ from ebtl_core.envs import fourrooms as fr
 from ebtl_core.envs.base import BatchedEnv
 from ebtl_core.envs.fourrooms import (
     ENV_IDS,
-    FourRoomsBatched,
     FourRoomsConfig,
     FourRoomsEnv,
     doorways,
@@ -378,6 +377,22 @@ def test_reward_exactly_one_at_goal_late_in_episode():
     assert tuple(env.agent_pos) == (gx, gy)
 
 
+def test_minigrid_reward_is_minigrids_own_formula():
+    """reward: minigrid pays MiniGridEnv._reward(), 1 - 0.9 * step_count / max_steps, at the goal."""
+    env = make(seed=9, reward="minigrid", max_steps=100)
+    for _ in range(59):
+        env.step(LEFT)
+    gx, gy = env.goal_pos
+    p = (gx + 1, gy) if env.grid.get(gx + 1, gy) is None else (gx - 1, gy)
+    place(env, p, LEFT_DIR if p[0] > gx else RIGHT_DIR)
+    _, r, term, _, info = env.step(FORWARD)  # step 60 of 100
+    assert term and info["success"] is True
+    assert r == MiniGridEnv._reward(env) == 1 - 0.9 * (60 / 100) and isinstance(r, float)
+    env = make(seed=9, reward="minigrid", max_steps=100)
+    _, r, _, _, _ = env.step(LEFT)
+    assert r == 0.0
+
+
 def test_no_reward_elsewhere_and_truncation_at_max_steps():
     env = make(max_steps=5, seed=1)
     for t in range(1, 6):
@@ -446,8 +461,12 @@ def test_step_matches_minigrid_step(task, variant):
 # ----------------------------------------------------------------------------------------------
 
 
-def test_batched_satisfies_protocol_shapes_dtypes():
-    env = make_batched(FourRoomsConfig(task="locked_room", variant="target", num_envs=4), seed=0)
+ENGINES = ["native", "minigrid"]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_batched_satisfies_protocol_shapes_dtypes(engine):
+    env = make_batched(FourRoomsConfig(task="locked_room", variant="target", num_envs=4, engine=engine), seed=0)
     assert isinstance(env, BatchedEnv)
     assert env.num_envs == 4 and env.num_actions == 7
     assert env.obs_shape == (9, 9, 3) and env.obs_dtype == np.uint8
@@ -463,15 +482,16 @@ def test_batched_satisfies_protocol_shapes_dtypes():
     np.testing.assert_array_equal(info["episode_step"], 1)
     env.set_global_step(12345)
     env.close()
-    agent_view = make_batched(FourRoomsConfig(task="alt_goal", num_envs=2, observation="agent_view"), seed=0)
+    agent_view = make_batched(FourRoomsConfig(task="alt_goal", num_envs=2, observation="agent_view", engine=engine), seed=0)
     assert agent_view.obs_shape == (7, 7, 3) and agent_view.reset()[0].shape == (2, 7, 7, 3)
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("task,variant", TASKS)
-def test_batched_matches_single_envs_with_autoreset(task, variant):
+def test_batched_matches_single_envs_with_autoreset(task, variant, engine):
     """Copy i behaves as FourRoomsEnv reset(seed=seed+i), then same-step autoreset."""
     max_steps = 60 if (task, variant) == ("locked_room", "target") else 12
-    cfg = FourRoomsConfig(task=task, variant=variant, num_envs=3, room_size=2, max_steps=max_steps)
+    cfg = FourRoomsConfig(task=task, variant=variant, num_envs=3, room_size=2, max_steps=max_steps, engine=engine)
     seed = 100
     benv = make_batched(cfg, seed)
     refs = [FourRoomsEnv(cfg) for _ in range(3)]
@@ -508,7 +528,7 @@ def test_batched_matches_single_envs_with_autoreset(task, variant):
     assert n_done > 10 and n_success > 0
 
 
-def rollout(env: FourRoomsBatched, steps: int, seed: int = 0):
+def rollout(env: BatchedEnv, steps: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     obs, info = env.reset()
     frames = [obs]
@@ -519,8 +539,9 @@ def rollout(env: FourRoomsBatched, steps: int, seed: int = 0):
     return frames
 
 
-def test_batched_determinism_under_seed():
-    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=4, max_steps=20)
+@pytest.mark.parametrize("engine", ENGINES)
+def test_batched_determinism_under_seed(engine):
+    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=4, max_steps=20, engine=engine)
     a = rollout(make_batched(cfg, 7), 120)
     b = rollout(make_batched(cfg, 7), 120)
     c = rollout(make_batched(cfg, 8), 120)
@@ -529,8 +550,9 @@ def test_batched_determinism_under_seed():
     assert any(not np.array_equal(x, y) for x, y in zip(a, c))
 
 
-def test_batched_reset_seeds_once_then_continues_rng():
-    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=2)
+@pytest.mark.parametrize("engine", ENGINES)
+def test_batched_reset_seeds_once_then_continues_rng(engine):
+    cfg = FourRoomsConfig(task="alt_goal", variant="target", num_envs=2, engine=engine)
     e1, e2 = make_batched(cfg, 3), make_batched(cfg, 3)
     first, _ = e1.reset()
     second, _ = e1.reset()
@@ -552,6 +574,7 @@ def test_config_defaults_and_descriptions():
     cfg = FourRoomsConfig(task="alt_goal")
     assert (cfg.family, cfg.variant, cfg.num_envs, cfg.room_size, cfg.max_steps, cfg.observation) == (
         "minigrid", "source", 8, 3, 100, "full")
+    assert (cfg.reward, cfg.engine) == ("constant", "native")
     assert cfg.start_rooms is None and cfg.resolved_start_rooms() == (1, 2, 3, 4)
     assert FourRoomsConfig(task="locked_room").resolved_start_rooms() == (1, 2)
     assert all(f.description for f in FourRoomsConfig.model_fields.values())
@@ -574,6 +597,8 @@ def test_config_defaults_and_descriptions():
         {"task": "alt_goal", "start_rooms": []},
         {"task": "alt_goal", "start_rooms": [1, 1]},
         {"task": "alt_goal", "family": "overcooked"},
+        {"task": "alt_goal", "reward": "sparse"},
+        {"task": "alt_goal", "engine": "gpu"},
     ],
 )
 def test_config_validation_errors(kwargs):
