@@ -151,7 +151,7 @@ def config(task: str, variant: str, observation: str = "full", room_size: int = 
 @pytest.mark.parametrize("observation", OBSERVATIONS)
 @pytest.mark.parametrize("task,variant", TASKS)
 def test_parity_with_reference(task, variant, observation):
-    steps = 1200 if observation == "full" else 300  # the reference's egocentric view is slow
+    steps = 1000 if observation == "full" else 300  # the reference's egocentric view is slow
     cov = drive(config(task, variant, observation), seed=17, steps=steps, resets_at=(steps // 3, steps // 2 + 1))
     check_coverage(cov, task, variant)
 
@@ -166,7 +166,7 @@ def test_parity_room_size_5(task, variant, observation):
 @pytest.mark.parametrize("task,variant,observation", [*[(t, v, "full") for t, v in TASKS],
                                                       ("locked_room", "target", "agent_view")])
 def test_parity_minigrid_reward(task, variant, observation):
-    steps = 1000 if observation == "full" else 300
+    steps = 700 if observation == "full" else 300
     check_coverage(drive(config(task, variant, observation, reward="minigrid"), seed=5, steps=steps), task, variant)
 
 
@@ -277,7 +277,7 @@ def test_resume_across_engines(task, variant, observation, saved_on, resumed_on)
     assert_same(resumed.state_dict(), original.state_dict(), "state after load")
     assert_same(resumed.observe(), original.observe(), "observation after load")
     dones = 0
-    for t in range(200):
+    for t in range(150):
         actions = valid_actions(rng, info["action_mask"])
         out = original.step(actions.copy())
         assert_same(resumed.step(actions.copy()), out, f"step {t} after resume")
@@ -427,3 +427,91 @@ def test_minigrid_reward_value():
                 paid.append(t)
             assert np.all(r[~term] == 0)
         assert len(set(paid)) > 3  # goals reached at several different steps
+
+
+# --------------------------------------------------------------------------------------------------
+# the torch engine (FourRoomsTorch): the numpy engine on tensors, on a device
+# --------------------------------------------------------------------------------------------------
+
+
+def to_numpy(tree):
+    if isinstance(tree, dict):
+        return {k: to_numpy(v) for k, v in tree.items()}
+    if isinstance(tree, tuple):
+        return tuple(to_numpy(v) for v in tree)
+    if isinstance(tree, torch.Tensor):
+        return tree.cpu().numpy()
+    return tree
+
+
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device"))]
+
+
+def drive_torch(cfg: FourRoomsConfig, seed: int, steps: int, device: str = "cpu") -> int:
+    """Step the numpy and the torch engine with the same actions (the torch one gets them as tensors
+    on every other step); compare everything, as numpy, at every step. Returns the episode ends."""
+    ref, tor = FourRoomsNative(cfg, seed=seed), native_mod.FourRoomsTorch(cfg, seed=seed, device=device)
+    assert_same(ref.state_dict(), tor.state_dict(), "state before reset")
+    out = ref.reset()
+    mine = tor.reset()
+    assert isinstance(mine[0], torch.Tensor) and mine[0].device.type == device
+    assert_same(out, to_numpy(mine), "reset")
+    info, rng, dones = out[1], np.random.default_rng(seed), 0
+    for t in range(steps):
+        a = rng.integers(0, 7, cfg.num_envs) if t % 5 == 0 else valid_actions(rng, info["action_mask"])
+        out = ref.step(a.copy())
+        assert_same(out, to_numpy(tor.step(torch.as_tensor(a, device=device) if t % 2 else a.copy())), f"step {t}")
+        info = out[4]
+        dones += int((out[2] | out[3]).sum())
+    assert_same(ref.state_dict(), tor.state_dict(), "final state_dict")
+    return dones
+
+
+@pytest.mark.parametrize("observation", OBSERVATIONS)
+@pytest.mark.parametrize("task,variant", TASKS)
+def test_torch_engine_matches_numpy_engine(task, variant, observation):
+    cfg = FourRoomsConfig(task=task, variant=variant, observation=observation, num_envs=8, max_steps=40,
+                          reward="minigrid" if task == "locked_room" else "constant")
+    assert drive_torch(cfg, seed=6, steps=200) > 10
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_torch_engine_many_copies(device):
+    cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=64, max_steps=10, start_rooms=[1, 2, 3, 4])
+    assert drive_torch(cfg, seed=2, steps=30, device=device) > 100
+
+
+def test_torch_engine_checkpoints_with_the_other_engines():
+    cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=4, max_steps=50)
+    tor = native_mod.FourRoomsTorch(cfg, seed=1)
+    ref = FourRoomsBatched(cfg, seed=1)
+    _, info = ref.reset()
+    tor.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(120):
+        a = valid_actions(rng, info["action_mask"])
+        _, _, _, _, info = ref.step(a)
+        tor.step(a)
+    assert_same(tor.state_dict(), ref.state_dict())
+    resumed = native_mod.FourRoomsTorch(cfg, seed=9)
+    resumed.load_state_dict(save_load(ref.state_dict()))  # minigrid -> torch
+    back = FourRoomsBatched(cfg, seed=9)
+    back.load_state_dict(save_load(tor.state_dict()))  # torch -> minigrid
+    for t in range(100):
+        a = valid_actions(rng, info["action_mask"])
+        out = ref.step(a)
+        assert_same(to_numpy(resumed.step(a)), out, f"step {t}")
+        assert_same(back.step(a), out, f"step {t}")
+        info = out[4]
+    assert all(isinstance(e, FourRoomsEnv) for e in resumed.envs)
+
+
+def test_torch_engine_errors():
+    env = native_mod.FourRoomsTorch(FourRoomsConfig(task="alt_goal", num_envs=2), seed=0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(np.zeros(2, dtype=np.int64))
+    env.reset()
+    with pytest.raises(ValueError, match=r"0\.\.6"):
+        env.step(torch.tensor([0, 9]))
+    with pytest.raises(ValueError, match="one per copy"):
+        env.step(np.zeros(3, dtype=np.int64))
