@@ -32,7 +32,8 @@ if str(ROOT) not in sys.path:
 
 #: ebtl files on the measured path of a MiniGrid training run (``conditions.code_sha256``).
 TRAINING_CODE_FILES = ("ebtl_core/ppo.py", "ebtl_core/rollout.py", "ebtl_core/runner.py", "ebtl_core/nets.py",
-                       "ebtl_core/energy.py", "ebtl_core/envs/fourrooms.py", "ebtl_core/store/store.py")
+                       "ebtl_core/energy.py", "ebtl_core/envs/fourrooms.py", "ebtl_core/envs/fourrooms_native.py",
+                       "ebtl_core/store/store.py")
 #: the Overcooked modules a training step runs through
 OVERCOOKED_CODE_FILES = tuple(f"ebtl_core/envs/overcooked/{m}.py" for m in ("engine", "rules", "layouts", "config"))
 
@@ -358,6 +359,18 @@ def run_sb3(model, steps: int, collect=None, **extra) -> dict:
 # --------------------------------------------------------------------------------------------------
 # the pure-PyTorch bound
 # --------------------------------------------------------------------------------------------------
+
+
+def env_class(recipe) -> type:
+    """The batched env class a recipe's runs step (its ``step`` is the "env_step" phase; the class
+    depends on the recipe, e.g. ``env.engine`` of the MiniGrid family)."""
+    from ebtl_core.envs import make_env
+
+    env = make_env(recipe.env, 0)
+    try:
+        return type(env)
+    finally:
+        env.close()
 
 
 def recipe_network(recipe) -> tuple[tuple[int, ...], int, str]:

@@ -63,8 +63,6 @@ CODE_FILES = h.TRAINING_CODE_FILES
 
 
 def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.Profile] | None = None) -> dict:
-    from ebtl_core.envs.fourrooms import FourRoomsBatched
-
     overrides = [f"train.steps={steps}", f"train.record_steps={'true' if record else 'false'}",
                  "train.eval_every=1000000000", "train.threads=1", f"seed={seed}"]
     recipe = h.load(RECIPE, overrides)
@@ -73,7 +71,7 @@ def run_ebtl(steps: int, record: bool, seed: int, profiles: dict[str, cProfile.P
         return {"step_rows": h.count_rows(store, "steps", run_id) if record else 0}
 
     summary, phases, wall, cpu, measured = h.run_ebtl(
-        recipe, RECIPE, f"bench-{'rec' if record else 'norec'}", env_cls=FourRoomsBatched, profiles=profiles,
+        recipe, RECIPE, f"bench-{'rec' if record else 'norec'}", env_cls=h.env_class(recipe), profiles=profiles,
         phase_names=("rollout", "update", "gae", "env_step", "store_write", "eval", "checkpoint", "finish_teacher"),
         measure=measure)
     last_eval = summary.get("last_eval") or {}

@@ -91,7 +91,6 @@ def train_teacher(tmp: Path, steps: int, seed: int) -> dict:
 
 def run_transfer(cfg: str, steps: int, seed: int, t: dict, fine: bool = True) -> dict:
     from ebtl_core import rollout as rollout_mod
-    from ebtl_core.envs.fourrooms import FourRoomsBatched
     from ebtl_core.methods.ebtl import EBTL
 
     method, record, uses_teacher = SPECS[cfg]
@@ -99,11 +98,12 @@ def run_transfer(cfg: str, steps: int, seed: int, t: dict, fine: bool = True) ->
     overrides = [f"train.steps={steps}", "train.eval_every=1000000", f"transfer.method={method}",
                  f"train.record_steps={'true' if record else 'false'}", "train.threads=1", f"seed={seed}"]
     recipe = h.load(TRANSFER_RECIPE, overrides)
+    env_cls = h.env_class(recipe)
 
     def per_step_timers(stack, phases: h.Phases) -> None:
         if not fine:
             return
-        phases.time(stack, FourRoomsBatched, "step", "env_step", unless=("eval",))
+        phases.time(stack, env_cls, "step", "env_step", unless=("eval",))
         phases.time(stack, rollout_mod, "energy_score", "energy")
         phases.time(stack, rollout_mod, "sample", "sample")
         phases.time(stack, EBTL, "teacher_acts", "decide")  # aa inherits it
@@ -117,7 +117,7 @@ def run_transfer(cfg: str, steps: int, seed: int, t: dict, fine: bool = True) ->
                 "guided_fraction": float(gf["value"].mean()) if len(gf) else None}
 
     summary, phases, wall, cpu, measured = h.run_ebtl(
-        recipe, TRANSFER_RECIPE, f"bench-{cfg}", env_cls=FourRoomsBatched, prefix="ebtl-tbench-", teacher=teacher,
+        recipe, TRANSFER_RECIPE, f"bench-{cfg}", env_cls=env_cls, prefix="ebtl-tbench-", teacher=teacher,
         db_from=t["db"], phase_names=("rollout", "update", "store_write", "step_rows", "eval", "checkpoint"),
         more_timers=per_step_timers, measure=measure)
     last_eval = summary.get("last_eval") or {}
