@@ -45,15 +45,20 @@ class PPOLoss:
         self.vf_clip = t(cfg.vf_clip) if cfg.vf_clip is not None else None
         self.normalize_advantage = cfg.normalize_advantage
 
-    def __call__(self, net: ActorCritic, mb: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def __call__(self, net: ActorCritic, mb: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Per-sample ``loss_objective``, ``loss_critic`` (vf_coef included, not yet weighted) and
         ``loss_entropy`` as [B] tensors; ``entropy``, ``clip_fraction``, ``kl_approx`` as detached
         means; ``logits`` (raw, with grad)."""
+        logits, value = net(mb["observation"])
+        return self.from_outputs(logits, value, mb)
+
+    def from_outputs(self, logits: torch.Tensor, value: torch.Tensor, mb: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The loss of ``__call__`` from the network's outputs on ``mb["observation"]`` (a population
+        computes them for all its members in one batched forward)."""
         advantage = mb["advantage"].unsqueeze(-1)
         if self.normalize_advantage and advantage.numel() > 1:
             advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(_STD_EPS)
         mask = mb["action_mask"]
-        logits, value = net(mb["observation"])
         # MaskedCategorical(logits, mask): masked_fill, then Categorical's normalisation
         masked = logits.masked_fill(~mask, float("-inf"))
         logp_all = masked - masked.logsumexp(dim=-1, keepdim=True)
@@ -160,6 +165,51 @@ class _Minibatch(Mapping):
 _STATS = tuple(UpdateStats.__dataclass_fields__)
 
 
+def minibatch_loss(loss_fn: PPOLoss, out: dict[str, torch.Tensor], mb: Mapping[str, torch.Tensor], terms,
+                   logits: torch.Tensor | None, global_step: int, zero: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One minibatch's scalar loss from the PPO loss's outputs ``out`` and the loss terms (``logits``:
+    the student's, with grad, for terms that need them), and its statistics row (detached, in
+    ``UpdateStats`` order)."""
+    loss_objective = out["loss_objective"].mean()
+    loss_entropy = out["loss_entropy"].mean()
+    if "loss_critic" in out:
+        loss_critic = (mb["value_weight"] * out["loss_critic"]).mean()
+        loss = loss_objective + loss_critic + loss_entropy
+    else:  # vf_coef = 0: no critic term at all
+        loss_critic, loss = zero, loss_objective + loss_entropy
+    extra = None
+    for term in terms:
+        part = term.extra_loss(logits, mb, global_step)
+        if part is not None:
+            extra = part if extra is None else extra + part
+    if extra is not None:
+        loss = loss + extra
+    row = torch.stack([loss_objective.detach(), loss_critic.detach(), loss_entropy.detach(),
+                       extra.detach() if extra is not None else zero, out["entropy"],
+                       out["clip_fraction"].detach(), out["kl_approx"]])
+    return loss, row
+
+
+def epoch_minibatches(batch: dict[str, torch.Tensor], cfg, generator: torch.Generator):
+    """One epoch's minibatches (``_Minibatch`` views), the permutation drawn from ``generator``."""
+    size = batch["action"].shape[0]
+    perm = torch.randperm(size, generator=generator).to(batch["action"].device)
+    shuffled: dict[str, torch.Tensor] = {}
+    return [_Minibatch(batch, perm, slice(start, start + cfg.minibatch_size), shuffled)
+            for start in range(0, size, cfg.minibatch_size)]
+
+
+def average_stats(rows: list[torch.Tensor]) -> UpdateStats:
+    """The update's statistics: the minibatch rows read in one sync, averaged in minibatch order."""
+    if not rows:
+        return UpdateStats(**dict.fromkeys(_STATS, 0.0))
+    sums = dict.fromkeys(_STATS, 0.0)
+    for row in torch.stack(rows).tolist():
+        for k, v in zip(_STATS, row):
+            sums[k] += v
+    return UpdateStats(**{k: v / len(rows) for k, v in sums.items()})
+
+
 def ppo_update(loss_fn: PPOLoss, optimizer: torch.optim.Optimizer, net: ActorCritic, batch: dict[str, torch.Tensor],
                cfg, generator: torch.Generator, terms=(), global_step: int = 0) -> UpdateStats:
     """``epochs`` passes of shuffled minibatches over a flat batch.
@@ -176,45 +226,20 @@ def ppo_update(loss_fn: PPOLoss, optimizer: torch.optim.Optimizer, net: ActorCri
     for term in terms:
         term.begin_update(global_step)
     want_logits = any(t.needs_student_logits() for t in terms)
-    size = batch["action"].shape[0]
     params = [p for p in net.parameters() if p.requires_grad]
     zero = torch.zeros((), device=batch["action"].device)
     rows: list[torch.Tensor] = []
     for _ in range(cfg.epochs):
-        perm = torch.randperm(size, generator=generator).to(batch["action"].device)
-        shuffled: dict[str, torch.Tensor] = {}
-        for start in range(0, size, cfg.minibatch_size):
-            mb = _Minibatch(batch, perm, slice(start, start + cfg.minibatch_size), shuffled)
+        for mb in epoch_minibatches(batch, cfg, generator):
             out = loss_fn(net, mb)
-            loss_objective = out["loss_objective"].mean()
-            loss_entropy = out["loss_entropy"].mean()
-            if "loss_critic" in out:
-                loss_critic = (mb["value_weight"] * out["loss_critic"]).mean()
-                loss = loss_objective + loss_critic + loss_entropy
-            else:  # vf_coef = 0: no critic term at all
-                loss_critic, loss = zero, loss_objective + loss_entropy
-            extra = None
             # a second student forward, as the ClipPPOLoss path had: reusing the loss's logits would
             # save it but sums the trunk's gradient in another order (not bit-identical)
             logits = net.logits(mb["observation"]) if want_logits else None
-            for term in terms:
-                part = term.extra_loss(logits, mb, global_step)
-                if part is not None:
-                    extra = part if extra is None else extra + part
-            if extra is not None:
-                loss = loss + extra
+            loss, row = minibatch_loss(loss_fn, out, mb, terms, logits, global_step, zero)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.max_grad_norm is not None:
                 torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             optimizer.step()
-            rows.append(torch.stack([loss_objective.detach(), loss_critic.detach(), loss_entropy.detach(),
-                                     extra.detach() if extra is not None else zero, out["entropy"],
-                                     out["clip_fraction"].detach(), out["kl_approx"]]))
-    if not rows:
-        return UpdateStats(**dict.fromkeys(_STATS, 0.0))
-    sums = dict.fromkeys(_STATS, 0.0)
-    for row in torch.stack(rows).tolist():
-        for k, v in zip(_STATS, row):
-            sums[k] += v
-    return UpdateStats(**{k: v / len(rows) for k, v in sums.items()})
+            rows.append(row)
+    return average_stats(rows)

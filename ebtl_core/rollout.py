@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
@@ -55,6 +56,140 @@ class Batch:
     episodes: list[dict] = field(default_factory=list)
 
 
+class Collector:
+    """One run's side of a rollout: everything of a step but the student's forward pass (sampling,
+    the teacher's use, the method's decision, ``env.step``, the buffers and records). ``collect``
+    drives one Collector with its own network; ``ebtl_core.population`` drives one per member with
+    a single batched forward, so both share this bookkeeping and its random draws.
+
+    Per step: ``obs()`` gives the observation to score, ``step(logits, value, t_logits, value_of)``
+    takes the student's outputs on it (and the teacher's logits when ``run_teacher``; ``value_of``
+    scores final observations for the time-limit bootstrap), then ``finish(last_value)`` with
+    V(cursor's observation) returns the Batch."""
+
+    def __init__(self, env, cursor: EnvCursor, method: Method, teacher: Teacher | None, horizon: int,
+                 global_step: int, total_steps: int, generator: torch.Generator, device: torch.device,
+                 record: bool, energy_cfg=None):
+        self.env, self.cursor, self.method, self.teacher = env, cursor, method, teacher
+        self.horizon, self.total_steps, self.generator, self.device = horizon, total_steps, generator, device
+        self.record, self.energy_cfg = record, energy_cfg
+        self.global_step = self.step_count = global_step
+        self.n = env.num_envs
+        self.bufs: dict[str, list] = {k: [] for k in ("obs", "mask", "act", "logp", "slogp", "val", "nval", "rew", "term",
+                                                      "done", "guided", "tlogp")}
+        # per-step record columns the rollout buffers above do not already hold
+        self.rec: dict[str, list] = {k: [] for k in ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution",
+                                                     "agent_cell", "agent_dir")}
+        self.episodes: list[dict] = []
+        self.run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
+        self.own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
+        self._obs_t = self._mask_t = None
+
+    def obs(self) -> torch.Tensor:
+        """The current observation of every copy, as a tensor on the device (cached for ``step``)."""
+        self._obs_t = torch.as_tensor(self.cursor.obs, device=self.device)
+        return self._obs_t
+
+    def step(self, logits: torch.Tensor, value: torch.Tensor, t_logits: torch.Tensor | None,
+             value_of: Callable[[torch.Tensor], torch.Tensor]) -> None:
+        cursor, method, teacher, generator, device, n = self.cursor, self.method, self.teacher, self.generator, self.device, self.n
+        b, rec, step = self.bufs, self.rec, self.step_count
+        obs_t = self._obs_t
+        mask_t = torch.tensor(cursor.info["action_mask"], device=device)  # a copy: envs may share a read-only mask
+        s_logp = masked_log_probs(logits, mask_t)
+        action = sample(s_logp, generator)
+        guided, phi = None, None
+        fields: dict = {}
+        if self.own_phi:  # a teacher's own run: its own familiarity
+            cfg = self.energy_cfg
+            phi = energy_score(logits, cfg.temperature, mask_t if cfg.masked else None)
+        if self.run_teacher:
+            t_logp = masked_log_probs(t_logits, mask_t)
+            phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
+            ep_step = torch.as_tensor(cursor.info["episode_step"])
+            guided, fields = method.teacher_acts(StepContext(step, self.total_steps, ep_step, phi, generator))
+            guided = guided.to(device)  # methods decide on the CPU generator
+            if guided.any():
+                action = torch.where(guided, sample(t_logp, generator), action)
+            b["tlogp"].append(t_logp)
+        elif teacher is not None:  # teacher out of use: the method still draws what it always draws
+            ep_step = torch.as_tensor(cursor.info["episode_step"])
+            guided, _ = method.teacher_acts(StepContext(step, self.total_steps, ep_step, None, generator))
+            if guided.any():
+                raise RuntimeError(f"method {method.name!r} said the teacher is out of use from step {self.global_step} "
+                                   f"(teacher_in_use) but let it act at step {step}")
+            guided = guided.to(device)
+        behaviour = s_logp.gather(-1, action[:, None]).squeeze(-1)
+        student_logp = behaviour
+        if guided is not None and guided.any():
+            behaviour = torch.where(guided, t_logp.gather(-1, action[:, None]).squeeze(-1), student_logp)
+        familiar = cursor.info["familiar"]
+        episode_step = cursor.info["episode_step"]
+        # the state's cell and facing (optional info keys: None where an env, or a cursor restored from
+        # a checkpoint written before they existed, does not give them)
+        agent_cell, agent_dir = cursor.info.get("agent_cell"), cursor.info.get("agent_dir")
+        act_np = action.cpu().numpy()
+        next_obs, reward, terminated, truncated, info = self.env.step(act_np)
+        done = terminated | truncated
+        next_value = np.zeros(n, dtype=np.float32)
+        cut = truncated & ~terminated
+        if cut.any():  # bootstrap time limits from the final observation
+            next_value[cut] = value_of(torch.as_tensor(info["final_obs"][cut], device=device)).cpu().numpy()
+        b["obs"].append(obs_t); b["mask"].append(mask_t); b["act"].append(action); b["logp"].append(behaviour)
+        b["slogp"].append(student_logp); b["val"].append(value); b["nval"].append(torch.as_tensor(next_value))
+        b["rew"].append(torch.as_tensor(reward)); b["term"].append(torch.as_tensor(terminated))
+        b["done"].append(torch.as_tensor(done)); b["guided"].append(guided if guided is not None else torch.zeros(n, dtype=torch.bool))
+        if self.record:  # only appends here: the columns are built once per rollout, in finish
+            rec["episode_step"].append(episode_step); rec["familiar"].append(familiar)
+            rec["agent_cell"].append(agent_cell); rec["agent_dir"].append(agent_dir)
+            if phi is not None:
+                rec["phi"].append(phi)
+            if "tau" in fields:
+                rec["tau"].append(fields["tau"]); rec["delta"].append(fields["delta"])
+                rec["in_distribution"].append(fields["in_distribution"])
+        if done.any():
+            ep = info["episode"]
+            for i in np.flatnonzero(done):
+                self.episodes.append({"global_step": step, "env_index": int(i),
+                                      **{k: float(v[i]) for k, v in ep.items()}})
+        cursor.obs, cursor.info = next_obs, info
+        self.step_count = step + n
+
+    def run(self, student: ActorCritic) -> Batch:
+        """The whole rollout with ``student``'s own forward passes (``collect``)."""
+        def value_of(obs: torch.Tensor) -> torch.Tensor:
+            return student(obs)[1]
+
+        with torch.no_grad(), onednn(self.n >= ONEDNN_MIN_BATCH):
+            for _ in range(self.horizon):
+                obs_t = self.obs()
+                logits, value = student(obs_t)
+                self.step(logits, value, self.teacher.net.logits(obs_t) if self.run_teacher else None, value_of)
+            # V(s_T) bootstraps the last step of every copy that is still running
+            _, last_value = student(torch.as_tensor(self.cursor.obs, device=self.device))
+        return self.finish(last_value)
+
+    def finish(self, last_value: torch.Tensor) -> Batch:
+        """The Batch, given V(s_T) of the cursor's observation (it bootstraps every copy still running)."""
+        b, device, n = self.bufs, self.device, self.n
+        next_vals = torch.stack(b["nval"]).to(device)
+        values = torch.stack(b["val"])
+        dones = torch.stack(b["done"]).to(device)
+        # V(s_{t+1}) is the next step's stored value unless the episode ended at t
+        shifted = torch.cat([values[1:], last_value[None]], 0)
+        next_vals = torch.where(dones, next_vals, shifted)
+        tensors = {
+            "observation": torch.stack(b["obs"]), "action_mask": torch.stack(b["mask"]), "action": torch.stack(b["act"]),
+            "action_log_prob": torch.stack(b["logp"]), "student_log_prob": torch.stack(b["slogp"]),
+            "state_value": values, "next_value": next_vals, "reward": torch.stack(b["rew"]).to(device),
+            "terminated": torch.stack(b["term"]).to(device), "done": dones, "guided": torch.stack(b["guided"]).to(device),
+        }
+        if b["tlogp"]:
+            tensors["teacher_logp"] = torch.stack(b["tlogp"])
+        records = step_records(self.rec, tensors, self.global_step, n, self.teacher is not None) if self.record else {}
+        return Batch(tensors, records, self.episodes)
+
+
 def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teacher: Teacher | None,
             horizon: int, global_step: int, total_steps: int, generator: torch.Generator,
             device: torch.device, record: bool, energy_cfg=None) -> Batch:
@@ -66,98 +201,8 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
     ``global_step`` on (``Method.teacher_in_use``: it can no longer act and the update reads no
     teacher log-probs). ``teacher_acts`` is still called, with ``phi=None``, so the method draws the
     same random numbers as when the teacher runs: skipping changes no number."""
-    n = env.num_envs
-    obs_buf, mask_buf, act_buf, logp_buf, slogp_buf, val_buf, nval_buf = [], [], [], [], [], [], []
-    rew_buf, term_buf, done_buf, guided_buf, tlogp_buf = [], [], [], [], []
-    # per-step record columns the rollout buffers above do not already hold
-    rec: dict[str, list] = {k: [] for k in ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution",
-                                            "agent_cell", "agent_dir")}
-    episodes: list[dict] = []
-    step = global_step
-    run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
-    own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
-    with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
-        for _ in range(horizon):
-            obs_t = torch.as_tensor(cursor.obs, device=device)
-            mask_t = torch.tensor(cursor.info["action_mask"], device=device)  # a copy: envs may share a read-only mask
-            logits, value = student(obs_t)
-            s_logp = masked_log_probs(logits, mask_t)
-            action = sample(s_logp, generator)
-            guided, phi = None, None
-            fields: dict = {}
-            if own_phi:  # a teacher's own run: its own familiarity
-                phi = energy_score(logits, energy_cfg.temperature, mask_t if energy_cfg.masked else None)
-            if run_teacher:
-                t_logits = teacher.net.logits(obs_t)
-                t_logp = masked_log_probs(t_logits, mask_t)
-                phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
-                ep_step = torch.as_tensor(cursor.info["episode_step"])
-                guided, fields = method.teacher_acts(StepContext(step, total_steps, ep_step, phi, generator))
-                guided = guided.to(device)  # methods decide on the CPU generator
-                if guided.any():
-                    action = torch.where(guided, sample(t_logp, generator), action)
-                tlogp_buf.append(t_logp)
-            elif teacher is not None:  # teacher out of use: the method still draws what it always draws
-                ep_step = torch.as_tensor(cursor.info["episode_step"])
-                guided, _ = method.teacher_acts(StepContext(step, total_steps, ep_step, None, generator))
-                if guided.any():
-                    raise RuntimeError(f"method {method.name!r} said the teacher is out of use from step {global_step} "
-                                       f"(teacher_in_use) but let it act at step {step}")
-                guided = guided.to(device)
-            behaviour = s_logp.gather(-1, action[:, None]).squeeze(-1)
-            student_logp = behaviour
-            if guided is not None and guided.any():
-                behaviour = torch.where(guided, t_logp.gather(-1, action[:, None]).squeeze(-1), student_logp)
-            familiar = cursor.info["familiar"]
-            episode_step = cursor.info["episode_step"]
-            # the state's cell and facing (optional info keys: None where an env, or a cursor restored from
-            # a checkpoint written before they existed, does not give them)
-            agent_cell, agent_dir = cursor.info.get("agent_cell"), cursor.info.get("agent_dir")
-            act_np = action.cpu().numpy()
-            next_obs, reward, terminated, truncated, info = env.step(act_np)
-            done = terminated | truncated
-            next_value = np.zeros(n, dtype=np.float32)
-            cut = truncated & ~terminated
-            if cut.any():  # bootstrap time limits from the final observation
-                _, v_final = student(torch.as_tensor(info["final_obs"][cut], device=device))
-                next_value[cut] = v_final.cpu().numpy()
-            obs_buf.append(obs_t); mask_buf.append(mask_t); act_buf.append(action); logp_buf.append(behaviour)
-            slogp_buf.append(student_logp); val_buf.append(value); nval_buf.append(torch.as_tensor(next_value))
-            rew_buf.append(torch.as_tensor(reward)); term_buf.append(torch.as_tensor(terminated))
-            done_buf.append(torch.as_tensor(done)); guided_buf.append(guided if guided is not None else torch.zeros(n, dtype=torch.bool))
-            if record:  # only appends here: the columns are built once per rollout, below
-                rec["episode_step"].append(episode_step); rec["familiar"].append(familiar)
-                rec["agent_cell"].append(agent_cell); rec["agent_dir"].append(agent_dir)
-                if phi is not None:
-                    rec["phi"].append(phi)
-                if "tau" in fields:
-                    rec["tau"].append(fields["tau"]); rec["delta"].append(fields["delta"])
-                    rec["in_distribution"].append(fields["in_distribution"])
-            if done.any():
-                ep = info["episode"]
-                for i in np.flatnonzero(done):
-                    episodes.append({"global_step": step, "env_index": int(i),
-                                     **{k: float(v[i]) for k, v in ep.items()}})
-            cursor.obs, cursor.info = next_obs, info
-            step += n
-        # V(s_T) bootstraps the last step of every copy that is still running
-        _, last_value = student(torch.as_tensor(cursor.obs, device=device))
-    next_vals = torch.stack(nval_buf).to(device)
-    values = torch.stack(val_buf)
-    dones = torch.stack(done_buf).to(device)
-    # V(s_{t+1}) is the next step's stored value unless the episode ended at t
-    shifted = torch.cat([values[1:], last_value[None]], 0)
-    next_vals = torch.where(dones, next_vals, shifted)
-    tensors = {
-        "observation": torch.stack(obs_buf), "action_mask": torch.stack(mask_buf), "action": torch.stack(act_buf),
-        "action_log_prob": torch.stack(logp_buf), "student_log_prob": torch.stack(slogp_buf),
-        "state_value": values, "next_value": next_vals, "reward": torch.stack(rew_buf).to(device),
-        "terminated": torch.stack(term_buf).to(device), "done": dones, "guided": torch.stack(guided_buf).to(device),
-    }
-    if tlogp_buf:
-        tensors["teacher_logp"] = torch.stack(tlogp_buf)
-    records = step_records(rec, tensors, global_step, n, teacher is not None) if record else {}
-    return Batch(tensors, records, episodes)
+    return Collector(env, cursor, method, teacher, horizon, global_step, total_steps, generator, device, record,
+                     energy_cfg).run(student)
 
 
 def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_step: int, n: int,

@@ -29,7 +29,7 @@ from ebtl_core.methods import Method, Teacher, get
 from ebtl_core.nets import ActorCritic, build_actor_critic
 from ebtl_core.ppo import PPOLoss, gae, make_optimizer, ppo_update, restore_optimizer
 from ebtl_core.recipe import Recipe
-from ebtl_core.rollout import EnvCursor, collect
+from ebtl_core.rollout import Collector, EnvCursor
 from ebtl_core.states import StateRing, ood_set
 
 
@@ -61,6 +61,10 @@ class Runner:
         self.on_progress = on_progress
         self.on_notice = on_notice or (lambda text: None)
         self.method_name = recipe.transfer.method if recipe.kind == "transfer" else "none"
+        self.stop_requested = False
+        # called before the net (and optimizer) are read for an evaluation, checkpoint or the final
+        # scores: a population writes the member's slice of its stacked parameters back first
+        self.before_net_use: Callable[[], None] | None = None
 
     # -------------------------------------------------------- build
     def _build(self) -> None:
@@ -97,6 +101,7 @@ class Runner:
         if self.last_ckpt_step == self.step:
             return
         self.last_ckpt_step = self.step
+        self._net_in_use()
         path = self.dir / f"ckpt-{self.step}.pt"
         sha = checkpoints.save(path, {
             "step": self.step, "updates": self.updates, "next_eval": self.next_eval, "next_ckpt": self.next_ckpt,
@@ -144,8 +149,13 @@ class Runner:
         self.store.truncate_after(self.run_id, self.step)
 
     # -------------------------------------------------------- pieces of the loop
+    def _net_in_use(self) -> None:
+        if self.before_net_use is not None:
+            self.before_net_use()
+
     def _evaluate(self) -> dict:
         r = self.recipe
+        self._net_in_use()
         result = evaluate(self.net, r.env, r.train.eval_episodes, r.seed + EVAL_SEED_OFFSET, self.device, self.step, actions=r.train.eval_actions)
         self.store.add_evaluation(self.run_id, self.step, episodes=result["episodes"], mean_return=result["mean_return"],
                                   std_return=result["std_return"], success_rate=result["success_rate"], extra=result["extra"] or None)
@@ -180,6 +190,7 @@ class Runner:
         """Score, with the final network, the teacher's own recent training states (tau for any q
         later) and its fixed OOD set of target states with their familiar labels (what analysis
         reads: the energy figures and the sensitivity tests never rebuild a network)."""
+        self._net_in_use()
         self.store.add_energy_scores(self.run_id, self._phi(self.ring.recent(self.recipe.train.score_states)))
         states, familiar = self.ood if self.ood is not None else ood_set(self.recipe)
         self.store.add_ood_scores(self.run_id, self._phi(states), familiar)
@@ -212,6 +223,11 @@ class Runner:
         self.store.try_set_status(self.run_id, status, error=error)
 
     def _run(self, resume: bool) -> dict:
+        self.start(resume)
+        return self.loop()
+
+    def start(self, resume: bool) -> None:
+        """Build (and with ``resume`` restore) the run and mark it running; a failure here marks it."""
         r = self.recipe
         try:
             self._build()
@@ -226,63 +242,96 @@ class Runner:
         except Exception as exc:
             self._fail("failed", f"{type(exc).__name__}: {exc}")
             raise
-        horizon = r.ppo.batch_size // r.env.num_envs
-        recent: list[float] = []
-        last_eval = None
-        t0, s0 = time.perf_counter(), self.step
+        self.horizon = r.ppo.batch_size // r.env.num_envs
+        self.recent: list[float] = []
+        self.last_eval = None
+        self.t0, self.s0 = time.perf_counter(), self.step
+
+    def loop(self) -> dict:
+        """Train a started run to its budget (or to a stop request), then close it."""
+        r = self.recipe
         try:
-            if self.step == 0 and self.next_eval == 0:
-                last_eval = self._evaluate()
-                self.next_eval = r.train.eval_every
+            self.first_evaluation()
             while self.step < r.train.steps:
-                self.env.set_global_step(self.step)
-                batch = collect(self.env, self.cursor, self.net, self.method, self.teacher, horizon, self.step,
-                                r.train.steps, self.generator, self.device, r.train.record_steps,
-                                r.energy if r.kind == "teacher" else None)  # phi of its own states: teachers only
-                tns = batch.tensors
-                if self.ring is not None:
-                    self.ring.add(tns["observation"].flatten(0, 1).cpu().numpy())
-                adv, target = gae(r.ppo, tns["state_value"], tns["next_value"], tns["reward"], tns["done"], tns["terminated"])
-                weight = (tns["student_log_prob"] - tns["action_log_prob"]).exp().clamp(max=r.ppo.value_ratio_max)
-                flat = {k: v.flatten(0, 1) for k, v in tns.items()}
-                flat.update(advantage=adv.flatten(), value_target=target.flatten(), value_weight=weight.flatten())
+                batch = self.collector().run(self.net)
+                flat = self.update_batch(batch)
                 stats = ppo_update(self.loss, self.optimizer, self.net, flat, r.ppo, self.generator, self.terms, self.step)
-                self.step += r.ppo.batch_size
-                self.updates += 1
-                recent.extend(e["return"] for e in batch.episodes)
-                recent = recent[-100:]
-                metrics = stats.as_dict()
-                metrics["guided_fraction"] = float(tns["guided"].float().mean())
-                metrics.update(self.method.metrics(self.step))
-                self._write(batch, metrics)
-                if self.step >= self.next_eval or self.step >= r.train.steps:
-                    last_eval = self._evaluate()
-                    self.next_eval = self.step - self.step % r.train.eval_every + r.train.eval_every
-                if self.step >= self.next_ckpt and self.step < r.train.steps:
-                    # advance the schedule first: the checkpoint must hold the state after this step
-                    self.next_ckpt = self.step - self.step % r.train.checkpoint_every + r.train.checkpoint_every
-                    self._checkpoint()
-                self.store.heartbeat(self.run_id, self.step)
-                if self.on_progress is not None:
-                    rate = (self.step - s0) / max(time.perf_counter() - t0, 1e-9)
-                    self.on_progress(Progress(self.step, r.train.steps, rate,
-                                              float(np.mean(recent)) if recent else None, last_eval))
+                self.after_update(batch, stats)
                 if self.stop_requested:
                     self._checkpoint()
                     raise KeyboardInterrupt
-            self._checkpoint()
-            if r.kind == "teacher":
-                self._finish_teacher()
-            self.store.set_status(self.run_id, "finished")
+            self.finish()
         except KeyboardInterrupt:
-            self._fail("interrupted", f"run {self.run_id} interrupted by the user (Ctrl-C); "
-                                      f"resume with `ebtl resume {self.run_id}`")
+            self.mark_interrupted()
             raise
         except Exception as exc:
             self._fail("failed", f"{type(exc).__name__}: {exc}")
             raise
         finally:
             self.env.close()
-        elapsed = time.perf_counter() - t0
+        return self.summary()
+
+    # the steps of ``loop``, which ``ebtl_core.population`` drives for each member in lockstep
+    def first_evaluation(self) -> None:
+        if self.step == 0 and self.next_eval == 0:
+            self.last_eval = self._evaluate()
+            self.next_eval = self.recipe.train.eval_every
+
+    def collector(self) -> Collector:
+        """The next rollout's per-run side (its network forward is the caller's)."""
+        r = self.recipe
+        self.env.set_global_step(self.step)
+        return Collector(self.env, self.cursor, self.method, self.teacher, self.horizon, self.step, r.train.steps,
+                         self.generator, self.device, r.train.record_steps,
+                         r.energy if r.kind == "teacher" else None)  # phi of its own states: teachers only
+
+    def update_batch(self, batch) -> dict[str, torch.Tensor]:
+        """The flat update batch of a rollout: GAE targets and the value-loss weights added."""
+        r = self.recipe
+        tns = batch.tensors
+        if self.ring is not None:
+            self.ring.add(tns["observation"].flatten(0, 1).cpu().numpy())
+        adv, target = gae(r.ppo, tns["state_value"], tns["next_value"], tns["reward"], tns["done"], tns["terminated"])
+        weight = (tns["student_log_prob"] - tns["action_log_prob"]).exp().clamp(max=r.ppo.value_ratio_max)
+        flat = {k: v.flatten(0, 1) for k, v in tns.items()}
+        flat.update(advantage=adv.flatten(), value_target=target.flatten(), value_weight=weight.flatten())
+        return flat
+
+    def after_update(self, batch, stats) -> None:
+        """Advance the counters, write the rollout's rows, evaluate and checkpoint on schedule."""
+        r = self.recipe
+        self.step += r.ppo.batch_size
+        self.updates += 1
+        self.recent.extend(e["return"] for e in batch.episodes)
+        self.recent = self.recent[-100:]
+        metrics = stats.as_dict()
+        metrics["guided_fraction"] = float(batch.tensors["guided"].float().mean())
+        metrics.update(self.method.metrics(self.step))
+        self._write(batch, metrics)
+        if self.step >= self.next_eval or self.step >= r.train.steps:
+            self.last_eval = self._evaluate()
+            self.next_eval = self.step - self.step % r.train.eval_every + r.train.eval_every
+        if self.step >= self.next_ckpt and self.step < r.train.steps:
+            # advance the schedule first: the checkpoint must hold the state after this step
+            self.next_ckpt = self.step - self.step % r.train.checkpoint_every + r.train.checkpoint_every
+            self._checkpoint()
+        self.store.heartbeat(self.run_id, self.step)
+        if self.on_progress is not None:
+            rate = (self.step - self.s0) / max(time.perf_counter() - self.t0, 1e-9)
+            self.on_progress(Progress(self.step, r.train.steps, rate,
+                                      float(np.mean(self.recent)) if self.recent else None, self.last_eval))
+
+    def finish(self) -> None:
+        self._checkpoint()
+        if self.recipe.kind == "teacher":
+            self._finish_teacher()
+        self.store.set_status(self.run_id, "finished")
+
+    def mark_interrupted(self) -> None:
+        self._fail("interrupted", f"run {self.run_id} interrupted by the user (Ctrl-C); "
+                                  f"resume with `ebtl resume {self.run_id}`")
+
+    def summary(self) -> dict:
+        elapsed = time.perf_counter() - self.t0
         return {"run_id": self.run_id, "steps": self.step, "seconds": elapsed,
-                "steps_per_s": (self.step - s0) / max(elapsed, 1e-9), "last_eval": last_eval}
+                "steps_per_s": (self.step - self.s0) / max(elapsed, 1e-9), "last_eval": self.last_eval}
