@@ -19,9 +19,13 @@ def _train(job) -> None:
     current_run[:] = [job.run_id]
     with TrainingBar(f"run {job.run_id}", job.recipe.train.steps, job.start_step) as bar:
         summary = job.run(bar.update, notice)
-    run = job.store.get_run(job.run_id)
+    _summary_line(job.store, summary)
+
+
+def _summary_line(store, summary: dict) -> None:
+    run = store.get_run(summary["run_id"])
     ev = summary.get("last_eval") or {}
-    line = (f"run {job.run_id} ({run['name']}) {run['status']}: {summary['steps']:,} steps in {summary['seconds']:.0f} s "
+    line = (f"run {run['id']} ({run['name']}) {run['status']}: {summary['steps']:,} steps in {summary['seconds']:.0f} s "
             f"({summary['steps_per_s']:,.0f} steps/s)")
     if ev:
         line += f"; final eval return {ev['mean_return']:.3f}"
@@ -30,22 +34,51 @@ def _train(job) -> None:
     console.print(line, highlight=False)
 
 
+def _train_population(job) -> None:
+    """Train a population job with one progress bar (aggregate steps/s), then one line per member."""
+    ids = job.run_ids
+    # the Ctrl-C line then says `ebtl resume <all the ids>`: the command that resumes the population
+    current_run[:] = [" ".join(map(str, ids))]
+    total = job.jobs[0].recipe.train.steps
+    with TrainingBar(f"runs {ids[0]}-{ids[-1]} ({len(ids)} seeds)", total, job.start_step) as bar:
+        summaries = job.run(bar.update, notice)
+    for summary in summaries:
+        _summary_line(job.store, summary)
+
+
+def _start(job) -> None:
+    from ebtl_core.runs import PopulationJob
+    if isinstance(job, PopulationJob):
+        _train_population(job)
+    else:
+        _train(job)
+
+
+PopulationOption = typer.Option(None, "--population", min=1, max=256,
+                                help="train P seeds (seed, seed+1, ...) in one process, their network work batched; "
+                                     "each is its own run (sets train.population)")
+
+
 @teacher_app.command("train")
 def teacher_train(
     recipe_path: Path = typer.Argument(..., help="teacher recipe (YAML), e.g. recipes/minigrid/alt_goal/teacher.yaml"),
     set_: Optional[list[str]] = SetOption, steps: Optional[int] = StepsOption, seed: Optional[int] = SeedOption,
     name: Optional[str] = NameOption, db: Optional[str] = DbOption, device: str = DeviceOption,
+    population: Optional[int] = PopulationOption,
 ):
     """Train a PPO teacher on its source task and store the run, checkpoints and energy scores."""
     with user_errors():
         from ebtl_core import runs
         from ebtl_core.recipe import load_recipe
         from ebtl_core.store import Store
-        recipe = load_recipe(recipe_path, overrides(set_, steps, seed))
+        extra = overrides(set_, steps, seed)
+        if population is not None:
+            extra.append(f"train.population={population}")
+        recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
         with Store.open(db) as store:
-            _train(runs.new_teacher(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
-                                    device=device))
+            make = runs.new_population if recipe.train.population > 1 else runs.new_teacher
+            _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device))
 
 
 def _method_help() -> str:
@@ -61,6 +94,7 @@ def transfer(
     name: Optional[str] = NameOption, db: Optional[str] = DbOption, device: str = DeviceOption,
     allow_teacher_mismatch: bool = typer.Option(False, "--allow-teacher-mismatch", help="use a teacher whose source task is not one the recipe's transfer.teacher_envs names"),
     list_methods: bool = typer.Option(False, "--list-methods", help="list the transfer methods and exit"),
+    population: Optional[int] = PopulationOption,
 ):
     """Train a student on the target task with a transfer method guided by a frozen teacher."""
     with user_errors():
@@ -80,15 +114,19 @@ def transfer(
             extra.append(f"transfer.method={method}")
         if teacher is not None:
             extra.append(f"transfer.teacher={teacher}")
+        if population is not None:
+            extra.append(f"train.population={population}")
         recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
         with Store.open(db) as store:
-            _train(runs.new_transfer(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
-                                     device=device, allow_teacher_mismatch=allow_teacher_mismatch))
+            make = runs.new_population if recipe.train.population > 1 else runs.new_transfer
+            _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
+                        device=device, allow_teacher_mismatch=allow_teacher_mismatch))
 
 
 def resume(
-    run: str = typer.Argument(..., help="run id or name"),
+    run: list[str] = typer.Argument(..., help="run id or name; several: resumed as one population when they are one "
+                                                "recipe but for the seed at the same checkpoint step, else one by one"),
     db: Optional[str] = DbOption, device: str = DeviceOption,
 ):
     """Continue an interrupted, failed or stale run from its newest intact checkpoint (rows after it are discarded)."""
@@ -97,4 +135,13 @@ def resume(
         from ebtl_core.store import Store
         device = check_device(device)
         with Store.open(db) as store:
-            _train(runs.resume(store, run, device))
+            if len(run) == 1:
+                _train(runs.resume(store, run[0], device))
+                return
+            population, one_by_one, why = runs.resume_many(store, run, device)
+            if why is not None:
+                notice(why)
+            if population is not None:
+                _train_population(population)
+            for run_id in one_by_one:
+                _train(runs.resume(store, run_id, device))

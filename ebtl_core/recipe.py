@@ -72,6 +72,12 @@ class _Section(BaseModel):
 #: made before it (studies still find them); set to anything else, it is part of the hash as usual.
 ADDED_LATER = {"added_later": True}
 
+#: ``Field(..., json_schema_extra=EXECUTION)`` marks how a run is executed, not what it computes
+#: (``train.population``: how many seeds share one process): never part of the recipe hash, at any
+#: value, so a seed trained in a population is the same run identity as that seed trained alone.
+#: The stored recipe keeps the key (a run still says how it was trained).
+EXECUTION = {"execution": True}
+
 
 def identity_dump(model: BaseModel) -> Any:
     """``model_dump(mode="json")`` without the ADDED_LATER fields that hold their default: what the
@@ -85,6 +91,8 @@ def identity_dump(model: BaseModel) -> Any:
                 info = type(obj).model_fields.get(name)
                 extra = info.json_schema_extra if info is not None else None
                 if isinstance(extra, dict) and extra.get("added_later") and getattr(obj, name) == info.get_default(call_default_factory=True):
+                    continue
+                if isinstance(extra, dict) and extra.get("execution"):
                     continue
                 # the active method's section is serialised under its name from the excluded `options`
                 child = getattr(obj, name, None) if info is not None else (
@@ -137,6 +145,7 @@ class TrainConfig(_Section):
     score_states: int = Field(10_000, ge=1, le=1_000_000, description="recent training states kept to score the final teacher (tau)")
     threads: int = Field(1, ge=1, le=1024, description="torch CPU threads")
     eval_actions: Literal["sample", "greedy"] = Field("sample", json_schema_extra=ADDED_LATER, description="evaluation actions: sample from the masked policy, or greedy = argmax of the masked logits")
+    population: int = Field(1, ge=1, le=256, json_schema_extra=EXECUTION, description="seeds seed, seed+1, ... trained in one process in lockstep, their network work batched (each its own run; not part of the run identity)")
 
 
 class EnergyConfig(_Section):

@@ -24,6 +24,7 @@ from ebtl_core.envs import env_label, make_env
 from ebtl_core.errors import RunError
 from ebtl_core.methods import Teacher, get
 from ebtl_core.recipe import Recipe, stored_recipe
+from ebtl_core.store import StoreError
 from ebtl_core.runner import Progress, Runner, build_net
 
 
@@ -133,6 +134,64 @@ class Job:
         return runner.run(resume=self.resume)
 
 
+@dataclass
+class PopulationJob:
+    """Several runs of one recipe (seeds s, s+1, ...) to train in one process in lockstep
+    (``ebtl_core.population``); ``jobs`` are the members' own Jobs."""
+
+    store: object
+    jobs: list[Job]
+
+    @property
+    def run_ids(self) -> list[int]:
+        return [j.run_id for j in self.jobs]
+
+    @property
+    def start_step(self) -> int:
+        return min(j.start_step for j in self.jobs)
+
+    def run(self, on_progress: Callable[[Progress], None] | None = None,
+            on_notice: Callable[[str], None] | None = None) -> list[dict]:
+        from ebtl_core.population import Population
+        members = [Runner(j.recipe, self.store, j.run_id, None, j.device, j.teacher, None, on_notice) for j in self.jobs]
+        return Population(members, on_progress, on_notice).run(resume=self.jobs[0].resume)
+
+
+def population_recipes(recipe: Recipe) -> list[Recipe]:
+    """The members of ``train.population``: the recipe with seeds s, s+1, ..., s+P-1."""
+    return [recipe.model_copy(update={"seed": recipe.seed + i}) for i in range(recipe.train.population)]
+
+
+def new_population(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
+                   command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False) -> PopulationJob:
+    """``train.population`` runs of a teacher or transfer recipe, one per seed, each its own run row
+    (named ``<name>-s<seed>`` with ``name``, else by default); a teacher is loaded once and shared."""
+    recipes = population_recipes(recipe)
+    if name is not None:
+        names = [run_name(name, None, r.seed) for r in recipes]
+        taken = []
+        for n in names:
+            try:
+                store.get_run(n)
+            except StoreError:  # not found: free
+                continue
+            taken.append(n)
+        if taken:
+            raise RunError(f"run name {taken[0]!r} is taken; pick another --name for the population")
+    else:
+        names = [None] * len(recipes)
+    jobs: list[Job] = []
+    teacher = None
+    for r, n in zip(recipes, names):
+        if recipe.kind == "teacher":
+            jobs.append(new_teacher(store, r, name=n, recipe_path=recipe_path, command=command, device=device))
+        else:
+            jobs.append(new_transfer(store, r, name=n, recipe_path=recipe_path, command=command, device=device,
+                                     allow_teacher_mismatch=allow_teacher_mismatch, teacher=teacher))
+            teacher = jobs[-1].teacher  # one frozen teacher for all members: one forward per step
+    return PopulationJob(store, jobs)
+
+
 def new_teacher(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
                 command: str | None = None, device: str = "cpu") -> Job:
     if recipe.kind != "teacher":
@@ -142,12 +201,13 @@ def new_teacher(store, recipe: Recipe, *, name: str | None = None, recipe_path: 
 
 
 def new_transfer(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
-                 command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False) -> Job:
+                 command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False,
+                 teacher: Teacher | None = None) -> Job:
+    """A transfer run; ``teacher``: one already loaded for this recipe (a population's members share it)."""
     if recipe.kind != "transfer":
         raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use `ebtl teacher train` for it")
     t = recipe.transfer
-    teacher = None
-    if get(t.method).needs_teacher or t.teacher is not None:
+    if teacher is None and (get(t.method).needs_teacher or t.teacher is not None):
         if t.teacher is None:
             raise RunError(f"method {t.method!r} needs a teacher: pass --teacher RUN (see `ebtl list runs --kind teacher`)")
         teacher = load_teacher(store, t.teacher, t.teacher_step, device)
@@ -171,3 +231,37 @@ def resume(store, ref, device: str = "cpu") -> Job:
     if info["teacher_run_id"] is not None:
         teacher = load_teacher(store, info["teacher_run_id"], recipe.transfer.teacher_step, device)
     return Job(store, int(info["id"]), recipe, teacher, device, resume=True, start_step=int(info["current_step"] or 0))
+
+
+def resume_many(store, refs: list, device: str = "cpu") -> tuple[PopulationJob | None, list[int], str | None]:
+    """Several runs to resume: as one population when they are one recipe but for the seed, share
+    their teacher and sit at the same checkpoint step; otherwise one by one. Returns (population or
+    None, the run ids to ``resume`` one by one (each claimed only when its turn comes), a one-line
+    note saying why not a population, or None)."""
+    infos = [store.get_run(ref) for ref in refs]
+    ids = [int(i["id"]) for i in infos]
+    if len(set(ids)) != len(ids):
+        raise RunError(f"run {next(i for i in ids if ids.count(i) > 1)} is named twice")
+    for info in infos:
+        if info["status"] == "finished":
+            raise RunError(f"run {info['id']} ({info['name']}) is already finished")
+
+    def same_but_seed(info) -> str:
+        return stored_recipe(info).model_copy(update={"seed": 0}).hash()
+    steps = []
+    for i in ids:
+        row = store.latest_checkpoint(i)
+        steps.append(int(row["step"]) if row is not None else 0)
+    why = None
+    if len({same_but_seed(i) for i in infos}) > 1 or len({i["teacher_run_id"] for i in infos}) > 1:
+        why = f"runs {', '.join(map(str, ids))} are not one recipe but for the seed; resuming them one by one"
+    elif len(set(steps)) > 1:
+        at = ", ".join(f"{i} at {s:,}" for i, s in zip(ids, steps))
+        why = f"runs {at} sit at different checkpoint steps; resuming them one by one"
+    if why is not None:
+        return None, ids, why
+    jobs = [resume(store, i, device) for i in ids]
+    for j in jobs[1:]:  # one frozen teacher for all members (one forward per step)
+        if j.teacher is not None:
+            j.teacher = jobs[0].teacher
+    return PopulationJob(store, jobs), [], None
