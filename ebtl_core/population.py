@@ -253,8 +253,10 @@ class Population:
     def _collect(self, stack: StackedNets, collectors) -> list:
         """One rollout of every member: per step one vmapped student forward, one teacher forward
         per shared teacher over the members' concatenated observations, then each member's step."""
-        n = collectors[0].n
-        with torch.no_grad(), onednn(n >= ONEDNN_MIN_BATCH):
+        # the vmapped forward is one grouped convolution over all P x n rows: oneDNN's side of the
+        # rollout switch (measured on one thread, P = 16 x 8 copies: 10.8 ms oneDNN vs 15 ms native)
+        rows = len(collectors) * collectors[0].n
+        with torch.no_grad(), onednn(rows >= ONEDNN_MIN_BATCH):
             for _ in range(collectors[0].horizon):
                 obs = [c.obs() for c in collectors]
                 logits, value = stack(torch.stack(obs))
