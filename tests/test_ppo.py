@@ -323,3 +323,29 @@ def test_terms_read_any_batch_key_in_minibatch_order():
         assert torch.equal(rows, idx)
         assert torch.equal(obs0, batch["observation"][idx, 0, 0, 0])
         assert keys == set(batch)
+
+
+def test_loss_from_given_outputs_equals_the_loss_with_its_own_forward():
+    """PPOLoss.from_outputs (a population's per-member loss from its vmapped outputs) is the same
+    computation as PPOLoss(net, mb): losses and gradients bit for bit."""
+    torch.manual_seed(0)
+    net = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    B = 16
+    obs = torch.randint(0, 6, (B, 9, 9, 3), dtype=torch.uint8)
+    mask = torch.ones(B, 7, dtype=torch.bool)
+    mask[:, 4] = False
+    with torch.no_grad():
+        logits, value = net(obs)
+        logp = masked_log_probs(logits, mask)[:, 1] - 0.05
+    mb = {"observation": obs, "action_mask": mask, "action": torch.ones(B, dtype=torch.long), "action_log_prob": logp,
+          "advantage": torch.linspace(-1, 1, B), "value_target": value + 0.5, "state_value": value}
+    loss = PPOLoss(CFG)
+    grads = []
+    for given in (False, True):
+        net.zero_grad(set_to_none=True)
+        out = loss.from_outputs(*net(obs), mb) if given else loss(net, mb)
+        (out["loss_objective"].mean() + out["loss_critic"].mean() + out["loss_entropy"].mean()).backward()
+        grads.append(([out[k].detach().clone() for k in ("loss_objective", "loss_critic", "loss_entropy")],
+                      [p.grad.clone() for p in net.parameters()]))
+    assert all(torch.equal(a, b) for a, b in zip(grads[0][0], grads[1][0]))
+    assert all(torch.equal(a, b) for a, b in zip(grads[0][1], grads[1][1]))

@@ -160,3 +160,28 @@ def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
     assert len(calls) == HORIZON and on.records["phi"].shape == (N * HORIZON,)
     for k, v in off.tensors.items():
         assert torch.equal(v, on.tensors[k]), k
+
+
+def test_a_collector_driven_from_outside_equals_collect():
+    """The population drives rollout.Collector with forwards it computes itself: given the same
+    logits and values, the batch is collect's, draw for draw."""
+    from ebtl_core.rollout import Collector
+    ref, _ = rollout(record=True)
+    torch.manual_seed(0)
+    student = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    teacher = Teacher(build_actor_critic("grid_conv", (9, 9, 3), 7), np.linspace(1.0, 3.0, 100))
+    method = EBTL(EBTLConfig(q=0.3, delta0=0.7, decay_fraction=1.0), teacher, total_steps=4000)
+    env = make_batched(FourRoomsConfig(task="alt_goal", variant="target", num_envs=N, max_steps=12), seed=0)
+    obs, info = env.reset()
+    cursor = EnvCursor(obs, info)
+    c = Collector(env, cursor, method, teacher, HORIZON, FIRST, 4000, torch.Generator().manual_seed(0),
+                  torch.device("cpu"), True)
+    with torch.no_grad():
+        for _ in range(HORIZON):
+            o = c.obs()
+            logits, value = student(o)
+            c.step(logits, value, teacher.net.logits(o), lambda x: student(x)[1])
+        batch = c.finish(student(torch.as_tensor(cursor.obs))[1])
+    assert batch.tensors.keys() == ref.tensors.keys()
+    assert all(torch.equal(batch.tensors[k], ref.tensors[k]) for k in ref.tensors)
+    assert all(np.array_equal(batch.records[k], ref.records[k]) for k in ref.records)
