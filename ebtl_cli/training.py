@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import shlex
+from functools import partial
 import sys
 from pathlib import Path
 from typing import Optional
@@ -77,7 +78,7 @@ def teacher_train(
         recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
         with Store.open(db) as store:
-            make = runs.new_population if recipe.train.population > 1 else runs.new_teacher
+            make = partial(runs.new_population, kind="teacher") if recipe.train.population > 1 else runs.new_teacher
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device))
 
 
@@ -119,7 +120,7 @@ def transfer(
         recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
         with Store.open(db) as store:
-            make = runs.new_population if recipe.train.population > 1 else runs.new_transfer
+            make = partial(runs.new_population, kind="transfer") if recipe.train.population > 1 else runs.new_transfer
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
                         device=device, allow_teacher_mismatch=allow_teacher_mismatch))
 

@@ -162,10 +162,14 @@ def population_recipes(recipe: Recipe) -> list[Recipe]:
     return [recipe.model_copy(update={"seed": recipe.seed + i}) for i in range(recipe.train.population)]
 
 
-def new_population(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
+def new_population(store, recipe: Recipe, *, kind: str, name: str | None = None, recipe_path: str | None = None,
                    command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False) -> PopulationJob:
-    """``train.population`` runs of a teacher or transfer recipe, one per seed, each its own run row
-    (named ``<name>-s<seed>`` with ``name``, else by default); a teacher is loaded once and shared."""
+    """``train.population`` runs of a teacher (``kind="teacher"``) or transfer recipe, one per seed,
+    each its own run row (named ``<name>-s<seed>`` with ``name``, else by default); a teacher is
+    loaded once and shared. A recipe of the other kind is refused before any row is written."""
+    if recipe.kind != kind:
+        use = "`ebtl transfer`" if recipe.kind == "transfer" else "`ebtl teacher train`"
+        raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use {use} for it")
     recipes = population_recipes(recipe)
     if name is not None:
         names = [run_name(name, None, r.seed) for r in recipes]

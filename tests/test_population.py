@@ -73,6 +73,8 @@ def test_population_bounds_are_refused_in_one_line(tmp_path, monkeypatch):
     res = cli.invoke(app, ["teacher", "train", str(MG / "teacher.yaml"), "--set", "train.population=0",
                            "--db", f"sqlite:///{tmp_path / 'p.db'}"])
     assert res.exit_code == 1 and "train.population" in res.output and "Traceback" not in res.output
+    res = cli.invoke(app, ["transfer", str(MG / "teacher.yaml"), "--population", "2", "--db", f"sqlite:///{tmp_path / 'p.db'}"])
+    assert res.exit_code == 1 and "is a teacher recipe; use `ebtl teacher train`" in res.output
 
 
 # ---------------------------------------------------------------- through the CLI
