@@ -107,6 +107,10 @@ def check_teacher_fits(teacher: Teacher, recipe: Recipe, allow_mismatch: bool = 
         raise RunError(f"teacher run {teacher.run_id} was trained on observations {teacher.obs_shape} with "
                        f"{teacher.num_actions} actions, but the target env has {shape} and {actions}; "
                        f"use a teacher trained with the same grid size/observation/layout")
+    # the method's own requirement (fine-tuning copies the weights), before any run row is written
+    problem = get(recipe.transfer.method).teacher_mismatch(build_net(recipe, shape, actions), teacher)
+    if problem is not None:
+        raise RunError(problem)
     wanted = recipe.transfer.teacher_envs
     if wanted and not allow_mismatch and not any(fnmatch.fnmatchcase(teacher.env_label, p) for p in wanted):
         raise RunError(f"teacher run {teacher.run_id} ({teacher.name}) was trained on {teacher.env_label}, but this "

@@ -197,6 +197,10 @@ def test_finetune_with_a_teacher_of_another_arch_fails_in_one_line(db):
                "--set", "model.arch=grid_conv", "--name", "mismatch", "--db", db)
     assert res.exit_code != 0 and "Traceback" not in res.output, res.output
     assert "model.arch towers" in res.output and "model.arch grid_conv" in res.output
+    # refused before any run row is written (no failed run left behind)
+    from ebtl_core.store import Store
+    with Store.open(db, readonly=True) as store:
+        assert "mismatch" not in set(store.list_runs()["name"])
     # methods that only read the teacher's outputs do not care about its architecture
     res = ebtl("transfer", TRANSFER, "--method", "ksrl", "--teacher", "towers-teacher", *TINY,
                "--set", "model.arch=grid_conv", "--name", "ksrl-grid-student", "--db", db)

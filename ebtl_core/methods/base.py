@@ -108,6 +108,13 @@ class Method(LossTerm):
         self.total_steps = total_steps
         self.episode_limit = episode_limit
 
+    # -- whether a teacher fits this method, asked before any run row exists (a one-line refusal)
+    @classmethod
+    def teacher_mismatch(cls, student: ActorCritic, teacher: Teacher) -> str | None:
+        """Why ``teacher`` cannot serve this method for a student built as ``student`` (None: it can).
+        Methods that only read the teacher's logits accept any network."""
+        return None
+
     # -- how to start the student
     def init_student(self, student: ActorCritic) -> None:
         pass

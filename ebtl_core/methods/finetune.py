@@ -7,7 +7,7 @@ from __future__ import annotations
 from pydantic import Field
 
 from ebtl_core.errors import RecipeError, RunError
-from ebtl_core.methods.base import Method, MethodConfig
+from ebtl_core.methods.base import Method, MethodConfig, Teacher
 from ebtl_core.nets import ActorCritic, weights_mismatch
 
 
@@ -25,15 +25,20 @@ class FineTune(Method):
     def teacher_in_use(self, global_step: int) -> bool:
         return False  # the teacher only gives the student its start
 
+    @classmethod
+    def teacher_mismatch(cls, student: ActorCritic, teacher: Teacher) -> str | None:
+        problem = weights_mismatch(student, teacher.net)
+        if problem is None:
+            return None
+        return (f"fine-tuning starts the student as a copy of teacher run {teacher.run_id}, but the teacher's "
+                f"network (model.arch {teacher.net.arch}) does not fit the student's (model.arch {student.arch}): "
+                f"{problem}; use a teacher trained with the student's model settings")
+
     def init_student(self, student: ActorCritic) -> None:
-        teacher = self.teacher.net
-        problem = weights_mismatch(student, teacher)
+        problem = self.teacher_mismatch(student, self.teacher)
         if problem is not None:  # torch's own error is a page of key names
-            raise RunError(f"fine-tuning starts the student as a copy of teacher run {self.teacher.run_id}, but the "
-                           f"teacher's network (model.arch {teacher.arch}) does not fit the student's "
-                           f"(model.arch {student.arch}): {problem}; use a teacher trained with the "
-                           f"student's model settings")
-        student.load_state_dict(teacher.state_dict())
+            raise RunError(problem)
+        student.load_state_dict(self.teacher.net.state_dict())
         if self.config.freeze_trunk:
             frozen = student.encoder_parameters()
             if not frozen:
