@@ -9,8 +9,11 @@ step is the member's own ``rollout.Collector.step`` given its slice of the batch
 member's loss is ``PPOLoss.from_outputs`` + ``ppo.minibatch_loss`` on its slice, its minibatch
 permutation drawn from its own generator.
 
-The update: the members' losses are summed and back-propagated once (member i's loss reads only
-member i's parameters, so each slice of the stacked gradient is that member's own), the gradient is
+The update: each member's forward runs on its own slice of the stacked parameters, one member after
+another (``StackedNets.member_outputs``: on CPU the vmapped forward + backward, grouped convolutions,
+is slower than P small dense ones), the members' losses are summed and back-propagated once (member
+i's loss reads only member i's parameters, so each slice of the stacked gradient is that member's
+own), the gradient is
 clipped per member (``clip_grad_norm_``'s rule on that member's slice of every parameter), and one
 foreach Adam steps the stacked parameters (Adam is elementwise: P independent Adams).
 
@@ -18,8 +21,10 @@ Before a member's evaluation, checkpoint or final scores (``Runner.before_net_us
 written back into its own network and its own Adam state is rebuilt from the stacked one, so a
 member's checkpoint is exactly a single run's: ``ebtl resume RUN`` continues one member alone.
 
-A member's numbers are not bit for bit those of the same seed trained alone: the vmapped forward is
-a grouped convolution that rounds differently (docs/architecture.md, "Populations", measures it).
+Given the same batch, a member's update is bit for bit its single run's (tests/test_population.py).
+A member's rows are still not bit for bit those of the same seed trained alone: the rollout's
+vmapped forward is a grouped convolution that rounds differently (docs/architecture.md,
+"Populations", measures it), and the actions sampled from it can then differ.
 """
 from __future__ import annotations
 
@@ -81,6 +86,19 @@ class StackedNets:
 
     def member_state(self, i: int) -> tuple[dict, dict]:
         return {k: v[i] for k, v in self.params.items()}, {k: v[i] for k, v in self.buffers.items()}
+
+    def member_outputs(self, obs: list[torch.Tensor]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The update's forward: member i's (logits, value) on ``obs[i]`` through its own slice, one
+        member after another (not vmapped). Each stacked parameter is unbound once, so the backward
+        stacks the members' gradients into it in one op. On CPU this is faster than the vmapped
+        forward + backward, whose grouped convolutions are slow in oneDNN (benchmarks/population.py
+        --micro), and each member's forward and backward are its single run's kernels on its
+        single run's shapes: a member's losses and gradients are bit for bit those of its net alone
+        (tests/test_population.py)."""
+        params = {k: v.unbind(0) for k, v in self.params.items()}
+        buffers = {k: v.unbind(0) for k, v in self.buffers.items()}
+        return [functional_call(self.base, ({k: v[i] for k, v in params.items()}, {k: v[i] for k, v in buffers.items()}), (o,))
+                for i, o in enumerate(obs)]
 
     def member_forward(self, i: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Member i's own (unbatched) forward on its slice: the few final observations of a
@@ -296,11 +314,11 @@ class Population:
             epochs = [epoch_minibatches(flat, cfg, m.generator) for m, flat in zip(members, flats)]
             for j in range(len(epochs[0])):
                 mbs = [e[j] for e in epochs]
-                logits, value = stack(torch.stack([mb["observation"] for mb in mbs]))
+                outputs = stack.member_outputs([mb["observation"] for mb in mbs])
                 total = None
-                for i, (m, mb) in enumerate(zip(members, mbs)):
-                    out = m.loss.from_outputs(logits[i], value[i], mb)
-                    loss, row = minibatch_loss(m.loss, out, mb, m.terms, logits[i] if want[i] else None, m.step, zero)
+                for i, (m, mb, (logits, value)) in enumerate(zip(members, mbs, outputs)):
+                    out = m.loss.from_outputs(logits, value, mb)
+                    loss, row = minibatch_loss(m.loss, out, mb, m.terms, logits if want[i] else None, m.step, zero)
                     total = loss if total is None else total + loss
                     rows[i].append(row)
                 stack.optimizer.zero_grad(set_to_none=True)

@@ -137,8 +137,9 @@ def test_populations_are_deterministic_and_members_independent(tmp_path):
         recipe = load_recipe(MG / "teacher.yaml", [*OVERRIDES, "seed=0"])
         alone = create_run(store, recipe, name="alone", recipe_path=None, command=None)
         Runner(recipe, store, alone, tmp_path / "art").run()
-        # the same seed alone is close, not bit for bit (the vmapped convs round differently): the
-        # first update's losses agree to ~1e-9 (docs/architecture.md, "Populations")
+        # the same seed alone is close, not bit for bit (the rollout's vmapped convs round differently;
+        # the update itself is the single run's, see below): the first update's losses agree to ~1e-9
+        # (docs/architecture.md, "Populations")
         pm, am = rows(store, a[0])["metrics"], rows(store, alone)["metrics"]
         first = pm["step"] == 256
         assert torch.allclose(torch.tensor(pm[first]["value"].values), torch.tensor(am[first]["value"].values),
@@ -190,6 +191,35 @@ def test_stacked_adam_equals_separate_adams_bit_for_bit():
     for j, s in enumerate(stacked):
         for i, n in enumerate(nets):
             assert torch.equal(s[i], list(n.parameters())[j])
+
+
+def test_a_members_update_is_its_single_runs_bit_for_bit(tmp_path):
+    """The update's forward goes member by member (``StackedNets.member_outputs``), so given the same
+    batch a member's whole update (4 epochs of minibatches: losses, gradients, per-member clipping,
+    the stacked Adam) is the same seed's ``ppo_update`` alone, with torch.equal; the other members
+    (other seeds, other batches) do not enter it."""
+    from ebtl_core.ppo import ppo_update
+    with Store.open(f"sqlite:///{tmp_path / 'p.db'}") as store:
+        def runner(seed, tag):
+            r = load_recipe(MG / "teacher.yaml", [*OVERRIDES, f"seed={seed}"])
+            return Runner(r, store, create_run(store, r, name=f"{tag}{seed}", recipe_path=None, command=None), tmp_path / "art")
+        alone, members = runner(0, "alone"), [runner(0, "m"), runner(1, "m")]
+        try:
+            for m in [alone, *members]:
+                m.start(False)
+            # each batch collected by the single-run path (the population's rollout forward is vmapped)
+            flats = [m.update_batch(m.collector().run(m.net)) for m in [alone, *members]]
+            stack = StackedNets(members)
+            got = Population(members)._update(stack, flats[1:])
+            want = ppo_update(alone.loss, alone.optimizer, alone.net, flats[0], alone.recipe.ppo, alone.generator,
+                              alone.terms, alone.step)
+            assert got[0] == want
+            for k, p in alone.net.named_parameters():
+                assert torch.equal(stack.params[k][0], p), k
+                assert torch.equal(stack.params[k].grad[0], p.grad), k   # the last minibatch's, clipped
+        finally:
+            for m in [alone, *members]:
+                m.env.close()
 
 
 # ---------------------------------------------------------------- checkpoints, interruption, resume
