@@ -69,9 +69,10 @@ def user_errors() -> Iterator[None]:
         err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
         raise typer.Exit(1) from None
     except KeyboardInterrupt:
-        run = f"run {current_run[0]}" if current_run else "the run"
-        resume = f"ebtl resume {current_run[0]}" if current_run else "ebtl resume RUN"
-        err_console.print(f"interrupted: {run} is marked 'interrupted'; continue it with `{resume}`", highlight=False)
+        ids = str(current_run[0]).split() if current_run else []
+        what = (f"run {ids[0]} is" if len(ids) == 1 else f"runs {', '.join(ids)} are") if ids else "the run is"
+        resume = f"ebtl resume {' '.join(ids)}" if ids else "ebtl resume RUN"
+        err_console.print(f"interrupted: {what} marked 'interrupted'; continue with `{resume}`", highlight=False)
         raise typer.Exit(130) from None
 
 

@@ -76,7 +76,7 @@ def test_a_signal_stops_the_cli_cleanly(tmp_path):
         proc.kill()
     assert proc.returncode == 130, err.decode()
     assert b"Traceback" not in err
-    assert b"is marked 'interrupted'; continue it with `ebtl resume" in err and b"interrupted: run " in err  # names the run
+    assert b"is marked 'interrupted'; continue with `ebtl resume" in err and b"interrupted: run " in err  # names the run
     with Store.open(db) as store:
         run = store.get_run("sig")
         assert run["status"] == "interrupted"
