@@ -83,6 +83,8 @@ def run(
     executor: str = typer.Option("local", "--executor", help="local (worker processes here) | ray (one Ray task per run)"),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (default: a local cluster started for this call)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the plan (runs, env steps, time estimate) and start nothing"),
+    population: int = typer.Option(1, "--population", "-p", min=1, max=256,
+                                   help="train up to P new runs that differ only in their seed together, in one process (each its own run; docs/studies.md)"),
     db: Optional[str] = DbOption, device: str = DeviceOption,
 ):
     """Train every run of a study that is not finished: finished runs are skipped, unfinished or stale
@@ -93,6 +95,8 @@ def run(
         study = load_study(study_path)
         if executor not in ("local", "ray"):
             raise UserError(f"--executor {executor!r}: choose local or ray")
+        if executor == "ray" and population > 1:
+            raise UserError("--population works with the local executor only (a Ray task trains one run); drop one of them")
         url = resolve_db_url(db)
         if dry_run:  # reads the database if there is one, writes nothing
             try:
@@ -108,7 +112,7 @@ def run(
         with Store.open(url) as store:
             console.print(f"study {study.name}: " + _plan_line(plan_summary(study, store, jobs), jobs), highlight=False)
             try:
-                done = _execute(study, study_path, url, store, jobs, executor, address, device)
+                done = _execute(study, study_path, url, store, jobs, executor, address, device, population)
             except KeyboardInterrupt:
                 err_console.print(f"interrupted: study {study.name} stopped; the runs it was training are marked "
                                   f"interrupted; `ebtl study run {study_path}` continues them", highlight=False)
@@ -122,7 +126,7 @@ def run(
                             f"`ebtl study status {study_path}` shows why; rerun the study to resume them")
 
 
-def _execute(study, study_path, url, store, jobs, executor, address, device) -> dict:
+def _execute(study, study_path, url, store, jobs, executor, address, device, population: int = 1) -> dict:
     """Run the study with the chosen executor; the outcome names per trained / skipped / failed."""
     from ebtl_core.studies import work
     if executor == "ray":
@@ -133,14 +137,15 @@ def _execute(study, study_path, url, store, jobs, executor, address, device) -> 
             def progress_for(item, job):
                 return lambda p: bar.refresh() if p.step % (job.recipe.ppo.batch_size * 8) == 0 else None
             done = work(study, store, device, on_event=lambda k, i, r: (_event_printer(k, i, r), bar.refresh()),
-                        on_progress_for=progress_for)
+                        on_progress_for=progress_for, population=population)
     else:
-        done = _run_workers(study, study_path, url, jobs, device, store)
+        done = _run_workers(study, study_path, url, jobs, device, store, population)
     return done
 
 
-def _run_workers(study, study_path, url, jobs, device, store) -> dict:
-    cmd = [sys.executable, "-m", "ebtl_cli.main", "study", "work", str(study_path), "--db", url, "--device", device]
+def _run_workers(study, study_path, url, jobs, device, store, population: int = 1) -> dict:
+    cmd = [sys.executable, "-m", "ebtl_cli.main", "study", "work", str(study_path), "--db", url, "--device", device,
+           "--population", str(population)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(jobs)]
     outcome: dict[str, list[str]] = {"trained": [], "skipped": [], "failed": []}
     try:
@@ -168,14 +173,15 @@ def _run_workers(study, study_path, url, jobs, device, store) -> dict:
 
 
 @study_app.command("work", hidden=True)
-def work_cmd(study_path: Path = StudyArg, db: Optional[str] = DbOption, device: str = DeviceOption):
+def work_cmd(study_path: Path = StudyArg, db: Optional[str] = DbOption, device: str = DeviceOption,
+             population: int = typer.Option(1, "--population", min=1, max=256)):
     """One worker of `study run --jobs N`: trains what it can claim; prints its outcome as JSON."""
     with user_errors():
         from ebtl_core.store import Store
         from ebtl_core.studies import load_study, work
         study = load_study(study_path)
         with Store.open(db) as store:
-            done = work(study, store, device)
+            done = work(study, store, device, population=population)
         typer.echo(json.dumps(done))
 
 

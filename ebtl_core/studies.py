@@ -253,10 +253,12 @@ class Claim:
     job: Any = None
 
 
-def claim(item: Item, store, device: str = "cpu", index: dict | None = None) -> Claim:
+def claim(item: Item, store, device: str = "cpu", index: dict | None = None, population: int = 1) -> Claim:
     """Finished -> skip; owned by a live process -> wait; unfinished and free -> resume it; none ->
-    create it. Atomic against other processes (a claim or a unique name); ``index`` (runs by recipe
-    hash) is only a hint, looked at afresh when the hint turns out stale."""
+    create it (its stored recipe saying ``train.population: population``, the size of the group it
+    will train in; an execution setting, not part of its identity). Atomic against other processes
+    (a claim or a unique name); ``index`` (runs by recipe hash) is only a hint, looked at afresh
+    when the hint turns out stale."""
     from ebtl_core import runs
     tid = None
     if item.kind == "transfer" and item.teacher is not None:
@@ -268,6 +270,8 @@ def claim(item: Item, store, device: str = "cpu", index: dict | None = None) -> 
                 return Claim("skip", f"its teacher {trun['name']} failed")
             return Claim("wait", "its teacher is not trained yet")
     recipe = item.resolve(tid)
+    if population > 1:
+        recipe = recipe.model_copy(update={"train": recipe.train.model_copy(update={"population": population})})
     for attempt in range(5):
         if index is None or attempt:
             index = _runs_by_hash(store)
@@ -301,36 +305,94 @@ def claim(item: Item, store, device: str = "cpu", index: dict | None = None) -> 
 
 # ---------------------------------------------------------------- the worker loop and the plan
 
+def _fresh_group_key(item: Item, store, index: dict) -> str | None:
+    """For an item no run exists for yet (and whose teacher is trained): the hash of its resolved
+    recipe but for the seed, i.e. which planned runs may train together as one population. None for
+    anything else (it is claimed on its own)."""
+    tid = None
+    if item.kind == "transfer" and item.teacher is not None:
+        tid = teacher_run_id(item, store, index)
+        if tid is None:
+            return None
+    recipe = item.resolve(tid)
+    if index.get(recipe.hash()):
+        return None
+    return recipe.model_copy(update={"seed": 0}).hash()
+
+
+def _groups(pending: list[Item], store, index: dict, population: int) -> list[list[Item]]:
+    """The pending items in plan order, as groups: up to ``population`` fresh items that differ only
+    in their seed train together; everything else is a group of one."""
+    if population <= 1:
+        return [[item] for item in pending]
+    keys = {item.name: _fresh_group_key(item, store, index) for item in pending}
+    groups: list[list[Item]] = []
+    open_group: dict[str, list[Item]] = {}
+    for item in pending:
+        key = keys[item.name]
+        if key is None:
+            groups.append([item])
+            continue
+        group = open_group.get(key)
+        if group is None or len(group) >= population:
+            group = open_group[key] = []
+            groups.append(group)
+        group.append(item)
+    return groups
+
+
 def work(study: Study, store, device: str = "cpu", on_event: Callable[[str, Item, str], None] | None = None,
          on_progress_for: Callable[[Item, Any], Callable] | None = None, poll_s: float = 2.0,
-         only: set[str] | None = None) -> dict[str, list[str]]:
+         only: set[str] | None = None, population: int = 1) -> dict[str, list[str]]:
     """Train every item this process can claim, in plan order, until none is left to train or to
-    wait for. Returns the names per outcome (trained, skipped, failed)."""
+    wait for. Returns the names per outcome (trained, skipped, failed).
+
+    ``population`` > 1: planned runs that nobody has started and that differ only in their seed are
+    created and trained together, up to that many at a time, as one population (``ebtl_core.population``;
+    each is still its own run). Runs to resume are resumed on their own."""
+    from ebtl_core.runs import PopulationJob
     on_event = on_event or (lambda *a: None)
     done: dict[str, list[str]] = {"trained": [], "skipped": [], "failed": []}
     pending = [i for i in study.items if only is None or i.name in only]
     while pending:
         waiting = []
         index = _runs_by_hash(store)   # one look per pass; claims stay atomic
-        for item in pending:
-            c = claim(item, store, device, index)
-            if c.action == "skip":
-                done["skipped"].append(item.name)
-                on_event("skip", item, c.reason)
-            elif c.action == "wait":
-                waiting.append(item)
+        for group in _groups(pending, store, index, population):
+            trains: list[tuple[Item, Claim]] = []
+            for item in group:
+                c = claim(item, store, device, index, population=len(group))
+                if c.action == "skip":
+                    done["skipped"].append(item.name)
+                    on_event("skip", item, c.reason)
+                elif c.action == "wait":
+                    waiting.append(item)
+                else:
+                    trains.append((item, c))
+            fresh = [(i, c) for i, c in trains if c.reason == "new"]
+            if len(group) > 1 and len(fresh) > 1:   # train the fresh ones together
+                jobs = [c.job for _, c in fresh]
+                for j in jobs[1:]:  # one frozen teacher object: one teacher forward per step for all
+                    j.teacher = jobs[0].teacher if j.teacher is not None else None
+                units = [([i for i, _ in fresh], PopulationJob(store, jobs), jobs[0])]
+                units += [([i], c.job, c.job) for i, c in trains if c.reason != "new"]
             else:
-                on_event("start", item, c.reason)
+                units = [([i], c.job, c.job) for i, c in trains]
+            for items, job, first in units:
+                for item in items:
+                    on_event("start", item, "new, in a population" if len(items) > 1 else
+                             next(c.reason for i, c in trains if i is item))
                 try:
-                    progress = on_progress_for(item, c.job) if on_progress_for else None
-                    c.job.run(progress)
-                    done["trained"].append(item.name)
-                    on_event("done", item, "")
+                    progress = on_progress_for(items[0], first) if on_progress_for else None
+                    job.run(progress)
+                    for item in items:
+                        done["trained"].append(item.name)
+                        on_event("done", item, "")
                 except KeyboardInterrupt:
                     raise
-                except Exception as exc:  # noqa: BLE001 - recorded on the run; the study goes on
-                    done["failed"].append(item.name)
-                    on_event("failed", item, f"{type(exc).__name__}: {exc}".splitlines()[0])
+                except Exception as exc:  # noqa: BLE001 - recorded on the runs; the study goes on
+                    for item in items:
+                        done["failed"].append(item.name)
+                        on_event("failed", item, f"{type(exc).__name__}: {exc}".splitlines()[0])
         if len(waiting) == len(pending):
             time.sleep(poll_s)   # everything left is someone else's or waits on a teacher
         pending = waiting

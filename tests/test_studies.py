@@ -177,3 +177,30 @@ def test_paired_keys_with_one_value_are_named_once():
     axes = {"transfer.method": "none", "arch": {"model.arch": "towers", "teacher.model.arch": "towers"}, "seed": 0}
     assert _label(axes) == "none-archtowers-s0"
     assert _label({"m": {"energy.m_in": 10, "energy.m_out": 15}}) == "m_in10-m_out15"
+
+
+def test_population_trains_the_runs_that_differ_only_in_seed_together(env):
+    """--population 3 over seeds 0-2: each configuration's three new runs train as one population
+    (their stored recipes say so; identity is unchanged), a rerun trains nothing, and the same study
+    without populations finds every run already there."""
+    db = f"sqlite:///{env / 'p.db'}"
+    study = write_study(env / "pop.yaml", name="pop", seeds=(0, 1, 2))
+    res = ebtl("study", "run", study, "--population", "3", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert res.output.count("new, in a population") == 6, res.output      # none x 3 and ebtl x 3
+    import yaml
+    with Store.open(db, readonly=True) as store:
+        runs = store.list_runs()
+        students = runs[runs["kind"] == "transfer"]
+        assert len(students) == 6 and set(students["status"]) == {"finished"}
+        pops = {yaml.safe_load(store.get_run(int(i))["recipe_text"])["train"]["population"] for i in students["id"]}
+        assert pops == {3}
+        teacher = runs[runs["kind"] == "teacher"].iloc[0]
+        assert yaml.safe_load(store.get_run(int(teacher["id"]))["recipe_text"])["train"]["population"] == 1
+    res = ebtl("study", "run", study, "--population", "3", "--db", db)
+    assert res.exit_code == 0 and "start" not in res.output, res.output
+    res = ebtl("study", "run", study, "--db", db)                          # identity does not include P
+    assert res.exit_code == 0 and "start" not in res.output, res.output
+    assert len(runs_of(db)) == 7
+    res = ebtl("study", "run", study, "--population", "2", "--executor", "ray", "--db", db)
+    assert res.exit_code != 0 and "local executor only" in res.output
