@@ -29,8 +29,6 @@ vmapped forward is a grouped convolution that rounds differently (docs/architect
 from __future__ import annotations
 
 import copy
-import signal
-import threading
 import time
 from typing import Callable
 
@@ -41,7 +39,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from ebtl_core.energy import EnergyRegularization
 from ebtl_core.ppo import average_stats, epoch_minibatches, minibatch_loss, restore_optimizer
 from ebtl_core.rollout import ONEDNN_MIN_BATCH, onednn
-from ebtl_core.runner import Progress, Runner
+from ebtl_core.runner import Progress, Runner, stop_signals
 
 
 def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
@@ -155,27 +153,14 @@ class Population:
         self.done: set[int] = set()   # indices of members that finished
 
     # ---------------------------------------------------- signals, as Runner.run
-    def _install_stop_handlers(self) -> dict:
-        """First Ctrl-C / SIGTERM: every member stops at the next update boundary, checkpoints there
-        and is marked interrupted. A second signal: stop at once."""
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self.stop_requested:
-                raise KeyboardInterrupt
-            self.stop_requested = True
-            for m in self.members:  # the one-by-one path checks the members' own flags
-                m.stop_requested = True
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    def request_stop(self) -> None:
+        self.stop_requested = True
+        for m in self.members:  # the one-by-one path checks the members' own flags
+            m.request_stop()
 
     def run(self, resume: bool = False) -> list[dict]:
-        previous = self._install_stop_handlers()
-        try:
+        with stop_signals(self):
             return self._run(resume)
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
 
     def _mark_unfinished(self, interrupted: bool, error: str) -> None:
         for i, m in enumerate(self.members):

@@ -10,6 +10,7 @@ first deletes every row after its checkpoint's step, so no row is ever duplicate
 """
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -38,6 +39,28 @@ def build_net(recipe: Recipe, obs_shape, num_actions) -> ActorCritic:
     m = recipe.model
     arch = family(recipe.env).default_arch if m.arch == "auto" else m.arch
     return build_actor_critic(arch, tuple(obs_shape), num_actions, m.hidden, tuple(m.trunk_hidden))
+
+
+@contextlib.contextmanager
+def stop_signals(target):
+    """First Ctrl-C (or SIGTERM, as batch schedulers send) calls ``target.request_stop()``: the loop
+    stops at the next update boundary, checkpoints and marks the run interrupted. A second signal
+    (``target.stop_requested`` already set): stop at once. Handlers only in the main thread; the
+    previous ones come back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if target.stop_requested:
+            raise KeyboardInterrupt
+        target.request_stop()
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 @dataclass
@@ -196,26 +219,13 @@ class Runner:
         self.store.add_ood_scores(self.run_id, self._phi(states), familiar)
 
     # -------------------------------------------------------- main loop
-    def _install_stop_handlers(self) -> dict:
-        """First Ctrl-C (or SIGTERM, as batch schedulers send): stop at the next update boundary,
-        checkpoint, mark the run interrupted. A second signal: stop at once."""
-        self.stop_requested = False
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-
-        def handler(signum, frame):
-            if self.stop_requested:
-                raise KeyboardInterrupt
-            self.stop_requested = True
-        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    def request_stop(self) -> None:
+        self.stop_requested = True
 
     def run(self, resume: bool = False) -> dict:
-        previous = self._install_stop_handlers()
-        try:
+        self.stop_requested = False
+        with stop_signals(self):
             return self._run(resume)
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
 
     def _fail(self, status: str, error: str) -> None:
         """Record why the run stopped; if the database itself is what failed, leave the run to stale
