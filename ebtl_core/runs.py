@@ -146,6 +146,13 @@ class PopulationJob:
     store: object
     jobs: list[Job]
 
+    def __post_init__(self):
+        # the members are one recipe but for the seed, so one teacher run: share one frozen teacher
+        # object, which the population runs once per step for all of them
+        for j in self.jobs[1:]:
+            if j.teacher is not None:
+                j.teacher = self.jobs[0].teacher
+
     @property
     def run_ids(self) -> list[int]:
         return [j.run_id for j in self.jobs]
@@ -268,8 +275,4 @@ def resume_many(store, refs: list, device: str = "cpu") -> tuple[PopulationJob |
         why = f"runs {at} sit at different checkpoint steps; resuming them one by one"
     if why is not None:
         return None, ids, why
-    jobs = [resume(store, i, device) for i in ids]
-    for j in jobs[1:]:  # one frozen teacher for all members (one forward per step)
-        if j.teacher is not None:
-            j.teacher = jobs[0].teacher
-    return PopulationJob(store, jobs), [], None
+    return PopulationJob(store, [resume(store, i, device) for i in ids]), [], None

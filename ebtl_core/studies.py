@@ -371,16 +371,13 @@ def work(study: Study, store, device: str = "cpu", on_event: Callable[[str, Item
             fresh = [(i, c) for i, c in trains if c.reason == "new"]
             if len(group) > 1 and len(fresh) > 1:   # train the fresh ones together
                 jobs = [c.job for _, c in fresh]
-                for j in jobs[1:]:  # one frozen teacher object: one teacher forward per step for all
-                    j.teacher = jobs[0].teacher if j.teacher is not None else None
-                units = [([i for i, _ in fresh], PopulationJob(store, jobs), jobs[0])]
-                units += [([i], c.job, c.job) for i, c in trains if c.reason != "new"]
+                units = [([i for i, _ in fresh], PopulationJob(store, jobs), jobs[0], "new, in a population")]
+                units += [([i], c.job, c.job, c.reason) for i, c in trains if c.reason != "new"]
             else:
-                units = [([i], c.job, c.job) for i, c in trains]
-            for items, job, first in units:
+                units = [([i], c.job, c.job, c.reason) for i, c in trains]
+            for items, job, first, reason in units:
                 for item in items:
-                    on_event("start", item, "new, in a population" if len(items) > 1 else
-                             next(c.reason for i, c in trains if i is item))
+                    on_event("start", item, reason)
                 try:
                     progress = on_progress_for(items[0], first) if on_progress_for else None
                     job.run(progress)
