@@ -2,7 +2,11 @@
 
 Both policies are sampled on the valid actions; where the method lets the teacher act, its action
 and ITS log-prob are stored (the off-policy correction, see ppo.py). Per-step record fields are
-returned alongside, so the runner can write them to the store without recomputing anything."""
+returned alongside, so the runner can write them to the store without recomputing anything.
+
+The env may be numpy (its outputs arrays) or on a device (``envs.make_env(..., device=...)``: its
+outputs torch tensors there); on a device the rollout never leaves it but to learn which copies
+finished, and the per-step records are copied to the host once per rollout, a column at a time."""
 from __future__ import annotations
 
 import contextlib
@@ -36,6 +40,11 @@ def onednn(enabled: bool):
         torch.backends.mkldnn.enabled = before
 
 
+def _host(x) -> np.ndarray:
+    """An env output as a numpy array (a device tensor copied to the host)."""
+    return x.cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
 def sample(logp: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """One action per row from log-probs, drawn with the run's CPU generator (same draws on any device)."""
     return torch.multinomial(logp.exp().cpu(), 1, generator=generator).squeeze(-1).to(logp.device)
@@ -43,10 +52,30 @@ def sample(logp: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
 
 @dataclass
 class EnvCursor:
-    """The live state between rollouts: current observation/info of every copy."""
+    """The live state between rollouts: current observation/info of every copy (numpy arrays, or
+    tensors on the device of an on-device env)."""
 
     obs: np.ndarray
     info: dict
+
+    def state(self) -> dict:
+        """What a checkpoint stores: the same numpy arrays whichever form the env has."""
+        return {"obs": _tree(self.obs, _host), "info": _tree(self.info, _host)}
+
+    @classmethod
+    def from_state(cls, state: dict, device: torch.device | None = None) -> "EnvCursor":
+        """A cursor from ``state()``; with ``device``, its arrays as tensors there (an on-device env)."""
+        if device is None:
+            return cls(state["obs"], state["info"])
+        on = lambda a: torch.as_tensor(a, device=device)  # noqa: E731
+        return cls(_tree(state["obs"], on), _tree(state["info"], on))
+
+
+def _tree(x, leaf: Callable):
+    """``leaf`` applied to every array or tensor in nested dicts (other values as they are)."""
+    if isinstance(x, dict):
+        return {k: _tree(v, leaf) for k, v in x.items()}
+    return leaf(x) if isinstance(x, (np.ndarray, torch.Tensor)) else x
 
 
 @dataclass
@@ -83,6 +112,7 @@ class Collector:
         self.episodes: list[dict] = []
         self.run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
         self.own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
+        self.on_device = isinstance(cursor.obs, torch.Tensor)  # an env whose outputs are device tensors
         self._obs_t = self._mask_t = None
 
     def obs(self) -> torch.Tensor:
@@ -95,7 +125,9 @@ class Collector:
         cursor, method, teacher, generator, device, n = self.cursor, self.method, self.teacher, self.generator, self.device, self.n
         b, rec, step = self.bufs, self.rec, self.step_count
         obs_t = self._obs_t
-        mask_t = torch.tensor(cursor.info["action_mask"], device=device)  # a copy: envs may share a read-only mask
+        mask = cursor.info["action_mask"]
+        # a copy of a numpy mask: envs may share a read-only one (a device env's is fresh each step)
+        mask_t = mask.to(device) if self.on_device else torch.tensor(mask, device=device)
         s_logp = masked_log_probs(logits, mask_t)
         action = sample(s_logp, generator)
         guided, phi = None, None
@@ -128,13 +160,17 @@ class Collector:
         # the state's cell and facing (optional info keys: None where an env, or a cursor restored from
         # a checkpoint written before they existed, does not give them)
         agent_cell, agent_dir = cursor.info.get("agent_cell"), cursor.info.get("agent_dir")
-        act_np = action.cpu().numpy()
-        next_obs, reward, terminated, truncated, info = self.env.step(act_np)
+        next_obs, reward, terminated, truncated, info = self.env.step(action if self.on_device else action.cpu().numpy())
         done = terminated | truncated
-        next_value = np.zeros(n, dtype=np.float32)
         cut = truncated & ~terminated
-        if cut.any():  # bootstrap time limits from the final observation
-            next_value[cut] = value_of(torch.as_tensor(info["final_obs"][cut], device=device)).cpu().numpy()
+        if self.on_device:
+            next_value = torch.zeros(n, dtype=torch.float32, device=device)
+            if cut.any():  # bootstrap time limits from the final observation
+                next_value[cut] = value_of(info["final_obs"][cut])
+        else:
+            next_value = np.zeros(n, dtype=np.float32)
+            if cut.any():
+                next_value[cut] = value_of(torch.as_tensor(info["final_obs"][cut], device=device)).cpu().numpy()
         b["obs"].append(obs_t); b["mask"].append(mask_t); b["act"].append(action); b["logp"].append(behaviour)
         b["slogp"].append(student_logp); b["val"].append(value); b["nval"].append(torch.as_tensor(next_value))
         b["rew"].append(torch.as_tensor(reward)); b["term"].append(torch.as_tensor(terminated))
@@ -148,8 +184,8 @@ class Collector:
                 rec["tau"].append(fields["tau"]); rec["delta"].append(fields["delta"])
                 rec["in_distribution"].append(fields["in_distribution"])
         if done.any():
-            ep = info["episode"]
-            for i in np.flatnonzero(done):
+            ep = {k: _host(v) for k, v in info["episode"].items()}
+            for i in np.flatnonzero(_host(done)):
                 self.episodes.append({"global_step": step, "env_index": int(i),
                                       **{k: float(v[i]) for k, v in ep.items()}})
         cursor.obs, cursor.info = next_obs, info
@@ -211,6 +247,7 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
     does not produce (phi without a teacher or energy, tau/delta/in_distribution without a gate,
     guided/correct without a teacher, cell_x/cell_y/facing from an env without ``info["agent_cell"]``)
     stay out: NULL in the store."""
+    rec = {k: _columns_on_host(parts) for k, parts in rec.items()}
     horizon = len(rec["familiar"])
     familiar = np.concatenate(rec["familiar"]).astype(bool)
     out = {
@@ -226,11 +263,11 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
         guided = tensors["guided"].reshape(-1).cpu().numpy()
         out["guided"], out["correct"] = guided, guided & familiar
     if rec["phi"]:
-        out["phi"] = torch.stack(rec["phi"]).reshape(-1).cpu().numpy()
+        out["phi"] = np.concatenate(rec["phi"])
     if rec["tau"]:
         out["tau"] = np.repeat(np.asarray(rec["tau"], dtype=np.float64), n)
         out["delta"] = np.repeat(np.asarray(rec["delta"], dtype=np.float64), n)
-        out["in_distribution"] = torch.stack(rec["in_distribution"]).reshape(-1).cpu().numpy()
+        out["in_distribution"] = np.concatenate(rec["in_distribution"])
     cells = rec.get("agent_cell", [])
     if any(c is not None for c in cells):
         xy = _int_rows(cells, n, 2)
@@ -239,6 +276,13 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
     if any(d is not None for d in dirs):
         out["facing"] = _int_rows(dirs, n, None)
     return out
+
+
+def _columns_on_host(parts: list) -> list:
+    """One record column's per-step parts on the host: device tensors stacked and copied in one go."""
+    if parts and all(isinstance(p, torch.Tensor) for p in parts):
+        return list(torch.stack(parts).cpu().numpy())
+    return parts
 
 
 def _int_rows(parts: list, n: int, width: int | None) -> np.ndarray:

@@ -76,10 +76,13 @@ class Progress:
 class Runner:
     def __init__(self, recipe: Recipe, store, run_id: int, artifacts: Path | None = None, device: str = "cpu",
                  teacher: Teacher | None = None, on_progress: Callable[[Progress], None] | None = None,
-                 on_notice: Callable[[str], None] | None = None):
+                 on_notice: Callable[[str], None] | None = None, env_on_device: bool | None = None):
         self.recipe, self.store, self.run_id = recipe, store, run_id
         self.dir = Path(artifacts) / f"run-{run_id}" if artifacts is not None else store.run_dir(run_id)
         self.device = torch.device(device)
+        # the env's arrays as tensors on the device (where its family has that form): the default off
+        # the CPU; on the CPU only when asked (the tests), since numpy is the faster engine there
+        self.env_on_device = self.device.type != "cpu" if env_on_device is None else env_on_device
         self.teacher = teacher
         self.on_progress = on_progress
         self.on_notice = on_notice or (lambda text: None)
@@ -96,7 +99,7 @@ class Runner:
         torch.manual_seed(r.seed)
         np.random.seed(r.seed)
         self.generator = torch.Generator().manual_seed(r.seed)
-        self.env = make_env(r.env, r.seed)
+        self.env = make_env(r.env, r.seed, device=self.device if self.env_on_device else None)
         self.net = build_net(r, self.env.obs_shape, self.env.num_actions).to(self.device)
         options = r.transfer.options if r.kind == "transfer" else None
         self.method: Method = get(self.method_name)(options, self.teacher, r.train.steps, episode_limit(r.env))
@@ -131,7 +134,7 @@ class Runner:
             "net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
             "obs_shape": list(self.env.obs_shape), "num_actions": int(self.env.num_actions),
             "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
-            "env": self.env.state_dict(), "cursor": {"obs": self.cursor.obs, "info": self.cursor.info},
+            "env": self.env.state_dict(), "cursor": self.cursor.state(),
             "method": self.method.state_dict(),
             # the teacher's recent training states, oldest first: resume refills the ring from them, and
             # a transfer from this checkpoint scores the last train.score_states of them for tau
@@ -162,7 +165,7 @@ class Runner:
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.env.load_state_dict(state["env"])
-        self.cursor = EnvCursor(state["cursor"]["obs"], state["cursor"]["info"])
+        self.cursor = EnvCursor.from_state(state["cursor"], self.device if isinstance(self.cursor.obs, torch.Tensor) else None)
         self.method.load_state_dict(state["method"])
         if self.ring is not None and state["states"] is not None:
             self.ring.add(state["states"])

@@ -35,6 +35,9 @@ class EnvFamily:
     gym_entry_point: str | None = None          # "module:callable" taking config fields -> one gymnasium.Env
     render_text: Callable[[Any], str] | None = None       # a text picture of one gymnasium env
     default_arch: str = "mlp"                   # what model.arch 'auto' builds for this family
+    # (config, seed, device) -> N copies whose state, step and outputs are torch tensors on the device
+    # (the same data as make_batched's), or None where the config's engine has no such form
+    make_on_device: Callable[[Any, int, Any], BatchedEnv | None] | None = None
 
     def episode_limit(self, config) -> int:
         return int(getattr(config, self.episode_limit_field))
@@ -83,11 +86,19 @@ def family(name_or_config) -> EnvFamily:
     return found
 
 
-def make_env(config, seed: int, num_envs: int | None = None) -> BatchedEnv:
-    """Build the batched env a config describes (``num_envs`` overrides the config's copies)."""
+def make_env(config, seed: int, num_envs: int | None = None, device=None) -> BatchedEnv:
+    """Build the batched env a config describes (``num_envs`` overrides the config's copies). With a
+    ``device`` (a torch device), the family's on-device form where it has one for this config (its
+    arrays torch tensors there: training keeps env, rollout and update on the device), else the
+    ordinary numpy env."""
     if num_envs is not None:
         config = config.model_copy(update={"num_envs": num_envs})
-    return family(config).make_batched(config, seed)
+    fam = family(config)
+    if device is not None and fam.make_on_device is not None:
+        env = fam.make_on_device(config, seed, device)
+        if env is not None:
+            return env
+    return fam.make_batched(config, seed)
 
 
 def episode_limit(config) -> int:

@@ -717,6 +717,15 @@ def make_batched(config: FourRoomsConfig, seed: int):
     return FourRoomsNative(config, seed=seed)
 
 
+def make_on_device(config: FourRoomsConfig, seed: int, device):
+    """The native engine on torch tensors on ``device`` (:class:`FourRoomsTorch`: the same data as
+    :class:`FourRoomsNative`, bit for bit), or None for the minigrid reference engine."""
+    if config.engine == "minigrid":
+        return None
+    from ebtl_core.envs.fourrooms_native import FourRoomsTorch
+    return FourRoomsTorch(config, seed=seed, device=device)
+
+
 # --------------------------------------------------------------------------------------------------
 # Registration
 # --------------------------------------------------------------------------------------------------
@@ -777,6 +786,7 @@ def _family():
         name="minigrid", config=FourRoomsConfig, make_batched=make_batched, episode_limit_field="max_steps",
         label=label, tasks={name: {"task": t, "variant": v} for (t, v), name in TASK_NAMES.items()},
         gym_entry_point="ebtl_core.envs.fourrooms:FourRoomsEnv", render_text=render_text, default_arch="grid_conv",
+        make_on_device=make_on_device,
     )
 
 

@@ -664,8 +664,9 @@ class FourRoomsTorch(FourRoomsNative):
     own numpy generators, as in the numpy engine, and the new episodes are written to the device, so
     a step waits for the device once (to learn which copies finished). ``state_dict()`` /
     ``load_state_dict()`` go through the numpy engine's arrays: the same format, interchangeable
-    with both other engines. Not wired into training (the trainer takes numpy batches); build it
-    directly."""
+    with both other engines. Training uses it on a non-CPU device (``Runner(device="cuda")``:
+    ``envs.make_env(..., device=...)``), and on CPU tensors where a Runner is asked to
+    (``env_on_device=True``, what the tests use)."""
 
     def __init__(self, config: FourRoomsConfig, seed: int | None = None, device: Any = "cpu"):
         import torch
