@@ -15,6 +15,7 @@ app = typer.Typer(
 app.add_typer(training.teacher_app, name="teacher")
 app.command("transfer")(training.transfer)
 app.command("resume")(training.resume)
+app.command("reproduce")(training.reproduce)
 app.add_typer(study.study_app, name="study")
 app.add_typer(listing.list_app, name="list")
 app.add_typer(listing.show_app, name="show")

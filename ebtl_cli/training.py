@@ -1,6 +1,7 @@
 """`ebtl teacher train`, `ebtl transfer`, `ebtl resume`: thin wrappers over ebtl_core.runs."""
 from __future__ import annotations
 
+import os
 import shlex
 from functools import partial
 import sys
@@ -146,3 +147,43 @@ def resume(
                 _train_population(population)
             for run_id in one_by_one:
                 _train(runs.resume(store, run_id, device))
+
+
+def reproduce(
+    run: str = typer.Argument(..., help="a finished run's id or name"),
+    db: Optional[str] = DbOption,
+    into: Optional[str] = typer.Option(None, "--into", help="database to retrain into (SQLAlchemy URL or SQLite path; "
+                                                            "default: a scratch SQLite file, removed afterwards)"),
+    device: str = DeviceOption,
+):
+    """Train a finished run again from the recipe it recorded (its teacher first) and compare every recorded
+    row: exit 0 when all are identical, 1 when any differs."""
+    import tempfile
+    with user_errors():
+        from ebtl_core.reproduce import compare, retrain
+        from ebtl_core.store import Store
+        from ebtl_cli.listing import print_table
+        device = check_device(device)
+        with Store.open(db) as source, tempfile.TemporaryDirectory(prefix="ebtl-reproduce-") as scratch:
+            source.get_run(run)  # a bad reference fails before anything is made
+            url = into or f"sqlite:///{Path(scratch) / 'reproduce.db'}"
+            # a scratch database keeps its checkpoints in the scratch directory too (removed with it)
+            saved = os.environ.get("EBTL_ARTIFACTS")
+            if into is None:
+                os.environ["EBTL_ARTIFACTS"] = str(Path(scratch) / "artifacts")
+            try:
+                with Store.open(url) as target:
+                    trained = retrain(source, target, source.get_run(run)["id"], device, _train, notice)
+                    rows = [c for src, dst in trained.items() for c in compare(source, src, target, dst)]
+            finally:
+                if saved is None:
+                    os.environ.pop("EBTL_ARTIFACTS", None)
+                else:
+                    os.environ["EBTL_ARTIFACTS"] = saved
+        print_table(["run", "table", "rows", "rerun rows", "same", "detail"],
+                    [(c.run, c.table, c.rows, c.rerun_rows, "yes" if c.same else "NO", c.detail) for c in rows])
+        bad = [c for c in rows if not c.same]
+        if bad:
+            console.print(f"differs: {len(bad)} of {len(rows)} tables are not identical", highlight=False)
+            raise typer.Exit(1)
+        console.print(f"reproduced: all {len(rows)} tables of {len(trained)} run(s) are identical", highlight=False)

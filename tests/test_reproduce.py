@@ -1,0 +1,62 @@
+"""`ebtl reproduce RUN`: a finished run trained again from its stored recipe (its teacher first) in a
+scratch database, every recorded row compared. Same code, same machine: identical; a changed row in
+the stored run is found and named; runs that cannot be compared are refused in one line."""
+from pathlib import Path
+
+import sqlalchemy as sa
+from typer.testing import CliRunner
+
+from ebtl_cli.main import app
+from ebtl_core.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+MG = ROOT / "recipes/minigrid/alt_goal"
+TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256",
+        "--set", "train.checkpoint_every=256", "--set", "train.record_steps=true"]
+cli = CliRunner()
+
+
+def _invoke(args, db, code=0):
+    res = cli.invoke(app, [str(a) for a in args] + ["--db", f"sqlite:///{db}"])
+    assert res.exit_code == code, res.output
+    return res
+
+
+def test_reproduce_retrains_teacher_and_student_and_finds_a_changed_row(tmp_path, monkeypatch):
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = tmp_path / "r.db"
+    _invoke(["teacher", "train", MG / "teacher_energy.yaml", *TINY, "--set", "energy.ood_episodes=4",
+             "--set", "energy.in_frames=300", "--name", "T"], db)
+    _invoke(["transfer", MG / "transfer.yaml", "--method", "ebtl", "--teacher", "T", *TINY, "--name", "S"], db)
+
+    res = _invoke(["reproduce", "S"], db)
+    assert "reproduced: all 14 tables of 2 run(s) are identical" in res.output
+    assert "retraining run 1 (T" in res.output and "retraining run 2 (S" in res.output
+    with Store.open(f"sqlite:///{db}") as store:
+        assert [r["name"] for r in store.list_runs().to_dict("records")] == ["T", "S"]  # nothing added to the source
+        student = store.get_run("S")["id"]
+        n_steps = len(store.steps(student))
+    assert not any((tmp_path / "art").glob("*/run-3"))  # the scratch checkpoints went with the scratch directory
+
+    engine = sa.create_engine(f"sqlite:///{db}")
+    with engine.begin() as conn:  # one reward of the stored student changed by the smallest step
+        conn.execute(sa.text("UPDATE steps SET reward = reward + 1e-6 WHERE run_id = :r AND global_step = 8 "
+                             "AND env_index = 3"), {"r": student})
+    engine.dispose()
+    res = _invoke(["reproduce", "S"], db, code=1)
+    assert "differs: 1 of 14 tables are not identical" in res.output
+    assert "reward differs in 1 rows" in res.output and f"{n_steps:,}" in res.output
+
+
+def test_reproduce_refuses_what_it_cannot_compare(tmp_path, monkeypatch):
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = tmp_path / "r.db"
+    res = _invoke(["reproduce", "nobody"], db, code=1)
+    assert "error:" in res.output and "nobody" in res.output and "Traceback" not in res.output
+    _invoke(["teacher", "train", MG / "teacher.yaml", *TINY, "--name", "T"], db)
+    engine = sa.create_engine(f"sqlite:///{db}")
+    with engine.begin() as conn:
+        conn.execute(sa.text("UPDATE runs SET status = 'interrupted' WHERE name = 'T'"))
+    engine.dispose()
+    res = _invoke(["reproduce", "T"], db, code=1)
+    assert "is interrupted, not finished" in res.output and "ebtl resume 1" in res.output
