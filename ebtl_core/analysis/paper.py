@@ -169,6 +169,21 @@ def _cmd(args: list[str]) -> str:
 
 # ---------------------------------------------------------------- the items
 
+#: the shipped study that fills an item, per task (what a missing item says to run)
+SHIPPED_STUDIES = {
+    "alt_goal": {"grid": "alt_goal_grid", "main": "alt_goal_main", "regularisation": "alt_goal_main"},
+    "locked_room": {"grid": "locked_room_q", "main": "locked_room_main", "regularisation": "locked_room_main"},
+}
+
+
+def _study_to_run(env: str, item: str) -> str:
+    """`ebtl study run studies/<the shipped study for this env and item>.yaml` (Overcooked: its setups)."""
+    for task, studies in SHIPPED_STUDIES.items():
+        if f"-{task}-" in f"{env}-":
+            return f"`ebtl study run studies/{studies[item]}.yaml`"
+    return "`ebtl study run studies/overcooked/<setup>.yaml`" if env.startswith("overcooked") else "a study with such runs"
+
+
 def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     sec = Section("transfer-grid", f"Relative transfer performance over q and decay — {env}", "Fig. 3a/4a (top)",
                   command=cmd(["report", "transfer-grid"]))
@@ -181,7 +196,7 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
         return sec
     if grid["q"].nunique() < 2 or (t["method"] == "none").sum() == 0:
         sec.missing = ("needs EBTL runs at two or more q (q = -1 or action advising for guidance everywhere) and "
-                       "no-transfer runs of the same env and budget: `ebtl study run studies/alt_goal_grid.yaml`")
+                       f"no-transfer runs of the same env and budget: {_study_to_run(env, 'grid')}")
         return sec
     grid["decay"] = grid["decay"].astype(float)
     names = _teacher_names(store, grid)
@@ -261,7 +276,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                   command=cmd(["report", "curves"]))
     t = table[table["env"] == env]
     if t["method"].nunique() < 2:
-        sec.missing = "needs runs of EBTL and at least one baseline: `ebtl study run studies/alt_goal_main.yaml`"
+        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main')}"
         return sec
     keys = [("mean_return", "shaped return" if family == "overcooked" else "evaluation return (success reward)")]
     if family == "overcooked":
@@ -387,8 +402,7 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     t = table[(table["env"] == env) & table["teacher"].notna()]
     flags = _teacher_flags(store, t["teacher"])
     if len({reg for _, reg in flags.values()}) < 2:
-        sec.missing = ("needs students of a plain and of an energy-regularised teacher: "
-                       "`ebtl study run studies/alt_goal_main_10seeds.yaml`")
+        sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
         return sec
     t = t.assign(regularised=t["teacher"].map(lambda x: flags[int(x)][1]), decay=t["decay"].astype(float))
     by = ["method", "q", "decay", "regularised"]   # EBTL's q / decay variants stay apart
