@@ -46,6 +46,9 @@ def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | 
     if info["status"] != "finished":
         raise RunError(f"run {info['id']} ({info['name']}) is {info['status']}, not finished: "
                        f"there is nothing complete to compare; `ebtl resume {info['id']}` first")
+    if _has_run(target, info["name"]):
+        raise RunError(f"the database to retrain into already has a run named {info['name']!r}: give --into an "
+                       f"empty database, or leave --into out for a scratch one")
     recipe = stored_recipe(info)
     if recipe.train.population > 1 and on_notice is not None:
         on_notice(f"run {info['id']} was trained in a population of {recipe.train.population}; it is retrained alone, "
@@ -67,6 +70,15 @@ def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | 
     train(job)
     done[int(info["id"])] = job.run_id
     return done
+
+
+def _has_run(store, name: str) -> bool:
+    from ebtl_core.store import StoreError
+    try:
+        store.get_run(name)
+    except StoreError:
+        return False
+    return True
 
 
 def _tables(store, run_id: int) -> dict[str, pd.DataFrame]:

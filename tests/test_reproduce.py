@@ -54,6 +54,8 @@ def test_reproduce_refuses_what_it_cannot_compare(tmp_path, monkeypatch):
     res = _invoke(["reproduce", "nobody"], db, code=1)
     assert "error:" in res.output and "nobody" in res.output and "Traceback" not in res.output
     _invoke(["teacher", "train", MG / "teacher.yaml", *TINY, "--name", "T"], db)
+    res = _invoke(["reproduce", "T", "--into", f"sqlite:///{db}"], db, code=1)  # into itself: names taken
+    assert "already has a run named 'T'" in res.output and "--into" in res.output
     engine = sa.create_engine(f"sqlite:///{db}")
     with engine.begin() as conn:
         conn.execute(sa.text("UPDATE runs SET status = 'interrupted' WHERE name = 'T'"))
