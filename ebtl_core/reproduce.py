@@ -41,14 +41,17 @@ def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | 
     progress bar). Returns {source run id: rerun id} for every run trained."""
     train = train or (lambda job: job.run())
     from ebtl_core.runs import new_teacher, new_transfer
-    done = {} if done is None else done
     info = source.get_run(run_id)
+    if done is None:  # the top call: every name it will make must be free before anything trains
+        done = {}
+        chain = [info] + ([source.get_run(int(info["teacher_run_id"]))] if info["teacher_run_id"] is not None else [])
+        for run in chain:
+            if _has_run(target, run["name"]):
+                raise RunError(f"the database to retrain into already has a run named {run['name']!r}: give --into "
+                               f"an empty database, or leave --into out for a scratch one")
     if info["status"] != "finished":
         raise RunError(f"run {info['id']} ({info['name']}) is {info['status']}, not finished: "
                        f"there is nothing complete to compare; `ebtl resume {info['id']}` first")
-    if _has_run(target, info["name"]):
-        raise RunError(f"the database to retrain into already has a run named {info['name']!r}: give --into an "
-                       f"empty database, or leave --into out for a scratch one")
     recipe = stored_recipe(info)
     if recipe.train.population > 1 and on_notice is not None:
         on_notice(f"run {info['id']} was trained in a population of {recipe.train.population}; it is retrained alone, "
