@@ -498,7 +498,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         regularised = bool(cfg.get("energy.regularize"))
         per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
                                                      f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
-                    "steps": t["current_step"], "seed": t["seed"],
+                    "steps": t["current_step"], "seed": t["seed"], "network": cfg.get("model.arch", "auto"),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
                     "first_09": float(first.iloc[0]) if len(first) else float("nan"),
                     "auroc": stats.auroc(phi[fam], phi[~fam])})
@@ -507,8 +507,10 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         return sec
     frame = pd.DataFrame(per)
     rows = []
-    for keys, g in frame.groupby(["env", "energy loss", "steps"], sort=True):
-        row = dict(zip(["env", "energy loss", "steps"], keys))
+    # teachers of different networks are different configurations, not seeds of one
+    by = ["env", "network", "energy loss", "steps"] if frame["network"].nunique() > 1 else ["env", "energy loss", "steps"]
+    for keys, g in frame.groupby(by, sort=True):
+        row = dict(zip(by, keys))
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean"))
