@@ -50,7 +50,10 @@ def measure(p: int, n: int, steps: int, device: str, env_on_device: bool, record
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        Population(runners).run() if p > 1 else runners[0].run()
+        if p > 1:
+            Population(runners).run()
+        else:
+            runners[0].run()
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         return p * member_steps / (time.perf_counter() - t0)

@@ -159,27 +159,20 @@ def reproduce(
     """Train a finished run again from the recipe it recorded (its teacher first) and compare every recorded
     row: exit 0 when all are identical, 1 when any differs."""
     import tempfile
+    from unittest import mock
     with user_errors():
         from ebtl_core.reproduce import compare, retrain
         from ebtl_core.store import Store
         from ebtl_cli.listing import print_table
         device = check_device(device)
         with Store.open(db) as source, tempfile.TemporaryDirectory(prefix="ebtl-reproduce-") as scratch:
-            source.get_run(run)  # a bad reference fails before anything is made
+            run_id = source.get_run(run)["id"]  # a bad reference fails before anything is made
             url = into or f"sqlite:///{Path(scratch) / 'reproduce.db'}"
             # a scratch database keeps its checkpoints in the scratch directory too (removed with it)
-            saved = os.environ.get("EBTL_ARTIFACTS")
-            if into is None:
-                os.environ["EBTL_ARTIFACTS"] = str(Path(scratch) / "artifacts")
-            try:
-                with Store.open(url) as target:
-                    trained = retrain(source, target, source.get_run(run)["id"], device, _train, notice)
-                    rows = [c for src, dst in trained.items() for c in compare(source, src, target, dst)]
-            finally:
-                if saved is None:
-                    os.environ.pop("EBTL_ARTIFACTS", None)
-                else:
-                    os.environ["EBTL_ARTIFACTS"] = saved
+            artifacts = {"EBTL_ARTIFACTS": str(Path(scratch) / "artifacts")} if into is None else {}
+            with mock.patch.dict(os.environ, artifacts), Store.open(url) as target:
+                trained = retrain(source, target, run_id, device, _train, notice)
+                rows = [c for src, dst in trained.items() for c in compare(source, src, target, dst)]
         print_table(["run", "table", "rows", "rerun rows", "same", "detail"],
                     [(c.run, c.table, c.rows, c.rerun_rows, "yes" if c.same else "NO", c.detail) for c in rows])
         bad = [c for c in rows if not c.same]

@@ -53,9 +53,10 @@ def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | 
         raise RunError(f"run {info['id']} ({info['name']}) is {info['status']}, not finished: "
                        f"there is nothing complete to compare; `ebtl resume {info['id']}` first")
     recipe = stored_recipe(info)
-    if recipe.train.population > 1 and on_notice is not None:
-        on_notice(f"run {info['id']} was trained in a population of {recipe.train.population}; it is retrained alone, "
-                  f"and a member's rollout rounds differently from a lone run's: expect differences")
+    if recipe.train.population > 1:
+        if on_notice is not None:
+            on_notice(f"run {info['id']} was trained in a population of {recipe.train.population}; it is retrained "
+                      f"alone, and a member's rollout rounds differently from a lone run's: expect differences")
         recipe = recipe.model_copy(update={"train": recipe.train.model_copy(update={"population": 1})})
     if info["kind"] == "transfer" and info["teacher_run_id"] is not None:
         t_id = int(info["teacher_run_id"])
@@ -64,10 +65,10 @@ def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | 
         recipe = recipe.model_copy(update={"transfer": recipe.transfer.model_copy(update={"teacher": str(done[t_id])})})
         job = new_transfer(target, recipe, name=info["name"], command="ebtl reproduce", device=device,
                            allow_teacher_mismatch=True)  # the stored run already passed (or overrode) the check
+    elif info["kind"] == "teacher":
+        job = new_teacher(target, recipe, name=info["name"], command="ebtl reproduce", device=device)
     else:
-        job = new_teacher(target, recipe, name=info["name"], command="ebtl reproduce", device=device) \
-            if info["kind"] == "teacher" else new_transfer(target, recipe, name=info["name"], command="ebtl reproduce",
-                                                           device=device)
+        job = new_transfer(target, recipe, name=info["name"], command="ebtl reproduce", device=device)
     if on_notice is not None:
         on_notice(f"retraining run {info['id']} ({info['name']}, {recipe.train.steps:,} steps)")
     train(job)

@@ -58,6 +58,11 @@ class EnvCursor:
     obs: np.ndarray
     info: dict
 
+    @property
+    def on_device(self) -> bool:
+        """Whether the env's outputs are device tensors (an on-device env) rather than numpy arrays."""
+        return isinstance(self.obs, torch.Tensor)
+
     def state(self) -> dict:
         """What a checkpoint stores: the same numpy arrays whichever form the env has."""
         return {"obs": _tree(self.obs, _host), "info": _tree(self.info, _host)}
@@ -112,7 +117,7 @@ class Collector:
         self.episodes: list[dict] = []
         self.run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
         self.own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
-        self.on_device = isinstance(cursor.obs, torch.Tensor)  # an env whose outputs are device tensors
+        self.on_device = cursor.on_device
         self._obs_t = self._mask_t = None
 
     def obs(self) -> torch.Tensor:

@@ -165,7 +165,7 @@ class Runner:
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         self.env.load_state_dict(state["env"])
-        self.cursor = EnvCursor.from_state(state["cursor"], self.device if isinstance(self.cursor.obs, torch.Tensor) else None)
+        self.cursor = EnvCursor.from_state(state["cursor"], self.device if self.cursor.on_device else None)
         self.method.load_state_dict(state["method"])
         if self.ring is not None and state["states"] is not None:
             self.ring.add(state["states"])

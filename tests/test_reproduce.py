@@ -36,7 +36,8 @@ def test_reproduce_retrains_teacher_and_student_and_finds_a_changed_row(tmp_path
         assert [r["name"] for r in store.list_runs().to_dict("records")] == ["T", "S"]  # nothing added to the source
         student = store.get_run("S")["id"]
         n_steps = len(store.steps(student))
-    assert not any((tmp_path / "art").glob("*/run-3"))  # the scratch checkpoints went with the scratch directory
+    # the scratch database's checkpoints went with the scratch directory: only the source's directory is left
+    assert len([d for d in (tmp_path / "art").iterdir() if d.is_dir()]) == 1
 
     engine = sa.create_engine(f"sqlite:///{db}")
     with engine.begin() as conn:  # one reward of the stored student changed by the smallest step
