@@ -223,8 +223,9 @@ def create_run(runner_mod, store, recipe, name: str, recipe_path: Path, **kw) ->
 
 
 #: the runner's per-update phases, as (phase, where) with where "module" (ebtl_core.runner), "Runner",
+#: "Collector" (the rollout, ``Collector.run`` since the runner drives a Collector),
 #: "env" (the batched env class; training rollouts only, evaluation steps its own env) or "store"
-RUNNER_PHASES = (("rollout", "module", "collect"), ("update", "module", "ppo_update"), ("gae", "module", "gae"),
+RUNNER_PHASES = (("rollout", "Collector", "run"), ("update", "module", "ppo_update"), ("gae", "module", "gae"),
                  ("env_step", "env", "step"), ("store_write", "Runner", "_write"), ("step_rows", "store", "add_steps"),
                  ("eval", "Runner", "_evaluate"), ("checkpoint", "Runner", "_checkpoint"),
                  ("finish_teacher", "Runner", "_finish_teacher"))
@@ -234,7 +235,8 @@ def time_runner(stack: contextlib.ExitStack, phases: Phases, runner_mod, store, 
                 profiles: dict[str, cProfile.Profile] | None = None) -> None:
     """Wrap the named :data:`RUNNER_PHASES` in ``phases``' timers until ``stack`` closes; a phase in
     ``profiles`` also switches its profiler on while it runs."""
-    owners = {"module": runner_mod, "Runner": runner_mod.Runner, "env": env_cls, "store": store}
+    owners = {"module": runner_mod, "Runner": runner_mod.Runner, "Collector": runner_mod.Collector, "env": env_cls,
+              "store": store}
     names = set(names)
     for name, where, attr in RUNNER_PHASES:
         if name in names:
