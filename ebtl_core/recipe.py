@@ -7,6 +7,7 @@ Every error names the key path and what is accepted, in one line (``RecipeError`
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import warnings
 from pathlib import Path
@@ -276,6 +277,33 @@ class Recipe(_Section):
     def hash(self) -> str:
         """Run identity: the resolved recipe, less the keys added later that hold their default."""
         return hashlib.sha256(yaml.safe_dump(identity_dump(self), sort_keys=False).encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=None)
+def marked_keys(family: str | None) -> tuple[dict[str, Any], frozenset[str]]:
+    """The dotted keys of the ADDED_LATER fields (with their defaults) and of the EXECUTION fields of
+    a recipe whose env is of ``family``. A recipe stored before an added-later key existed lacks it: it held the
+    default, and that is how analysis reads it; execution keys never make two runs different."""
+    import typing
+    from ebtl_core.envs import FAMILIES
+    defaults: dict[str, Any] = {}
+    execution: set[str] = set()
+
+    def walk(model: type[BaseModel], prefix: str) -> None:
+        for name, info in model.model_fields.items():
+            extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+            if extra.get("added_later"):
+                defaults[prefix + name] = info.get_default(call_default_factory=True)
+            if extra.get("execution"):
+                execution.add(prefix + name)
+            for sub in (info.annotation, *typing.get_args(info.annotation)):
+                if isinstance(sub, type) and issubclass(sub, BaseModel):
+                    walk(sub, f"{prefix}{name}.")
+
+    walk(Recipe, "")
+    if family in FAMILIES:
+        walk(FAMILIES[family].config, "env.")
+    return defaults, frozenset(execution)
 
 
 # ---------------------------------------------------------------- loading and composition

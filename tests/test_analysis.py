@@ -32,3 +32,27 @@ def test_aggregate_over_seeds():
     assert out.loc["a", "auc_std"] == pytest.approx(np.std([0.2, 0.4], ddof=1))
     assert out.loc["a", "seeds"] == 2 and out.loc["b", "seeds"] == 1
     assert list(out.columns) == ["auc_mean", "auc_std", "seeds"]
+
+
+def test_a_stored_recipe_older_than_a_key_reads_as_its_default():
+    """A run stored before `train.eval_actions` / `env.engine` existed held their defaults: it groups
+    with a new run at the defaults (no blank column); `train.population` never makes another group."""
+    import yaml
+
+    from ebtl_core.analysis.config import flat_config
+    from ebtl_core.analysis.tables import config_of, varying_keys
+    from ebtl_core.recipe import load_recipe
+
+    new = load_recipe("recipes/minigrid/alt_goal/transfer.yaml")
+    old = yaml.safe_load(new.to_yaml())
+    del old["train"]["eval_actions"], old["train"]["population"], old["env"]["engine"], old["env"]["reward"]
+    pop = load_recipe("recipes/minigrid/alt_goal/transfer.yaml", ["train.population=4"])
+    greedy = load_recipe("recipes/minigrid/alt_goal/transfer.yaml", ["train.eval_actions=greedy"])
+    assert flat_config(yaml.safe_dump(old))["train.eval_actions"] == "sample"
+    assert flat_config(yaml.safe_dump(old))["env.engine"] == "native"
+    configs = [config_of({"recipe_text": text, "teacher_run_id": 1})
+               for text in (new.to_yaml(), yaml.safe_dump(old), pop.to_yaml())]
+    assert configs[0] == configs[1] == configs[2]
+    assert varying_keys(configs) == []
+    assert varying_keys([*configs, config_of({"recipe_text": greedy.to_yaml(), "teacher_run_id": 1})]) == [
+        "train.eval_actions"]

@@ -106,3 +106,29 @@ grids:
         assert title in md, title
     assert "KL(source || target)" in md                               # the source-target divergence per setup
     assert check_html(out / "index.html") >= 2
+
+
+def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path):
+    """`report teachers`: seeds of one network pool into a row; another network (`auto` read as the
+    family's default, grid_conv) is its own row, whose AUROC is its own teachers' alone."""
+    import numpy as np
+
+    from ebtl_core.analysis.paper import item_teachers
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.store import Store
+
+    with Store.open(f"sqlite:///{tmp_path / 't.db'}") as store:
+        for arch, seed, separates in (("auto", 0, True), ("grid_conv", 1, True), ("towers", 0, False), ("towers", 1, False)):
+            recipe = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml", [f"model.arch={arch}", f"seed={seed}"])
+            rid = store.create_run(kind="teacher", name=f"{arch}-s{seed}", env="minigrid-alt_goal-source", seed=seed,
+                                   recipe_text=recipe.to_yaml(), recipe_hash=recipe.hash(), total_steps=100)
+            store.add_evaluation(rid, 100, episodes=4, mean_return=1.0, std_return=0.0, success_rate=1.0)
+            familiar = np.array([1, 1, 0, 0])
+            store.add_ood_scores(rid, np.array([3.0, 4.0, 1.0, 2.0]) if separates else np.array([1.0, 2.0, 3.0, 4.0]), familiar)
+            store.set_status(rid, "finished")
+        sec = item_teachers(store, store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
+    rows = {r["network"]: r for r in sec.rows}
+    assert set(rows) == {"grid_conv", "towers"}
+    assert rows["grid_conv"]["seeds"] == rows["towers"]["seeds"] == 2
+    assert rows["grid_conv"]["AUROC, OOD set [95% CI]"].startswith("1.00")
+    assert rows["towers"]["AUROC, OOD set [95% CI]"].startswith("0.00")

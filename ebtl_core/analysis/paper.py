@@ -478,6 +478,14 @@ def item_tables(store, runs: pd.DataFrame, teachers: pd.DataFrame) -> Section:
     return sec
 
 
+def _network(cfg: dict) -> str:
+    """The network a run built: ``model.arch``, with ``auto`` resolved to its env family's default."""
+    from ebtl_core.envs import FAMILIES
+    arch = cfg.get("model.arch", "auto")
+    family = FAMILIES.get(cfg.get("env.family"))
+    return family.default_arch if arch == "auto" and family is not None else arch
+
+
 def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
     """Teachers over seeds: source-task success and how well their energy separates familiar from
     unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
@@ -498,7 +506,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         regularised = bool(cfg.get("energy.regularize"))
         per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
                                                      f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
-                    "steps": t["current_step"], "seed": t["seed"], "network": cfg.get("model.arch", "auto"),
+                    "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
                     "first_09": float(first.iloc[0]) if len(first) else float("nan"),
                     "auroc": stats.auroc(phi[fam], phi[~fam])})

@@ -17,6 +17,7 @@ from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
 from ebtl_core.analysis.stats import summarize
 from ebtl_core.errors import EbtlWarning
 from ebtl_core.methods.registry import method_order
+from ebtl_core.recipe import marked_keys
 
 #: recipe keys that never make two runs different experiments
 NOT_CONFIG = ("seed", "name", "transfer.teacher", "train.threads", "train.record_flush")
@@ -28,7 +29,9 @@ class GroupError(ValueError):
 
 def config_of(run: dict) -> dict:
     """A run's configuration as dotted keys, minus what does not make it another experiment."""
-    cfg = {k: v for k, v in flat_config(run["recipe_text"]).items() if k not in NOT_CONFIG}
+    flat = flat_config(run["recipe_text"])
+    execution = marked_keys(flat.get("env.family"))[1]
+    cfg = {k: v for k, v in flat.items() if k not in NOT_CONFIG and k not in execution}
     cfg["teacher_run"] = run.get("teacher_run_id")
     return cfg
 
