@@ -132,3 +132,35 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path):
     assert rows["grid_conv"]["seeds"] == rows["towers"]["seeds"] == 2
     assert rows["grid_conv"]["AUROC, OOD set [95% CI]"].startswith("1.00")
     assert rows["towers"]["AUROC, OOD set [95% CI]"].startswith("0.00")
+
+
+def test_paper_items_never_pool_runs_that_differ_in_another_key(tmp_path):
+    """Runs of one teacher, method and q that differ in another key (here `train.eval_actions`) are
+    separate rows of every item, and each is measured against the no-transfer runs of its own setting."""
+    from ebtl_core.analysis.paper import _with_none_baseline, item_curves, run_table
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.store import Store
+
+    auc = {("none", "sample"): 0.8, ("ebtl", "sample"): 0.4, ("none", "greedy"): 0.5, ("ebtl", "greedy"): 0.25}
+    with Store.open(f"sqlite:///{tmp_path / 'v.db'}") as store:
+        teacher = store.create_run(kind="teacher", name="t", env="minigrid-alt_goal-source", seed=0,
+                                   recipe_text="{}", recipe_hash="t", total_steps=1)
+        for (method, actions), value in auc.items():
+            for seed in (0, 1):
+                recipe = load_recipe(ROOT / "recipes/minigrid/alt_goal/transfer.yaml",
+                                     [f"transfer.method={method}", f"train.eval_actions={actions}", f"seed={seed}"])
+                rid = store.create_run(kind="transfer", name=f"{method}-{actions}-s{seed}", env="minigrid-alt_goal-target",
+                                       seed=seed, method=method, teacher_run_id=teacher, recipe_text=recipe.to_yaml(),
+                                       recipe_hash=recipe.hash(), total_steps=100)
+                for step in (0, 100):
+                    store.add_evaluation(rid, step, episodes=2, mean_return=value, std_return=0.0, success_rate=value)
+                store.update_run(rid, current_step=100)
+        runs = store.list_runs(kind="transfer")
+        table = run_table(store, runs)
+        rtp = _with_none_baseline(table).set_index("name")["rtp"]
+        sec = item_curves(store, table, runs, "minigrid-alt_goal-target", tmp_path / "fig", lambda a: "ebtl", "minigrid")
+    assert rtp["ebtl-sample-s0"] == pytest.approx(-50.0) and rtp["ebtl-greedy-s1"] == pytest.approx(-50.0)
+    assert sorted(r["configuration"] for r in sec.rows) == [
+        "EBTL q=0.2, eval_actions=greedy", "EBTL q=0.2, eval_actions=sample",
+        "No transfer, eval_actions=greedy", "No transfer, eval_actions=sample"]
+    assert all(r["seeds"] == 2 for r in sec.rows)

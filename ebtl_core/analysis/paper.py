@@ -34,6 +34,7 @@ from ebtl_core.analysis import stats
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
+from ebtl_core.analysis.tables import config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
 
 #: one colour per method, the same in every figure
@@ -105,22 +106,46 @@ def _table(rows: list[dict], columns: list[str]) -> str:
     return head + "".join("| " + " | ".join(str(r.get(c, "")) for c in columns) + " |\n" for r in rows)
 
 
+#: configuration keys the paper's items have columns of their own for (or that the env column names)
+_ITEM_KEYS = ("transfer.method", "transfer.ebtl.q", "train.steps", "teacher_run", "env.task", "env.variant")
+
+
+def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
+    """Per run, what else tells its configuration apart from the others of the selection (``eval_actions=
+    greedy``, ``freeze=[]``; "" where nothing does), and the same without method-specific keys: the
+    setting that a run's no-transfer baseline must share."""
+    configs = [config_of(r) for r in runs.to_dict("records")]
+    vary = [k for k in distinguishing_keys(configs, _ITEM_KEYS) if not k.endswith(".decay_fraction")]
+    names = short_names(vary)
+
+    def text(cfg, keys):
+        return ", ".join(f"{names[k]}={cfg[k]}" for k in keys if cfg.get(k) is not None)
+    general = [k for k in vary if not k.startswith("transfer.")]
+    return [text(c, vary) for c in configs], [text(c, general) for c in configs]
+
+
 def run_table(store, runs: pd.DataFrame) -> pd.DataFrame:
     """One row per transfer run: its configuration keys that matter to the paper, AUC, final
-    return, guidance rates."""
+    return, guidance rates; ``variant`` for any other key that differs (never pooled across)."""
     rows = []
-    for run in runs.to_dict("records"):
+    variants, settings = _variants(runs)
+    for run, variant, setting in zip(runs.to_dict("records"), variants, settings):
         cfg = flat_config(run["recipe_text"])
         evals = store.evaluations(run["id"])
         row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "seed": run["seed"],
                "teacher": run.get("teacher_run_id"), "steps": run["current_step"],
                "q": cfg.get("transfer.ebtl.q") if run["method"] == "ebtl" else (-1.0 if run["method"] == "aa" else None),
-               "decay": cfg.get(f"transfer.{run['method']}.decay_fraction"),
+               "decay": cfg.get(f"transfer.{run['method']}.decay_fraction"), "variant": variant, "setting": setting,
                "auc": curve_auc(evals), "final_return": final_return(evals)}
-        if run["method"] != "none":
-            row.update(guidance_summary(store.steps(run["id"], ["guided", "familiar"])))
+        if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
+            row.update({k: v for k, v in guidance_summary(store.steps(run["id"], ["guided", "familiar"])).items() if k != "steps"})
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _with_variant(table: pd.DataFrame, by: list[str]) -> list[str]:
+    """``by`` and, where runs of the selection differ in more than the item's own keys, ``variant``."""
+    return [*by, "variant"] if "variant" in table and table["variant"].ne("").any() else by
 
 
 def _teacher_flags(store, teacher_ids) -> dict:
@@ -138,10 +163,11 @@ def _teacher_names(store, table: pd.DataFrame) -> dict:
 
 def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
     """Add ``rtp`` (relative transfer performance, %) to every row from the no-transfer run of the
-    same env, budget, teacher and seed (the mean over no-transfer seeds where that seed is missing)."""
+    same env, budget, teacher, setting and seed (the mean over no-transfer seeds where that seed is
+    missing)."""
     table = table.copy()
     table["rtp"] = np.nan
-    for _, g in table.groupby(["env", "steps", "teacher"], dropna=False):
+    for _, g in table.groupby(["env", "steps", "teacher", "setting"], dropna=False):
         none = g[g["method"] == "none"].groupby("seed")["auc"].mean()
         if none.empty:
             continue
@@ -201,15 +227,17 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     grid["decay"] = grid["decay"].astype(float)
     names = _teacher_names(store, grid)
     grid["teacher"] = grid["teacher"].map(names)
-    rows = _summary_rows(grid, ["teacher", "decay", "q"], ["rtp"])
-    summ = stats.summarize(grid, ["teacher", "decay", "q"], ["rtp"])
+    by = _with_variant(grid, ["teacher", "decay", "q"])
+    rows = _summary_rows(grid, by, ["rtp"])
+    summ = stats.summarize(grid, by, ["rtp"])
     plt = _plt()
     teachers = sorted(summ["teacher"].unique())
     fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.6), squeeze=False, sharey=True)
     for ax, teacher in zip(axes[0], teachers):
-        for decay, g in summ[summ["teacher"] == teacher].groupby("decay"):
+        for line, g in summ[summ["teacher"] == teacher].groupby([k for k in by if k not in ("teacher", "q")]):
             g = g.sort_values("q")
-            ax.plot(g["q"], g["rtp_mean"], marker="o", label=f"decays to 0 at {decay:.0%} of training")
+            label = f"decays to 0 at {line[0]:.0%} of training" + (f", {line[1]}" if len(line) > 1 and line[1] else "")
+            ax.plot(g["q"], g["rtp_mean"], marker="o", label=label)
             ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xlabel("energy threshold q (-1: guidance in every state)")
@@ -234,20 +262,24 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     t["teacher"] = t["teacher"].map(_teacher_names(store, t))
     values = ["correct_of_steps", "incorrect_of_steps", "correct_rate"]
     t["decay"] = t["decay"].astype(float)
-    rows = _summary_rows(t, ["teacher", "q", "decay"], values)   # decay schedules are never pooled either
-    summ = stats.summarize(t, ["teacher", "q", "decay"], values)
+    by = _with_variant(t, ["teacher", "q", "decay"])   # decay schedules (and other variants) are never pooled either
+    rows = _summary_rows(t, by, values)
+    summ = stats.summarize(t, by, values)
     several_decays = t["decay"].nunique() > 1
+    if "variant" not in summ:
+        summ = summ.assign(variant="")
     plt = _plt()
     teachers = sorted(summ["teacher"].unique())
     fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.4), squeeze=False, sharey=True)
     for ax, teacher in zip(axes[0], teachers):
-        g = summ[summ["teacher"] == teacher].sort_values(["q", "decay"])
+        g = summ[summ["teacher"] == teacher].sort_values(["q", "decay", "variant"])
         x = np.arange(len(g))
         for off, (v, label, c) in zip((-0.2, 0.2), (("correct_of_steps", "correct (familiar states)", "#2ca02c"),
                                                      ("incorrect_of_steps", "incorrect (unfamiliar states)", "#d62728"))):
             err = np.nan_to_num([g[f"{v}_mean"] - g[f"{v}_mean_low"], g[f"{v}_mean_high"] - g[f"{v}_mean"]])
             ax.bar(x + off, g[f"{v}_mean"], 0.4, label=label, color=c, alpha=0.8, yerr=err, capsize=2)
-        ax.set_xticks(x, [f"{q:g}" + (f"\n{d:.0%}" if several_decays else "") for q, d in zip(g["q"], g["decay"])], fontsize=7)
+        ax.set_xticks(x, [f"{q:g}" + (f"\n{d:.0%}" if several_decays else "") + (f"\n{v}" if v else "")
+                          for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7)
         ax.set_xlabel("energy threshold q (-1: guidance in every state)" + (" / decay schedule" if several_decays else ""))
         ax.set_title(f"teacher {teacher}", fontsize=9)
         ax.legend(fontsize=7)
@@ -289,14 +321,15 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else t[(t["teacher"] == teacher) | t["teacher"].isna()]
         # one curve per (method, q, decay): never pooled across configurations
-        groups = sorted(tt.groupby(["method", "q", "decay"], dropna=False),
+        groups = sorted(tt.groupby(["method", "q", "decay", "variant"], dropna=False),
                         key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
         seen: dict[str, int] = {}
-        for (method, q, decay), g in groups:
+        for (method, q, decay, variant), g in groups:
             sub = runs[runs["id"].isin(g["id"])]
             label = method_name(method) + (f" q={q:g}" if method == "ebtl" and q == q and q is not None else "")
-            if sum(m == method for (m, _, _), _ in groups) > 1 and decay == decay and decay is not None:
+            if len({str(d) for (m, _, d, _), _ in groups if m == method}) > 1 and decay == decay and decay is not None:
                 label += f", decay {decay:.0%}"
+            label += f", {variant}" if variant else ""
             ls = styles[seen.get(method, 0) % len(styles)]
             seen[method] = seen.get(method, 0) + 1
             for ax, (key, ylabel) in zip(axes[ti], keys):
@@ -405,24 +438,28 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
         sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
         return sec
     t = t.assign(regularised=t["teacher"].map(lambda x: flags[int(x)][1]), decay=t["decay"].astype(float))
-    by = ["method", "q", "decay", "regularised"]   # EBTL's q / decay variants stay apart
+    by = _with_variant(t, ["method", "q", "decay"]) + ["regularised"]   # EBTL's q / decay variants stay apart
     rows = _summary_rows(t, by, ["auc"])
     summ = stats.summarize(t, by, ["auc"])
+    if "variant" not in summ:
+        summ = summ.assign(variant="")
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    configs = sorted({(m, q, d) for m, q, d in zip(summ["method"], summ["q"], summ["decay"])},
+    configs = sorted({(m, q, d, v) for m, q, d, v in zip(summ["method"], summ["q"], summ["decay"], summ["variant"])},
                      key=lambda c: (method_order(c[0]), str(c[1:])))
-    for i, (m, q, d) in enumerate(configs):
+    for i, (m, q, d, v) in enumerate(configs):
         for reg, off in ((True, -0.15), (False, 0.15)):
             r = summ[(summ["method"] == m) & (summ["q"].fillna(-9) == (q if q == q else -9))
-                     & (summ["decay"].fillna(-9) == (d if d == d else -9)) & (summ["regularised"] == reg)]
+                     & (summ["decay"].fillna(-9) == (d if d == d else -9)) & (summ["variant"] == v)
+                     & (summ["regularised"] == reg)]
             if r.empty:
                 continue
             r = r.iloc[0]
             err = np.nan_to_num([[r["auc_mean"] - r["auc_mean_low"]], [r["auc_mean_high"] - r["auc_mean"]]])
             ax.errorbar(i + off, r["auc_mean"], yerr=err, fmt="o", color=color(m), capsize=3,
                         mfc=color(m) if reg else "white")
-    labels = [method_name(m) + (f"\nq={q:g}" if m == "ebtl" and q == q else "") for m, q, _ in configs]
+    labels = [method_name(m) + (f"\nq={q:g}" if m == "ebtl" and q == q else "") + (f"\n{v}" if v else "")
+              for m, q, _, v in configs]
     ax.set_xticks(range(len(configs)), labels, fontsize=6)
     ax.set_ylabel("AUC (mean evaluation return)")
     ax.set_title(f"{env}: filled = energy-regularised teacher, open = plain (mean, 95% CI)", fontsize=9)

@@ -62,6 +62,11 @@ def _varies_within_a_method(key: str, configs: list[dict]) -> bool:
     return len(values) > 1
 
 
+def distinguishing_keys(configs: list[dict], exclude=("transfer.method", "env.task", "env.variant")) -> list[str]:
+    """The keys that tell the configurations of a selection apart, less ``exclude`` (shown elsewhere)."""
+    return [k for k in varying_keys(configs) if k not in exclude and _varies_within_a_method(k, configs)]
+
+
 def short_names(keys: list[str]) -> dict[str, str]:
     """Column names for configuration keys: the last segment where it is unambiguous."""
     last = [k.split(".")[-1] for k in keys]
@@ -86,8 +91,7 @@ def run_summaries(store, runs: pd.DataFrame, guidance: bool = True) -> pd.DataFr
     rows = []
     records = runs.to_dict("records")
     configs = [config_of(r) for r in records]
-    vary = [k for k in varying_keys(configs) if k not in ("transfer.method", "env.task", "env.variant")
-            and _varies_within_a_method(k, configs)]
+    vary = distinguishing_keys(configs)
     names = short_names(vary)
     for run, cfg in zip(records, configs):
         evals = store.evaluations(run["id"])
