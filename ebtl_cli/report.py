@@ -154,9 +154,8 @@ def sensitivity(
     """Is the separation of false-OOD from true-OOD states robust to the energy margins (m_in, m_out)?
     Divergences per energy-regularised teacher, then ANOVA / Kruskal-Wallis across margin settings."""
     with user_errors():
-        import pandas as pd
         from ebtl_core.analysis.config import flat_config
-        from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, teacher_separation
+        from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
         from ebtl_core.store import Store
         with Store.open(db, readonly=True) as store:
             if study:
@@ -170,7 +169,7 @@ def sensitivity(
             if not chosen:
                 raise UserError("no finished energy-regularised teacher runs match (energy.regularize: true)")
             try:
-                per = pd.DataFrame([teacher_separation(store, r, bins) for r in chosen])
+                per = separations(store, chosen, bins)
             except MissingScores as exc:
                 raise UserError(str(exc)) from None
         tests = margin_tests(per)
@@ -181,7 +180,7 @@ def sensitivity(
             return
         if per_teacher:
             print_frame(per, fmt, title="false-OOD vs true-OOD divergence per teacher")
-        print_frame(tests, fmt, title="margin sensitivity per env (p-values across (m_in, m_out) groups)")
+        print_frame(tests, fmt, title="margin sensitivity per env and setting (p-values across (m_in, m_out) groups)")
 
 
 # ---------------------------------------------------------------- the paper's items

@@ -35,3 +35,19 @@ def test_margin_tests_match_scipy():
     assert out.loc["jensen_shannon", "anova_p"] == pytest.approx(stats.f_oneway(g1, g2).pvalue)
     assert out.loc["jensen_shannon", "kruskal_p"] == pytest.approx(stats.kruskal(g1, g2).pvalue)
     assert out.loc["jensen_shannon", "anova_p"] < 0.01 and out.loc["kullback_leibler", "anova_p"] > 0.99
+
+
+def test_margin_tests_never_pool_teachers_of_different_settings():
+    """Teachers of another energy weight (or budget, network, ...) are a test of their own: margins are
+    compared only within one setting."""
+    js = {("w=0.1", 10): [0.1, 0.12, 0.11], ("w=0.1", 5): [0.3, 0.32, 0.31],
+          ("w=0.01", 10): [0.2, 0.22, 0.21], ("w=0.01", 5): [0.2, 0.21, 0.22]}
+    per = pd.DataFrame([{"env": "e", "setting": setting, "m_in": m_in, "m_out": m_in + 5, "jensen_shannon": v,
+                         "kullback_leibler": v, "total_variation": v, "hellinger": v}
+                        for (setting, m_in), values in js.items() for v in values])
+    out = margin_tests(per).set_index(["setting", "metric"])
+    assert set(out.index.get_level_values("setting")) == {"w=0.1", "w=0.01"}
+    for setting in ("w=0.1", "w=0.01"):
+        row = out.loc[(setting, "jensen_shannon")]
+        assert row["teachers"] == 6 and row["groups"] == 2
+        assert row["anova_p"] == pytest.approx(stats.f_oneway(js[(setting, 10)], js[(setting, 5)]).pvalue)

@@ -573,12 +573,12 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
 
 
 def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
-    from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, teacher_separation
+    from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
     sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
                   "Appendix: sensitivity table", command=cmd(["report", "sensitivity"]))
     energy = [t for t in teachers.to_dict("records") if flat_config(t["recipe_text"]).get("energy.regularize")]
     try:
-        per = pd.DataFrame([teacher_separation(store, t) for t in energy]) if energy else pd.DataFrame()
+        per = separations(store, energy) if energy else pd.DataFrame()
     except MissingScores as exc:
         sec.missing = str(exc)
         return sec
@@ -586,8 +586,10 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
         sec.missing = "needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run studies/energy_margins.yaml`"
         return sec
     tests = margin_tests(per)
-    rows = [{"env": r["env"], "metric": r["metric"], "groups": r["groups"], "teachers": r["teachers"],
-             "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"} for r in tests.to_dict("records")]
+    several = tests["setting"].ne("").any()
+    rows = [{"env": r["env"], **({"setting": r["setting"]} if several else {}), "metric": r["metric"], "groups": r["groups"],
+             "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
+            for r in tests.to_dict("records")]
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     sec.runs = sorted(per["name"])
     return sec

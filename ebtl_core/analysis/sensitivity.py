@@ -13,6 +13,7 @@ from scipy import stats
 
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import METRICS, divergences
+from ebtl_core.analysis.tables import config_of, distinguishing_keys, short_names
 
 
 class MissingScores(LookupError):
@@ -37,18 +38,33 @@ def teacher_separation(store, run: dict, bins: int = 50) -> dict:
     return row
 
 
+#: what a margin test compares across (and so never a setting that keeps teachers apart)
+_MARGINS = ("energy.m_in", "energy.m_out", "env.task", "env.variant")
+
+
+def separations(store, teachers: list[dict], bins: int = 50) -> pd.DataFrame:
+    """``teacher_separation`` of each teacher, with ``setting``: what else than the margins tells its
+    configuration apart from the other teachers' (``weight=0.01``, ``steps=400000``; "" where nothing)."""
+    per = pd.DataFrame([teacher_separation(store, t, bins) for t in teachers])
+    configs = [config_of(t) for t in teachers]
+    keys = distinguishing_keys(configs, _MARGINS)
+    names = short_names(keys)
+    per["setting"] = [", ".join(f"{names[k]}={c.get(k)}" for k in keys) for c in configs]
+    return per
+
+
 def margin_tests(per_teacher: pd.DataFrame) -> pd.DataFrame:
-    """Per env and metric: one-way ANOVA and Kruskal-Wallis p-values across (m_in, m_out) groups.
-    Teachers of different envs are never pooled."""
+    """Per env, setting and metric: one-way ANOVA and Kruskal-Wallis p-values across (m_in, m_out)
+    groups. Teachers of different envs or settings (energy weight, budget, ...) are never pooled."""
     rows = []
-    per_env = per_teacher.groupby("env") if "env" in per_teacher else [(None, per_teacher)]
-    for env, teachers in per_env:
+    by = [k for k in ("env", "setting") if k in per_teacher]
+    for key, teachers in (per_teacher.groupby(by) if by else [((), per_teacher)]):
+        key = dict(zip(by, key if isinstance(key, tuple) else (key,)))
         groups = list(teachers.groupby(["m_in", "m_out"]))
         for metric in METRICS:
             samples = [g[metric].dropna().to_numpy() for _, g in groups]
             samples = [s for s in samples if len(s)]
-            row = ({"env": env} if env is not None else {}) | {"metric": metric, "groups": len(samples),
-                                                                "teachers": int(sum(len(s) for s in samples))}
+            row = key | {"metric": metric, "groups": len(samples), "teachers": int(sum(len(s) for s in samples))}
             if len(samples) >= 2 and all(len(s) >= 2 for s in samples):
                 row["anova_p"] = float(stats.f_oneway(*samples).pvalue)
                 row["kruskal_p"] = float(stats.kruskal(*samples).pvalue)
