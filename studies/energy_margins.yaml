@@ -1,5 +1,5 @@
 # The sensitivity table (paper appendix): energy-regularised Locked Room teachers over the paper's six
-# (m_in, m_out) pairs x 3 seeds; then `ebtl report sensitivity --recipe 'energy-margins/*'`.
+# (m_in, m_out) pairs x 3 seeds; then `ebtl report sensitivity --study studies/energy_margins.yaml`.
 # 18 teacher runs of 800K steps, ~14M env steps. Built on teacher.yaml with `set` (not on
 # teacher_energy.yaml, whose other name is part of the recipe hash) so that the (10, 15) cell is the
 # same configuration as locked_room_teachers' energy teachers and reuses those three runs.
