@@ -52,6 +52,7 @@ def compare(
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
     teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter,
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of mean/std over seeds"),
+    pool_teacher_seeds: bool = typer.Option(False, "--pool-teacher-seeds", help="students of teachers that differ only in their seed are seeds of one row (a study whose student seed s has teacher seed s)"),
     columns: Optional[str] = typer.Option(None, "--columns", help="table columns, comma-separated (default: method, the settings that vary, teacher if several, seeds, auc, final_return, correct_rate; e.g. add final_success, guided_fraction); json/csv have all"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
@@ -63,7 +64,8 @@ def compare(
         from ebtl_core.analysis.tables import GroupError, compare_methods, display_table, run_summaries
         from ebtl_core.store import Store
         with Store.open(db, readonly=True) as store:
-            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study))
+            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study),
+                                      pool_teacher_seeds=pool_teacher_seeds)
             names = {int(t): store.get_run(int(t))["name"] for t in summaries["teacher"].dropna().unique()}
         try:
             table = summaries if per_run else compare_methods(summaries)

@@ -56,3 +56,30 @@ def test_a_stored_recipe_older_than_a_key_reads_as_its_default():
     assert varying_keys(configs) == []
     assert varying_keys([*configs, config_of({"recipe_text": greedy.to_yaml(), "teacher_run_id": 1})]) == [
         "train.eval_actions"]
+
+
+def test_students_of_teacher_seeds_pool_only_when_asked(tmp_path):
+    """`report compare --pool-teacher-seeds`: students whose teachers differ only in the seed are seeds
+    of one group; a teacher of other margins stays apart; without the option every teacher run is apart."""
+    from ebtl_core.analysis.tables import compare_methods, run_summaries
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.store import Store
+
+    with Store.open(f"sqlite:///{tmp_path / 'p.db'}") as store:
+        for seed, m_in, auc in ((0, 12, 0.8), (1, 12, 0.6), (0, 10, 0.3)):
+            t = load_recipe("recipes/minigrid/alt_goal/teacher.yaml", [f"seed={seed}", f"energy.m_in={m_in}"])
+            tid = store.create_run(kind="teacher", name=f"t{m_in}-{seed}", env="minigrid-alt_goal-source", seed=seed,
+                                   recipe_text=t.to_yaml(), recipe_hash=t.hash(), total_steps=1)
+            s = load_recipe("recipes/minigrid/alt_goal/transfer.yaml", [f"seed={seed}"])
+            sid = store.create_run(kind="transfer", name=f"s{m_in}-{seed}", env="minigrid-alt_goal-target", seed=seed,
+                                   method="ebtl", teacher_run_id=tid, recipe_text=s.to_yaml(), recipe_hash=s.hash(),
+                                   total_steps=100)
+            for step in (0, 100):
+                store.add_evaluation(sid, step, episodes=2, mean_return=auc, std_return=0.0)
+            store.update_run(sid, current_step=100)
+        runs = store.list_runs(kind="transfer")
+        apart = compare_methods(run_summaries(store, runs, guidance=False))
+        pooled = compare_methods(run_summaries(store, runs, guidance=False, pool_teacher_seeds=True))
+    assert len(apart) == 3 and set(apart["seeds"]) == {1}
+    assert sorted(zip(pooled["teacher_config"], pooled["seeds"], pooled["auc_mean"].round(3))) == [
+        ("energy.m_in=10.0", 1, 0.3), ("energy.m_in=12.0", 2, 0.7)]

@@ -85,12 +85,32 @@ def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs
     return chosen
 
 
-def run_summaries(store, runs: pd.DataFrame, guidance: bool = True) -> pd.DataFrame:
+def _pool_teacher_seeds(store, records: list[dict], configs: list[dict]) -> None:
+    """Each student's teacher as its teacher's configuration less the seed (``teacher_config``: the
+    keys that tell the selection's teachers apart), so students of teachers that differ only in their
+    seed are seeds of one group."""
+    tids = sorted({int(r["teacher_run_id"]) for r in records if r.get("teacher_run_id") == r.get("teacher_run_id")
+                   and r.get("teacher_run_id") is not None})
+    tcfg = {t: config_of(store.get_run(t)) for t in tids}
+    keys = distinguishing_keys(list(tcfg.values()), exclude=())
+    label = {t: ", ".join(f"{k}={c.get(k)}" for k in keys) or "one configuration" for t, c in tcfg.items()}
+    for run, cfg in zip(records, configs):
+        t = run.get("teacher_run_id")
+        if t is not None and t == t:
+            cfg["teacher_run"] = None
+            cfg["teacher_config"] = label[int(t)]
+            run["teacher_run_id"] = None
+
+
+def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher_seeds: bool = False) -> pd.DataFrame:
     """One row per run: method, seed, its configuration group and the keys that vary across the
-    selection, AUC, final return, and (with step records) guidance figures."""
+    selection, AUC, final return, and (with step records) guidance figures. ``pool_teacher_seeds``:
+    a student's teacher counts by its configuration less the seed, not by its run."""
     rows = []
     records = runs.to_dict("records")
     configs = [config_of(r) for r in records]
+    if pool_teacher_seeds:
+        _pool_teacher_seeds(store, records, configs)
     vary = distinguishing_keys(configs)
     names = short_names(vary)
     for run, cfg in zip(records, configs):
