@@ -34,7 +34,7 @@ from ebtl_core.analysis import stats
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
-from ebtl_core.analysis.tables import config_of, distinguishing_keys, short_names
+from ebtl_core.analysis.tables import config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
 
 #: one colour per method, the same in every figure
@@ -117,11 +117,8 @@ def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
     configs = [config_of(r) for r in runs.to_dict("records")]
     vary = [k for k in distinguishing_keys(configs, _ITEM_KEYS) if not k.endswith(".decay_fraction")]
     names = short_names(vary)
-
-    def text(cfg, keys):
-        return ", ".join(f"{names[k]}={cfg[k]}" for k in keys if cfg.get(k) is not None)
     general = [k for k in vary if not k.startswith("transfer.")]
-    return [text(c, vary) for c in configs], [text(c, general) for c in configs]
+    return [config_label(c, vary, names) for c in configs], [config_label(c, general, names) for c in configs]
 
 
 def run_table(store, runs: pd.DataFrame) -> pd.DataFrame:

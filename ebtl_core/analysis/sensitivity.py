@@ -13,7 +13,7 @@ from scipy import stats
 
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import METRICS, divergences
-from ebtl_core.analysis.tables import config_of, distinguishing_keys, short_names
+from ebtl_core.analysis.tables import config_label, config_of, distinguishing_keys, short_names
 
 
 class MissingScores(LookupError):
@@ -49,7 +49,7 @@ def separations(store, teachers: list[dict], bins: int = 50) -> pd.DataFrame:
     configs = [config_of(t) for t in teachers]
     keys = distinguishing_keys(configs, _MARGINS)
     names = short_names(keys)
-    per["setting"] = [", ".join(f"{names[k]}={c.get(k)}" for k in keys) for c in configs]
+    per["setting"] = [config_label(c, keys, names) for c in configs]
     return per
 
 

@@ -67,6 +67,12 @@ def distinguishing_keys(configs: list[dict], exclude=("transfer.method", "env.ta
     return [k for k in varying_keys(configs) if k not in exclude and _varies_within_a_method(k, configs)]
 
 
+def config_label(cfg: dict, keys: list[str], names: dict[str, str] | None = None) -> str:
+    """``"key=value, ..."`` of ``keys`` in ``cfg`` (``names``: their column names), leaving out the keys
+    that do not apply to it (None)."""
+    return ", ".join(f"{(names or {}).get(k, k)}={cfg[k]}" for k in keys if cfg.get(k) is not None)
+
+
 def short_names(keys: list[str]) -> dict[str, str]:
     """Column names for configuration keys: the last segment where it is unambiguous."""
     last = [k.split(".")[-1] for k in keys]
@@ -89,14 +95,12 @@ def _pool_teacher_seeds(store, records: list[dict], configs: list[dict]) -> None
     """Each student's teacher as its teacher's configuration less the seed (``teacher_config``: the
     keys that tell the selection's teachers apart), so students of teachers that differ only in their
     seed are seeds of one group."""
-    tids = sorted({int(r["teacher_run_id"]) for r in records if r.get("teacher_run_id") == r.get("teacher_run_id")
-                   and r.get("teacher_run_id") is not None})
-    tcfg = {t: config_of(store.get_run(t)) for t in tids}
+    tcfg = {int(t): config_of(store.get_run(int(t))) for t in {r.get("teacher_run_id") for r in records} if pd.notna(t)}
     keys = distinguishing_keys(list(tcfg.values()), exclude=())
-    label = {t: ", ".join(f"{k}={c.get(k)}" for k in keys) or "one configuration" for t, c in tcfg.items()}
+    label = {t: config_label(c, keys) or "one configuration" for t, c in tcfg.items()}
     for run, cfg in zip(records, configs):
         t = run.get("teacher_run_id")
-        if t is not None and t == t:
+        if pd.notna(t):   # the row's teacher becomes its configuration, not a run
             cfg["teacher_run"] = None
             cfg["teacher_config"] = label[int(t)]
             run["teacher_run_id"] = None
