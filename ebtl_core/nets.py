@@ -36,6 +36,25 @@ class ActorCritic(nn.Module):
         return list(self.trunk.parameters())
 
 
+
+def tanh_saturation(net: ActorCritic, obs: torch.Tensor, threshold: float = 0.999) -> float:
+    """Share of the policy head's tanh activations beyond ``threshold`` in magnitude over ``obs``;
+    NaN for a head without tanh (``model.arch: towers``). 1.0 means the logits no longer depend on
+    the state, and stay so: a saturated tanh passes no gradient (what a large energy margin m_in
+    did to some energy teachers, docs/results.md)."""
+    tanhs = [m for m in net.policy_head.modules() if isinstance(m, nn.Tanh)]
+    if not tanhs:
+        return float("nan")
+    saturated: list[torch.Tensor] = []
+    hooks = [m.register_forward_hook(lambda _m, _i, out: saturated.append((out.abs() > threshold).flatten())) for m in tanhs]
+    try:
+        with torch.no_grad():
+            net.logits(obs)
+    finally:
+        for h in hooks:
+            h.remove()
+    return float(torch.cat(saturated).float().mean())
+
 def grid_conv_stack(channels: int) -> nn.Sequential:
     """Three 2x2 convs (16-32-64) with a max-pool after the first, flattened: the MiniGrid encoder."""
     return nn.Sequential(

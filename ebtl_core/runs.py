@@ -23,6 +23,7 @@ from ebtl_core.energy import score_states
 from ebtl_core.envs import env_label, make_env
 from ebtl_core.errors import RunError
 from ebtl_core.methods import Teacher, get
+from ebtl_core.nets import tanh_saturation
 from ebtl_core.recipe import Recipe, stored_recipe
 from ebtl_core.store import StoreError
 from ebtl_core.runner import Progress, Runner, build_net
@@ -68,6 +69,19 @@ def load_teacher(store, ref, step: int | None = None, device: torch.device | str
     """A finished teacher run (id or name) as a frozen Teacher, from its checkpoint at ``step``
     (None: the final one), sha256-verified and loaded tensors-only."""
     device = torch.device(device)
+    run, recipe, row, state, net = _teacher_checkpoint(store, ref, step, device)
+    if int(row["step"]) == int(store.checkpoints(run["id"])["step"].max()):
+        scores = store.energy_scores(run["id"])
+    else:  # an earlier checkpoint scores the training states it kept itself
+        scores = score_states(net, state["states"][-recipe.train.score_states:], recipe.energy.temperature, device)
+    if len(scores) == 0:
+        raise RunError(f"teacher run {run['id']} has no stored energy scores; it must finish training to store them")
+    return Teacher(net, np.asarray(scores), recipe.energy.temperature, recipe.energy.masked, run["id"], int(row["step"]),
+                   tuple(state["obs_shape"]), int(state["num_actions"]), run["env"], run["name"])
+
+
+def _teacher_checkpoint(store, ref, step: int | None, device: torch.device):
+    """A finished teacher run's row, recipe, checkpoint row, verified checkpoint state and network."""
     run = store.get_run(ref)
     if run["kind"] != "teacher":
         raise RunError(f"run {run['id']} ({run['name']}) is a {run['kind']} run, not a teacher; see `ebtl list runs --kind teacher`")
@@ -87,14 +101,16 @@ def load_teacher(store, ref, step: int | None = None, device: torch.device | str
     state = checkpoints.load(store, row, device, f"teacher checkpoint (run {run['id']}, step {row['step']})")
     net = build_net(recipe, state["obs_shape"], state["num_actions"]).to(device)
     net.load_state_dict(state["net"])
-    if int(row["step"]) == int(ckpts["step"].max()):
-        scores = store.energy_scores(run["id"])
-    else:  # an earlier checkpoint scores the training states it kept itself
-        scores = score_states(net, state["states"][-recipe.train.score_states:], recipe.energy.temperature, device)
-    if len(scores) == 0:
-        raise RunError(f"teacher run {run['id']} has no stored energy scores; it must finish training to store them")
-    return Teacher(net, np.asarray(scores), recipe.energy.temperature, recipe.energy.masked, run["id"], int(row["step"]),
-                   tuple(state["obs_shape"]), int(state["num_actions"]), run["env"], run["name"])
+    return run, recipe, row, state, net
+
+
+def policy_head_saturation(store, ref, threshold: float = 0.999) -> float:
+    """:func:`ebtl_core.nets.tanh_saturation` of a finished teacher's final network over the
+    training states its final checkpoint kept (NaN if it kept none)."""
+    run, recipe, row, state, net = _teacher_checkpoint(store, ref, None, torch.device("cpu"))
+    if state.get("states") is None or len(state["states"]) == 0:
+        return float("nan")
+    return tanh_saturation(net, torch.as_tensor(np.asarray(state["states"][-recipe.train.score_states:])), threshold)
 
 
 def check_teacher_fits(teacher: Teacher, recipe: Recipe, allow_mismatch: bool = False) -> None:

@@ -14,7 +14,8 @@ from ebtl_core import checkpoints
 from ebtl_core.errors import RecipeError, RunError
 from ebtl_core.methods import FineTune, Teacher
 from ebtl_core.methods.finetune import FineTuneConfig
-from ebtl_core.nets import ActorCritic, TowersActorCritic, build_actor_critic, masked_log_probs, weights_mismatch
+from ebtl_core.nets import (ActorCritic, TowersActorCritic, build_actor_critic, masked_log_probs, tanh_saturation,
+                             weights_mismatch)
 from ebtl_core.recipe import load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -232,3 +233,22 @@ def test_ablation_studies_plan_what_their_headers_say(path):
         if item.kind == "transfer" and isinstance(item.teacher, type(item)):
             s, t = item.resolve(), item.teacher.resolve()
             assert s.model.arch == t.model.arch and s.env.room_size == t.env.room_size, item.name
+
+
+def test_tanh_saturation_measures_a_policy_head_whose_logits_no_longer_depend_on_the_state():
+    """A fresh head is far from saturation; a head pushed into saturation (what a large energy margin
+    did to some teachers) is at 1.0 and its logits are the same on every state; towers: no tanh, NaN."""
+    torch.manual_seed(0)
+    obs = torch.randint(0, 6, (64, *OBS))
+    net = build_actor_critic("grid_conv", OBS, 7)
+    assert tanh_saturation(net, obs) < 0.05
+    with torch.no_grad():
+        net.policy_head[0].bias.copy_(torch.where(torch.arange(64) % 2 == 0, 50.0, -50.0))
+    assert tanh_saturation(net, obs) == 1.0
+    logits = net.logits(obs)
+    assert torch.allclose(logits, logits[:1].expand_as(logits), atol=1e-5)
+    half = build_actor_critic("grid_conv", OBS, 7)
+    with torch.no_grad():
+        half.policy_head[0].bias[:32] = 50.0                   # half of the units saturated, half not
+    assert 0.45 < tanh_saturation(half, obs) < 0.6
+    assert np.isnan(tanh_saturation(build_actor_critic("towers", OBS, 7), obs))

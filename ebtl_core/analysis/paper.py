@@ -520,6 +520,22 @@ def _network(cfg: dict) -> str:
     return family.default_arch if arch == "auto" and family is not None else arch
 
 
+#: the policy-head saturation at which a teacher's logits are (all but) state-independent
+COLLAPSED = 0.99
+
+
+def _head_saturation(store, teacher: dict) -> float:
+    """``runs.policy_head_saturation`` of a teacher, NaN where its checkpoint cannot be read (the
+    analysis itself stays torch-free: this item alone loads the teachers' networks)."""
+    from ebtl_core.errors import RunError
+    from ebtl_core.runs import policy_head_saturation
+    from ebtl_core.store import StoreError
+    try:
+        return policy_head_saturation(store, int(teacher["id"]))
+    except (RunError, StoreError, OSError):
+        return float("nan")
+
+
 def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
     """Teachers over seeds: source-task success and how well their energy separates familiar from
     unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
@@ -543,7 +559,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                     "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
                     "first_09": float(first.iloc[0]) if len(first) else float("nan"),
-                    "auroc": stats.auroc(phi[fam], phi[~fam])})
+                    "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _head_saturation(store, t)})
     if not per:
         sec.missing = "needs finished teacher runs with evaluations"
         return sec
@@ -556,6 +572,9 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean"))
+        if g["saturation"].notna().any():
+            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(g["saturation"], "mean"))
+            row["collapsed"] = f"{int((g['saturation'] >= COLLAPSED).sum())}/{int(g['saturation'].notna().sum())}"
         reached = g["first_09"].dropna()
         row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
         row["seeds"] = len(g)
@@ -564,7 +583,11 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                                 "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
                                 "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
                                 "than an unfamiliar one, over the teacher's labelled random-policy target states "
-                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% bootstrap interval.\n")
+                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% bootstrap interval. "
+                                "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
+                                "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
+                                f"collapsed: teachers at >= {COLLAPSED} of them, whose logits no longer depend on the state "
+                                "(and stay so: a saturated tanh passes no gradient).\n")
     sec.runs = sorted(teachers["name"])
     return sec
 
