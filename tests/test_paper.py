@@ -111,11 +111,13 @@ grids:
     assert check_html(out / "index.html") >= 2
 
 
-def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path):
+def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):
     """`report teachers`: seeds of one network pool into a row; another network (`auto` read as the
-    family's default, grid_conv) is its own row, whose AUROC is its own teachers' alone."""
+    family's default, grid_conv) is its own row, whose AUROC is its own teachers' alone. A network
+    without a tanh head (towers) has no saturation ("–"); a fully saturated head counts as collapsed."""
     import numpy as np
 
+    from ebtl_core.analysis import paper
     from ebtl_core.analysis.paper import item_teachers
     from ebtl_core.recipe import load_recipe
     from ebtl_core.store import Store
@@ -129,8 +131,13 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path):
             familiar = np.array([1, 1, 0, 0])
             store.add_ood_scores(rid, np.array([3.0, 4.0, 1.0, 2.0]) if separates else np.array([1.0, 2.0, 3.0, 4.0]), familiar)
             store.set_status(rid, "finished")
+        saturation = {"auto-s0": 1.0, "grid_conv-s1": 0.2}   # what the final checkpoints would give
+        monkeypatch.setattr(paper, "_head_saturation", lambda _store, t: saturation.get(t["name"], float("nan")))
         sec = item_teachers(store, store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
     rows = {r["network"]: r for r in sec.rows}
+    assert rows["grid_conv"]["policy-head tanh saturation [95% CI]"].startswith("0.600 [0.200, 1.000]")
+    assert rows["grid_conv"]["collapsed"] == "1/2"
+    assert rows["towers"]["policy-head tanh saturation [95% CI]"] == rows["towers"]["collapsed"] == "–"
     assert set(rows) == {"grid_conv", "towers"}
     assert rows["grid_conv"]["seeds"] == rows["towers"]["seeds"] == 2
     assert rows["grid_conv"]["AUROC, OOD set [95% CI]"].startswith("1.00")

@@ -572,9 +572,10 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean"))
-        if g["saturation"].notna().any():
-            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(g["saturation"], "mean"))
-            row["collapsed"] = f"{int((g['saturation'] >= COLLAPSED).sum())}/{int(g['saturation'].notna().sum())}"
+        if frame["saturation"].notna().any():   # a network without a tanh head (towers) shows "–"
+            measured = g["saturation"].dropna()
+            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean"))
+            row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
         reached = g["first_09"].dropna()
         row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
         row["seeds"] = len(g)
