@@ -88,6 +88,7 @@ class Item:
     steps: int = 0
     family: str = "minigrid"
     _resolved: dict = field(default_factory=dict, repr=False)
+    _hashes: dict = field(default_factory=dict, repr=False)
 
     def resolve(self, teacher_run_id: int | None = None) -> Recipe:
         """The item's resolved recipe (a student's with its teacher run), validated once."""
@@ -97,6 +98,13 @@ class Item:
                 extra.append(f"transfer.teacher={teacher_run_id}")
             self._resolved[teacher_run_id] = load_recipe(self.recipe_path, extra)
         return self._resolved[teacher_run_id]
+
+    def recipe_hash(self, teacher_run_id: int | None = None) -> str:
+        """``resolve(teacher_run_id).hash()``, computed once: a study's progress display looks every
+        item up every few seconds, and the hash (a YAML dump) cost ~0.1 s per item."""
+        if teacher_run_id not in self._hashes:
+            self._hashes[teacher_run_id] = self.resolve(teacher_run_id).hash()
+        return self._hashes[teacher_run_id]
 
 
 @dataclass
@@ -229,15 +237,13 @@ def teacher_run_id(item: Item, store, index: dict | None = None) -> int | None:
 
 def find_run(item: Item, store, index: dict | None = None) -> dict | None:
     """The run that is this item (same resolved recipe hash): a finished one first, else the newest."""
+    tid = None
     if item.kind == "transfer" and item.teacher is not None:
         tid = teacher_run_id(item, store, index)
         if tid is None:
             return None
-        recipe = item.resolve(tid)
-    else:
-        recipe = item.resolve()
     index = index if index is not None else _runs_by_hash(store)
-    same = [r for r in index.get(recipe.hash(), []) if r["kind"] == item.kind]
+    same = [r for r in index.get(item.recipe_hash(tid), []) if r["kind"] == item.kind]
     if not same:
         return None
     finished = [r for r in same if r["status"] == "finished"]
@@ -272,10 +278,11 @@ def claim(item: Item, store, device: str = "cpu", index: dict | None = None, pop
     recipe = item.resolve(tid)
     if population > 1:
         recipe = recipe.model_copy(update={"train": recipe.train.model_copy(update={"population": population})})
+    identity = item.recipe_hash(tid)   # population is an execution key: not part of it
     for attempt in range(5):
         if index is None or attempt:
             index = _runs_by_hash(store)
-        existing = [r for r in index.get(recipe.hash(), []) if r["kind"] == item.kind]
+        existing = [r for r in index.get(identity, []) if r["kind"] == item.kind]
         if any(r["status"] == "finished" for r in existing):
             return Claim("skip", "finished")
         for run in sorted(existing, key=lambda r: r["id"]):
@@ -290,8 +297,8 @@ def claim(item: Item, store, device: str = "cpu", index: dict | None = None, pop
             taken = store.get_run(name)
         except StoreError:  # no run of that name
             taken = None
-        if taken is not None and taken["recipe_hash"] != recipe.hash():
-            name = f"{item.name}#{recipe.hash()[:8]}"   # the readable name belongs to another configuration
+        if taken is not None and taken["recipe_hash"] != identity:
+            name = f"{item.name}#{identity[:8]}"   # the readable name belongs to another configuration
         try:
             make = runs.new_teacher if item.kind == "teacher" else runs.new_transfer
             return Claim("train", "new", make(store, recipe, name=name, recipe_path=str(item.recipe_path),
@@ -314,10 +321,9 @@ def _fresh_group_key(item: Item, store, index: dict) -> str | None:
         tid = teacher_run_id(item, store, index)
         if tid is None:
             return None
-    recipe = item.resolve(tid)
-    if index.get(recipe.hash()):
+    if index.get(item.recipe_hash(tid)):
         return None
-    return recipe.model_copy(update={"seed": 0}).hash()
+    return item.resolve(tid).model_copy(update={"seed": 0}).hash()
 
 
 def _groups(pending: list[Item], store, index: dict, population: int) -> list[list[Item]]:

@@ -204,3 +204,24 @@ def test_population_trains_the_runs_that_differ_only_in_seed_together(env):
     assert len(runs_of(db)) == 7
     res = ebtl("study", "run", study, "--population", "2", "--executor", "ray", "--db", db)
     assert res.exit_code != 0 and "local executor only" in res.output
+
+
+def test_status_hashes_each_planned_recipe_once(env, monkeypatch):
+    """The progress display polls `status` every 2 s: each item's recipe hash (a YAML dump, ~0.1 s an
+    item) is computed once per study, not per poll, and the answer is the same."""
+    from ebtl_core.recipe import Recipe
+    from ebtl_core.studies import load_study, status
+    study = load_study(write_study(env / "s.yaml"))
+    with Store.open(f"sqlite:///{env / 's.db'}") as store:
+        teacher = study.teachers[0].resolve()
+        rid = store.create_run(kind="teacher", name="t", env="minigrid-alt_goal-source", seed=0,
+                               recipe_text=teacher.to_yaml(), recipe_hash=teacher.hash(), total_steps=512)
+        store.set_status(rid, "finished")
+        calls = []
+        real = Recipe.hash
+        monkeypatch.setattr(Recipe, "hash", lambda self: calls.append(1) or real(self))
+        first = status(study, store)
+        assert len(calls) == len(study.items)          # the teacher's, and each student's with its teacher
+        assert sum(r["status"] == "finished" for r in first) == 1 and all(r["status"] == "planned" for r in first[1:])
+        calls.clear()
+        assert status(study, store) == first and calls == []
