@@ -36,12 +36,12 @@ class ActorCritic(nn.Module):
         return list(self.trunk.parameters())
 
 
-
 def tanh_saturation(net: ActorCritic, obs: torch.Tensor, threshold: float = 0.999) -> float:
     """Share of the policy head's tanh activations beyond ``threshold`` in magnitude over ``obs``;
-    NaN for a head without tanh (``model.arch: towers``). 1.0 means the logits no longer depend on
-    the state, and stay so: a saturated tanh passes no gradient (what a large energy margin m_in
-    did to some energy teachers, docs/results.md)."""
+    NaN for a head without tanh (``model.arch: towers``). At 1.0 the head's hidden layer can no
+    longer learn (a saturated tanh passes no gradient); where each unit also has one sign on every
+    state, the logits no longer depend on the state (what m_in = 15 did to some energy teachers,
+    docs/results.md)."""
     tanhs = [m for m in net.policy_head.modules() if isinstance(m, nn.Tanh)]
     if not tanhs:
         return float("nan")
@@ -54,6 +54,7 @@ def tanh_saturation(net: ActorCritic, obs: torch.Tensor, threshold: float = 0.99
         for h in hooks:
             h.remove()
     return float(torch.cat(saturated).float().mean())
+
 
 def grid_conv_stack(channels: int) -> nn.Sequential:
     """Three 2x2 convs (16-32-64) with a max-pool after the first, flattened: the MiniGrid encoder."""

@@ -520,7 +520,7 @@ def _network(cfg: dict) -> str:
     return family.default_arch if arch == "auto" and family is not None else arch
 
 
-#: the policy-head saturation at which a teacher's logits are (all but) state-independent
+#: the policy-head saturation at which a teacher's policy head can (all but) no longer learn
 COLLAPSED = 0.99
 
 
@@ -587,8 +587,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                                 "(`energy.ood_episodes`); mean over teacher seeds with its 95% bootstrap interval. "
                                 "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
                                 "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
-                                f"collapsed: teachers at >= {COLLAPSED} of them, whose logits no longer depend on the state "
-                                "(and stay so: a saturated tanh passes no gradient).\n")
+                                f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
+                                "(a saturated tanh passes no gradient).\n")
     sec.runs = sorted(teachers["name"])
     return sec
 
