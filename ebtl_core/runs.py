@@ -13,7 +13,7 @@ import fnmatch
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
@@ -69,19 +69,35 @@ def load_teacher(store, ref, step: int | None = None, device: torch.device | str
     """A finished teacher run (id or name) as a frozen Teacher, from its checkpoint at ``step``
     (None: the final one), sha256-verified and loaded tensors-only."""
     device = torch.device(device)
-    run, recipe, row, state, net = _teacher_checkpoint(store, ref, step, device)
-    if int(row["step"]) == int(store.checkpoints(run["id"])["step"].max()):
+    ck = teacher_checkpoint(store, ref, step, device)
+    run, recipe, state = ck.run, ck.recipe, ck.state
+    if ck.final:
         scores = store.energy_scores(run["id"])
     else:  # an earlier checkpoint scores the training states it kept itself
-        scores = score_states(net, state["states"][-recipe.train.score_states:], recipe.energy.temperature, device)
+        scores = score_states(ck.net, ck.kept_states(), recipe.energy.temperature, device)
     if len(scores) == 0:
         raise RunError(f"teacher run {run['id']} has no stored energy scores; it must finish training to store them")
-    return Teacher(net, np.asarray(scores), recipe.energy.temperature, recipe.energy.masked, run["id"], int(row["step"]),
+    return Teacher(ck.net, np.asarray(scores), recipe.energy.temperature, recipe.energy.masked, run["id"], ck.step,
                    tuple(state["obs_shape"]), int(state["num_actions"]), run["env"], run["name"])
 
 
-def _teacher_checkpoint(store, ref, step: int | None, device: torch.device):
-    """A finished teacher run's row, recipe, checkpoint row, verified checkpoint state and network."""
+class TeacherCheckpoint(NamedTuple):
+    """A finished teacher run's checkpoint, verified and loaded, with the network built from it."""
+
+    run: dict
+    recipe: Recipe
+    step: int
+    final: bool        # the run's last checkpoint (its energy scores are the stored ones)
+    state: dict
+    net: torch.nn.Module
+
+    def kept_states(self) -> np.ndarray:
+        """The training states the checkpoint kept that tau is taken over (``train.score_states``)."""
+        return np.asarray(self.state["states"][-self.recipe.train.score_states:])
+
+
+def teacher_checkpoint(store, ref, step: int | None = None, device: torch.device | str = "cpu") -> TeacherCheckpoint:
+    """The checkpoint of a finished teacher run (id or name) at ``step`` (None: the final one)."""
     run = store.get_run(ref)
     if run["kind"] != "teacher":
         raise RunError(f"run {run['id']} ({run['name']}) is a {run['kind']} run, not a teacher; see `ebtl list runs --kind teacher`")
@@ -101,16 +117,16 @@ def _teacher_checkpoint(store, ref, step: int | None, device: torch.device):
     state = checkpoints.load(store, row, device, f"teacher checkpoint (run {run['id']}, step {row['step']})")
     net = build_net(recipe, state["obs_shape"], state["num_actions"]).to(device)
     net.load_state_dict(state["net"])
-    return run, recipe, row, state, net
+    return TeacherCheckpoint(run, recipe, int(row["step"]), int(row["step"]) == int(ckpts["step"].max()), state, net)
 
 
 def policy_head_saturation(store, ref, threshold: float = 0.999) -> float:
     """:func:`ebtl_core.nets.tanh_saturation` of a finished teacher's final network over the
     training states its final checkpoint kept (NaN if it kept none)."""
-    run, recipe, row, state, net = _teacher_checkpoint(store, ref, None, torch.device("cpu"))
-    if state.get("states") is None or len(state["states"]) == 0:
+    ck = teacher_checkpoint(store, ref)
+    if ck.state.get("states") is None or len(ck.state["states"]) == 0:
         return float("nan")
-    return tanh_saturation(net, torch.as_tensor(np.asarray(state["states"][-recipe.train.score_states:])), threshold)
+    return tanh_saturation(ck.net, torch.as_tensor(ck.kept_states()), threshold)
 
 
 def check_teacher_fits(teacher: Teacher, recipe: Recipe, allow_mismatch: bool = False) -> None:

@@ -16,12 +16,10 @@ import argparse
 import numpy as np
 import torch
 
-from ebtl_core import checkpoints
 from ebtl_core.analysis.stats import auroc
 from ebtl_core.energy import score_states
 from ebtl_core.envs.fourrooms import doorways
-from ebtl_core.recipe import stored_recipe
-from ebtl_core.runs import load_teacher
+from ebtl_core.runs import teacher_checkpoint
 from ebtl_core.states import ood_set
 from ebtl_core.store import Store
 
@@ -44,18 +42,16 @@ def main() -> None:
               "the same, doorway cells as in the source | familiar / unfamiliar states |")
         print("|---|---|---|---|---|---|")
         for ref in args.runs:
-            run = store.get_run(ref)
-            recipe = stored_recipe(run)
-            teacher = load_teacher(store, run["id"])
-            kept = checkpoints.load(store, store.checkpoints(run["id"]).sort_values("step").iloc[-1])["states"]
+            ck = teacher_checkpoint(store, ref)
+            run, recipe, kept = ck.run, ck.recipe, np.asarray(ck.state["states"])
             states, familiar = ood_set(recipe)
-            phi = score_states(teacher.net, states, recipe.energy.temperature, "cpu")
+            phi = score_states(ck.net, states, recipe.energy.temperature, "cpu")
             edited = states.copy()
             for key in ("2-3", "4-1"):
                 x, y = doorways(recipe.env.room_size)[key]
-                edited[:, x, y, :] = source_code(np.asarray(kept), x, y)
-            phi_edit = score_states(teacher.net, edited, recipe.energy.temperature, "cpu")
-            phi_source = score_states(teacher.net, np.asarray(kept), recipe.energy.temperature, "cpu")
+                edited[:, x, y, :] = source_code(kept, x, y)
+            phi_edit = score_states(ck.net, edited, recipe.energy.temperature, "cpu")
+            phi_source = score_states(ck.net, kept, recipe.energy.temperature, "cpu")
             means = lambda p: f"{phi_source.mean():.2f} / {p[familiar].mean():.2f} / {p[~familiar].mean():.2f}"
             print(f"| {run['name']} | {auroc(phi[familiar], phi[~familiar]):.3f} | "
                   f"{auroc(phi_edit[familiar], phi_edit[~familiar]):.3f} | {means(phi)} | {means(phi_edit)} | "
