@@ -12,6 +12,7 @@ print the AUROC of phi (familiar vs unfamiliar) both ways. Reads the database on
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 import torch
@@ -19,9 +20,10 @@ import torch
 from ebtl_core.analysis.stats import auroc
 from ebtl_core.energy import score_states
 from ebtl_core.envs.fourrooms import doorways
+from ebtl_core.errors import RunError
 from ebtl_core.runs import teacher_checkpoint
 from ebtl_core.states import ood_set
-from ebtl_core.store import Store
+from ebtl_core.store import Store, StoreError
 
 
 def source_code(states: np.ndarray, x: int, y: int) -> np.ndarray:
@@ -59,4 +61,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (RunError, StoreError) as exc:   # a run that is not there, or not a finished teacher
+        sys.exit(f"error: {exc}")
