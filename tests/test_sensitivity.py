@@ -51,3 +51,18 @@ def test_margin_tests_never_pool_teachers_of_different_settings():
         row = out.loc[(setting, "jensen_shannon")]
         assert row["teachers"] == 6 and row["groups"] == 2
         assert row["anova_p"] == pytest.approx(stats.f_oneway(js[(setting, 10)], js[(setting, 5)]).pvalue)
+
+
+def test_margin_tests_say_why_a_setting_is_untested():
+    """A setting with one (m_in, m_out) group, or a group of one teacher, has no p-value and says why
+    (the report names it instead of printing rows of NaN)."""
+    rows = [("w=0.1", 10, 0.1), ("w=0.1", 10, 0.2),                       # one group
+            ("w=0.01", 10, 0.1), ("w=0.01", 10, 0.2), ("w=0.01", 5, 0.3),  # a group of one teacher
+            ("w=1", 10, 0.1), ("w=1", 10, 0.2), ("w=1", 5, 0.3), ("w=1", 5, 0.4)]
+    per = pd.DataFrame([{"env": "e", "setting": s, "m_in": m, "m_out": m + 5, "jensen_shannon": v,
+                         "kullback_leibler": v, "total_variation": v, "hellinger": v} for s, m, v in rows])
+    out = margin_tests(per).set_index(["setting", "metric"])
+    assert out.loc[("w=0.1", "hellinger"), "untested"].startswith("one (m_in, m_out) group")
+    assert "fewer than 2 teachers" in out.loc[("w=0.01", "hellinger"), "untested"]
+    assert out.loc[("w=1", "hellinger"), "untested"] == ""
+    assert np.isnan(out.loc[("w=0.1", "hellinger"), "anova_p"]) and out.loc[("w=1", "hellinger"), "anova_p"] < 1

@@ -608,10 +608,18 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
         return sec
     tests = margin_tests(per)
     several = tests["setting"].ne("").any()
+    untested = tests[tests["untested"].ne("")].drop_duplicates(["env", "setting"])
+    tests = tests[tests["untested"].eq("")]
+    if tests.empty:
+        sec.missing = "no setting has two or more (m_in, m_out) groups of two or more teachers each"
+        return sec
     rows = [{"env": r["env"], **({"setting": r["setting"]} if several else {}), "metric": r["metric"], "groups": r["groups"],
              "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
             for r in tests.to_dict("records")]
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
+    if not untested.empty:  # a setting the test cannot compare is named, not printed as NaN rows
+        sec.body += "\n\nNot tested: " + "; ".join(
+            f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + "."
     sec.runs = sorted(per["name"])
     return sec
 

@@ -55,7 +55,8 @@ def separations(store, teachers: list[dict], bins: int = 50) -> pd.DataFrame:
 
 def margin_tests(per_teacher: pd.DataFrame) -> pd.DataFrame:
     """Per env, setting and metric: one-way ANOVA and Kruskal-Wallis p-values across (m_in, m_out)
-    groups. Teachers of different envs or settings (energy weight, budget, ...) are never pooled."""
+    groups. Teachers of different envs or settings (energy weight, budget, ...) are never pooled. A row
+    that cannot be tested has NaN p-values and says why in `untested`."""
     rows = []
     by = [k for k in ("env", "setting") if k in per_teacher]
     for key, teachers in (per_teacher.groupby(by) if by else [((), per_teacher)]):
@@ -68,7 +69,10 @@ def margin_tests(per_teacher: pd.DataFrame) -> pd.DataFrame:
             if len(samples) >= 2 and all(len(s) >= 2 for s in samples):
                 row["anova_p"] = float(stats.f_oneway(*samples).pvalue)
                 row["kruskal_p"] = float(stats.kruskal(*samples).pvalue)
-            else:
+                row["untested"] = ""
+            else:  # say why there is no p-value rather than print a bare NaN
                 row["anova_p"] = row["kruskal_p"] = np.nan
+                row["untested"] = ("one (m_in, m_out) group: nothing to compare" if len(samples) < 2
+                                   else "a (m_in, m_out) group has fewer than 2 teachers")
             rows.append(row)
     return pd.DataFrame(rows)
