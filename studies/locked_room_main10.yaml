@@ -4,4 +4,5 @@ name: locked-room-main10
 recipe: ../recipes/minigrid/locked_room/transfer.yaml
 teacher: {recipe: ../recipes/minigrid/locked_room/teacher.yaml, seed: 0}
 grids:
-  - {transfer.method: [none, aa, finetune, ksrl, jsrl, ebtl], seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]}
+# Seed-major (seed is the first axis): a study stopped part way has every method at the same seeds.
+  - {seed: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9], transfer.method: [none, aa, finetune, ksrl, jsrl, ebtl]}
