@@ -174,3 +174,25 @@ def test_paper_items_never_pool_runs_that_differ_in_another_key(tmp_path):
         "EBTL q=0.2, eval_actions=greedy", "EBTL q=0.2, eval_actions=sample",
         "No transfer, eval_actions=greedy", "No transfer, eval_actions=sample"]
     assert all(r["seeds"] == 2 for r in sec.rows)
+
+
+def test_transfer_grid_gives_auc_and_flags_a_near_zero_baseline(tmp_path):
+    """Relative transfer performance divides by no transfer's AUC: where a seed of it is near 0 (Locked
+    Room: 0.001) the ratio explodes, so the item also gives the AUC and says which baseline is too small."""
+    import pandas as pd
+    from ebtl_core.analysis.paper import SMALL_BASELINE_AUC, item_transfer_grid
+
+    class Store:
+        def get_run(self, run_id):
+            return {"name": f"teacher-{run_id}"}
+    rows = [{"method": "none", "q": float("nan"), "seed": s, "auc": a} for s, a in ((0, 0.001), (1, 0.2))]
+    rows += [{"method": "ebtl", "q": q, "seed": s, "auc": 0.3 + q / 10} for q in (0.2, 0.5) for s in (0, 1)]
+    table = pd.DataFrame([{"env": "e", "steps": 1000, "teacher": 7, "setting": "", "decay": 0.5,
+                           "name": f"{r['method']}-q{r['q']}-s{r['seed']}", **r} for r in rows])
+    sec = item_transfer_grid(Store(), table, "e", tmp_path, lambda args: "ebtl " + " ".join(args))
+    assert not sec.missing and len(sec.rows) == 2
+    assert all("auc mean [95% CI]" in r and "rtp mean [95% CI]" in r for r in sec.rows)
+    assert sec.rows[0]["auc mean [95% CI]"].startswith("0.320")       # q = 0.2: (0.32 + 0.32) / 2
+    assert f"below {SMALL_BASELINE_AUC} in 1 of 2 runs (lowest 0.0010)" in sec.body
+    table.loc[table["method"] == "none", "auc"] = [0.1, 0.2]
+    assert "below" not in item_transfer_grid(Store(), table, "e", tmp_path, lambda args: "").body

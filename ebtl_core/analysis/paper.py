@@ -225,7 +225,7 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     names = _teacher_names(store, grid)
     grid["teacher"] = grid["teacher"].map(names)
     by = _with_variant(grid, ["teacher", "decay", "q"])
-    rows = _summary_rows(grid, by, ["rtp"])
+    rows = _summary_rows(grid, by, ["auc", "rtp"])
     summ = stats.summarize(grid, by, ["rtp"])
     plt = _plt()
     teachers = sorted(summ["teacher"].unique())
@@ -244,6 +244,11 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     fig.suptitle(f"{env}: EBTL vs no transfer (mean, 95% CI; {int(summ['seeds'].min())}+ seeds per point)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"transfer_grid_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
+    none_auc = t.loc[t["method"] == "none", "auc"]
+    if (none_auc < SMALL_BASELINE_AUC).any():  # a ratio over a near-zero baseline explodes; say so
+        sec.body += (f"\nNo transfer's AUC is below {SMALL_BASELINE_AUC} in {int((none_auc < SMALL_BASELINE_AUC).sum())} of "
+                     f"{len(none_auc)} runs (lowest {none_auc.min():.4f}): relative performance divides by almost "
+                     "nothing there and its mean is dominated by those seeds; compare the AUC columns.\n")
     sec.runs = sorted(grid["name"]) + sorted(t.loc[t["method"] == "none", "name"])
     return sec
 
@@ -522,6 +527,8 @@ def _network(cfg: dict) -> str:
 
 #: the policy-head saturation at which a teacher's policy head can (all but) no longer learn
 COLLAPSED = 0.99
+#: below this no-transfer AUC, relative transfer performance (a ratio over it) is flagged as unstable
+SMALL_BASELINE_AUC = 0.05
 
 
 def _head_saturation(store, teacher: dict) -> float:
@@ -618,8 +625,8 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
             for r in tests.to_dict("records")]
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     if not untested.empty:  # a setting the test cannot compare is named, not printed as NaN rows
-        sec.body += "\n\nNot tested: " + "; ".join(
-            f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + "."
+        sec.body = sec.body.rstrip("\n") + "\n\nNot tested: " + "; ".join(
+            f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + ".\n"
     sec.runs = sorted(per["name"])
     return sec
 
