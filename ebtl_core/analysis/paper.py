@@ -332,12 +332,14 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
             if len({str(d) for (m, _, d, _), _ in groups if m == method}) > 1 and decay == decay and decay is not None:
                 label += f", decay {decay:.0%}"
             label += f", {variant}" if variant else ""
-            ls = styles[seen.get(method, 0) % len(styles)]
-            seen[method] = seen.get(method, 0) + 1
+            k = seen.get(method, 0)   # a method's k-th curve: line style, then a marker past the 4 styles
+            ls, marker = styles[k % len(styles)], [None, "o", "s", "^", "v", "D"][k // len(styles) % 6]
+            seen[method] = k + 1
             for ax, (key, ylabel) in zip(axes[ti], keys):
                 grid, ys = _curves(store, sub, key=key)
                 mean, low, high = stats.curve_band(ys)
-                ax.plot(grid, mean, ls, label=f"{label} ({len(ys)} seeds)", color=color(method))
+                ax.plot(grid, mean, linestyle=ls, marker=marker, markevery=max(1, len(grid) // 10), markersize=4,
+                        label=f"{label} ({len(ys)} seeds)", color=color(method))
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
