@@ -47,12 +47,16 @@ def _transfer_selection(store, env, recipe, runs, teacher, study=None):
     return chosen
 
 
+PoolTeacherSeeds = typer.Option(False, "--pool-teacher-seeds", help="students of teachers that differ only in their "
+                                "seed are seeds of one row (a study whose student seed s has teacher seed s)")
+
+
 @report_app.command("compare")
 def compare(
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
     teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter,
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of mean/std over seeds"),
-    pool_teacher_seeds: bool = typer.Option(False, "--pool-teacher-seeds", help="students of teachers that differ only in their seed are seeds of one row (a study whose student seed s has teacher seed s)"),
+    pool_teacher_seeds: bool = PoolTeacherSeeds,
     columns: Optional[str] = typer.Option(None, "--columns", help="table columns, comma-separated (default: method, the settings that vary, teacher if several, seeds, auc, final_return, correct_rate; e.g. add final_success, guided_fraction); json/csv have all"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
@@ -206,7 +210,8 @@ def _paper_runs(store, studies):
 
 
 @report_app.command("paper")
-def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, db: Optional[str] = DbOption):
+def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_seeds: bool = PoolTeacherSeeds,
+          db: Optional[str] = DbOption):
     """Every paper item the studies can fill: DIR/index.html (self-contained) and DIR/report.md, each
     figure also as PNG and PDF; items whose runs are missing say what to run."""
     with user_errors():
@@ -216,7 +221,7 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, db: Optional[str
             raise UserError("name one or more study files, e.g. `ebtl report paper studies/alt_goal_main.yaml`")
         with Store.open(db, readonly=True) as store:
             runs = _paper_runs(store, [str(s) for s in studies])
-            sections = build_report(store, runs, out, [str(s) for s in studies])
+            sections = build_report(store, runs, out, [str(s) for s in studies], pool_teacher_seeds)
         title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
         index, md = write_report(sections, out, title, PAPER_DEFINITIONS)
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
@@ -230,7 +235,7 @@ def _item(name: str):
     """`ebtl report <item>`: one paper item for the given studies."""
     def command(study: Optional[list[Path]] = ItemStudies, out: Path = OutDir,
                 fmt: TableFormat = typer.Option(TableFormat.markdown, "--format", "-f", help="table | json | csv | markdown"),
-                db: Optional[str] = DbOption):
+                pool_teacher_seeds: bool = PoolTeacherSeeds, db: Optional[str] = DbOption):
         with user_errors():
             import pandas as pd
             from ebtl_core.analysis.paper import build_report
@@ -239,7 +244,7 @@ def _item(name: str):
                 raise UserError(f"pass --study STUDY.yaml (repeatable) to choose the runs of `report {name}`")
             with Store.open(db, readonly=True) as store:
                 runs = _paper_runs(store, [str(s) for s in study])
-                sections = [s for s in build_report(store, runs, out, [str(s) for s in study]) if s.key == name]
+                sections = [s for s in build_report(store, runs, out, [str(s) for s in study], pool_teacher_seeds) if s.key == name]
             if not sections:
                 raise UserError(f"the studies have no runs for `report {name}`")
             for s in sections:

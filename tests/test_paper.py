@@ -196,3 +196,31 @@ def test_transfer_grid_gives_auc_and_flags_a_near_zero_baseline(tmp_path):
     assert f"below {SMALL_BASELINE_AUC} in 1 of 2 runs (lowest 0.0010)" in sec.body
     table.loc[table["method"] == "none", "auc"] = [0.1, 0.2]
     assert "below" not in item_transfer_grid(Store(), table, "e", tmp_path, lambda args: "").body
+
+
+def test_report_pools_students_of_teachers_that_differ_only_in_their_seed(tmp_path):
+    """A study whose student seed s has teacher seed s: with pool_teacher_seeds the students are seeds
+    of one row under a label naming the teacher seeds; without it, one row per teacher run."""
+    from ebtl_core.analysis.paper import item_curves, run_table
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.store import Store
+
+    with Store.open(f"sqlite:///{tmp_path / 'pool.db'}") as store:
+        for seed in (0, 1):
+            t = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml", [f"seed={seed}"])
+            tid = store.create_run(kind="teacher", name=f"t-ts{seed}", env="minigrid-alt_goal-source", seed=seed,
+                                   recipe_text=t.to_yaml(), recipe_hash=t.hash(), total_steps=1)
+            for method in ("none", "ebtl"):
+                r = load_recipe(ROOT / "recipes/minigrid/alt_goal/transfer.yaml", [f"transfer.method={method}", f"seed={seed}"])
+                rid = store.create_run(kind="transfer", name=f"{method}-s{seed}", env="minigrid-alt_goal-target", seed=seed,
+                                       method=method, teacher_run_id=tid, recipe_text=r.to_yaml(), recipe_hash=r.hash(),
+                                       total_steps=100)
+                for step in (0, 100):
+                    store.add_evaluation(rid, step, episodes=2, mean_return=0.5, std_return=0.0, success_rate=0.5)
+                store.update_run(rid, current_step=100)
+        runs = store.list_runs(kind="transfer")
+        rows = {pool: item_curves(store, run_table(store, runs, pool), runs, "minigrid-alt_goal-target",
+                                  tmp_path / "fig", lambda a: "ebtl", "minigrid").rows for pool in (False, True)}
+    ebtl = {pool: [(r["teacher"], r["seeds"]) for r in rows[pool] if r["configuration"].startswith("EBTL")] for pool in rows}
+    assert ebtl[False] == [("t-ts0", 1), ("t-ts1", 1)]
+    assert ebtl[True] == [("t-ts0 (teacher seeds 0, 1)", 2)]

@@ -121,10 +121,30 @@ def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
     return [config_label(c, vary, names) for c in configs], [config_label(c, general, names) for c in configs]
 
 
-def run_table(store, runs: pd.DataFrame) -> pd.DataFrame:
+def _pooled_teachers(store, teacher_ids) -> dict[int, tuple[int, str]]:
+    """Teacher run id -> (the lowest id among the teachers whose configuration differs from its only in
+    the seed, a label naming them and their seeds): students of those teachers pool as seeds of one row."""
+    ids = sorted({int(t) for t in pd.Series(list(teacher_ids)).dropna()})
+    groups: dict[str, list[int]] = {}
+    for tid in ids:
+        cfg = {k: v for k, v in flat_config(store.get_run(tid)["recipe_text"]).items() if k != "seed"}
+        groups.setdefault(repr(sorted(cfg.items())), []).append(tid)
+    out = {}
+    for members in groups.values():
+        seeds = ", ".join(str(store.get_run(t)["seed"]) for t in members)
+        label = store.get_run(members[0])["name"] + (f" (teacher seeds {seeds})" if len(members) > 1 else "")
+        out.update({t: (members[0], label) for t in members})
+    return out
+
+
+def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd.DataFrame:
     """One row per transfer run: its configuration keys that matter to the paper, AUC, final
-    return, guidance rates; ``variant`` for any other key that differs (never pooled across)."""
+    return, guidance rates; ``variant`` for any other key that differs (never pooled across).
+    ``teacher_label`` names the teacher; with ``pool_teacher_seeds`` a student's ``teacher`` is the
+    first of the teachers that differ from its own only in the seed (a study whose student seed s has
+    teacher seed s), so those students are seeds of one row."""
     rows = []
+    pooled = _pooled_teachers(store, runs["teacher_run_id"]) if pool_teacher_seeds else {}
     variants, settings = _variants(runs)
     for run, variant, setting in zip(runs.to_dict("records"), variants, settings):
         cfg = flat_config(run["recipe_text"])
@@ -136,6 +156,9 @@ def run_table(store, runs: pd.DataFrame) -> pd.DataFrame:
                "auc": curve_auc(evals), "final_return": final_return(evals)}
         if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
             row.update({k: v for k, v in guidance_summary(store.steps(run["id"], ["guided", "familiar"])).items() if k != "steps"})
+        if pd.notna(row["teacher"]):
+            row["teacher"], row["teacher_label"] = pooled.get(int(row["teacher"])) or (
+                int(row["teacher"]), store.get_run(int(row["teacher"]))["name"])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -155,6 +178,8 @@ def _teacher_flags(store, teacher_ids) -> dict:
 
 
 def _teacher_names(store, table: pd.DataFrame) -> dict:
+    if "teacher_label" in table:   # run_table's (pooled teachers have a label of their own)
+        return dict(zip(table["teacher"], table["teacher_label"]))
     return {tid: store.get_run(int(tid))["name"] for tid in table["teacher"].dropna().unique()}
 
 
@@ -317,6 +342,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
         keys += [("sparse_return", "sparse return (deliveries only)"), ("correct_deliveries", "correct deliveries per episode")]
     plt = _plt()
     teachers = sorted(t["teacher"].dropna().unique()) or [None]
+    names = _teacher_names(store, t)
     fig, axes = plt.subplots(len(teachers), len(keys), figsize=(5.4 * len(keys), 3.6 * len(teachers)), squeeze=False)
     rows = []
     styles = ["-", "--", ":", "-."]
@@ -345,10 +371,10 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 _steps_axis(ax)
             one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"])[0]
             if teacher is not None:
-                one = {"teacher": store.get_run(int(teacher))["name"], **one}
+                one = {"teacher": names[teacher], **one}
             rows.append(one)
         if teacher is not None:
-            axes[ti][0].set_title(f"teacher {store.get_run(int(teacher))['name']}", fontsize=9)
+            axes[ti][0].set_title(f"teacher {names[teacher]}", fontsize=9)
         axes[ti][0].legend(fontsize=6)
     fig.suptitle(f"{env} (mean over seeds, 95% bootstrap band)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"curves_{env}"))
@@ -635,17 +661,20 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
 
 # ---------------------------------------------------------------- the report
 
-def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str]) -> list[Section]:
-    """Every paper item the selected runs can fill (per target env), in the paper's order."""
+def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
+                 pool_teacher_seeds: bool = False) -> list[Section]:
+    """Every paper item the selected runs can fill (per target env), in the paper's order.
+    ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run)."""
     out = Path(out)
     figs = out / "figures"
 
     def cmd(args):
-        return _cmd([*args, *[a for s in study_args for a in ("--study", s)]])
+        return _cmd([*args, *[a for s in study_args for a in ("--study", s)],
+                     *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
     transfers = runs[runs["kind"] == "transfer"].reset_index(drop=True)
     teacher_ids = set(transfers["teacher_run_id"].dropna().astype(int)) | set(runs.loc[runs["kind"] == "teacher", "id"])
     teachers = pd.DataFrame([store.get_run(int(i)) for i in sorted(teacher_ids)])
-    table = run_table(store, transfers) if not transfers.empty else pd.DataFrame()
+    table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
     sections: list[Section] = []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
         family = "overcooked" if env.startswith("overcooked") else "minigrid"
