@@ -197,6 +197,14 @@ def load_study(path: str | Path) -> Study:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise RecipeError(f"{path}: the grids plan {dup[0]} more than once; grids must not overlap")
+    # a grid without teacher.* axes plans `teacher`, another `teacher-ts0`: one run when they resolve alike
+    first: dict[str, Item] = {}
+    for name, t in list(teachers.items()):
+        same = first.setdefault(t.recipe_hash(), t)
+        if same is not t:
+            del teachers[name]
+            for item in items:
+                item.teacher = same if item.teacher is t else item.teacher
     return Study(spec.name, path, [*teachers.values(), *items], list(teachers.values()))
 
 

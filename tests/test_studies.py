@@ -211,17 +211,37 @@ def test_status_hashes_each_planned_recipe_once(env, monkeypatch):
     item) is computed once per study, not per poll, and the answer is the same."""
     from ebtl_core.recipe import Recipe
     from ebtl_core.studies import load_study, status
+    calls = []
+    real = Recipe.hash
+    monkeypatch.setattr(Recipe, "hash", lambda self: calls.append(1) or real(self))
     study = load_study(write_study(env / "s.yaml"))
     with Store.open(f"sqlite:///{env / 's.db'}") as store:
         teacher = study.teachers[0].resolve()
         rid = store.create_run(kind="teacher", name="t", env="minigrid-alt_goal-source", seed=0,
-                               recipe_text=teacher.to_yaml(), recipe_hash=teacher.hash(), total_steps=512)
+                               recipe_text=teacher.to_yaml(), recipe_hash=real(teacher), total_steps=512)
         store.set_status(rid, "finished")
-        calls = []
-        real = Recipe.hash
-        monkeypatch.setattr(Recipe, "hash", lambda self: calls.append(1) or real(self))
         first = status(study, store)
         assert len(calls) == len(study.items)          # the teacher's, and each student's with its teacher
         assert sum(r["status"] == "finished" for r in first) == 1 and all(r["status"] == "planned" for r in first[1:])
         calls.clear()
         assert status(study, store) == first and calls == []
+
+
+def test_teachers_that_resolve_alike_are_one_planned_run(env):
+    """A grid without teacher.* axes plans the study's teacher as `teacher`, a grid with teacher.seed [0]
+    as `teacher-ts0`: with the teacher recipe's seed 0 they are one run, planned once."""
+    from ebtl_core.studies import load_study
+    path = env / "t.yaml"
+    path.write_text(f"""
+name: tt
+recipe: {ROOT / 'recipes/minigrid/alt_goal/transfer.yaml'}
+teacher: {{recipe: {ROOT / 'recipes/minigrid/alt_goal/teacher.yaml'}}}
+grids:
+  - {{transfer.method: [none], seed: [0]}}
+  - {{transfer.method: [ebtl], teacher.seed: [0], seed: [0]}}
+  - {{transfer.method: [ebtl], teacher.seed: [1], seed: [1]}}
+""")
+    study = load_study(path)
+    assert [t.name for t in study.teachers] == ["tt/teacher", "tt/teacher-ts1"]
+    students = {i.name: i.teacher.name for i in study.items if i.kind == "transfer"}
+    assert students == {"tt/none-s0": "tt/teacher", "tt/ebtl-ts0-s0": "tt/teacher", "tt/ebtl-ts1-s1": "tt/teacher-ts1"}
