@@ -24,6 +24,7 @@ from __future__ import annotations
 import base64
 import html
 import shlex
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,6 +64,11 @@ def _plt():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def _panel_title(teacher: str) -> str:
+    """A teacher panel's title, wrapped: pooled teachers' labels are longer than a panel is wide."""
+    return textwrap.fill(f"teacher {teacher}", 60)
 
 
 def _save(fig, out_dir: Path, stem: str) -> Path:
@@ -263,7 +269,7 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
             ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xlabel("energy threshold q (-1: guidance in every state)")
-        ax.set_title(f"teacher {teacher}", fontsize=9)
+        ax.set_title(_panel_title(teacher), fontsize=9)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("relative transfer performance (%)")
     fig.suptitle(f"{env}: EBTL vs no transfer (mean, 95% CI; {int(summ['seeds'].min())}+ seeds per point)", fontsize=9)
@@ -308,7 +314,7 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
         ax.set_xticks(x, [f"{q:g}" + (f"\n{d:.0%}" if several_decays else "") + (f"\n{v}" if v else "")
                           for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7)
         ax.set_xlabel("energy threshold q (-1: guidance in every state)" + (" / decay schedule" if several_decays else ""))
-        ax.set_title(f"teacher {teacher}", fontsize=9)
+        ax.set_title(_panel_title(teacher), fontsize=9)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("teacher actions / all steps")
     fig.suptitle(f"{env}: guidance issued (mean, 95% CI)", fontsize=9)
@@ -374,7 +380,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 one = {"teacher": names[teacher], **one}
             rows.append(one)
         if teacher is not None:
-            axes[ti][0].set_title(f"teacher {names[teacher]}", fontsize=9)
+            axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
         axes[ti][0].legend(fontsize=6)
     fig.suptitle(f"{env} (mean over seeds, 95% bootstrap band)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"curves_{env}"))
