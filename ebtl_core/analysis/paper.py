@@ -365,7 +365,8 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 label += f", decay {decay:.0%}"
             label += f", {variant}" if variant else ""
             k = seen.get(method, 0)   # a method's k-th curve: line style, then a marker past the 4 styles
-            ls, marker = styles[k % len(styles)], [None, "o", "s", "^", "v", "D"][k // len(styles) % 6]
+            ls = styles[k % len(styles)]
+            marker = None if k < len(styles) else ["o", "s", "^", "v", "D", "x"][(k - len(styles)) % 6]
             seen[method] = k + 1
             for ax, (key, ylabel) in zip(axes[ti], keys):
                 grid, ys = _curves(store, sub, key=key)
