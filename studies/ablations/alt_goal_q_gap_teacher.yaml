@@ -6,7 +6,7 @@
 # give the paper's mountain? The teachers and the q = 0.2 students are energy_margins_gap's (reused).
 # q = 0 differs from q = -1 here: tau is then the lowest source score, and unfamiliar target states
 # score below it. No transfer is trained again (its identity names the teacher, though it ignores it).
-# 24 runs, 18 new (~3.6M env steps, ~20 min on 2 cores).
+# 24 runs (3 teachers + 21 students), ~4.8M env steps, 18 of them new (3.6M, ~25 min on 2 cores).
 #   ebtl study run studies/ablations/alt_goal_q_gap_teacher.yaml --jobs 2
 name: alt-goal-q-gap-teacher
 recipe: ../../recipes/minigrid/alt_goal/transfer.yaml
