@@ -204,7 +204,8 @@ def load_study(path: str | Path) -> Study:
         if same is not t:
             del teachers[name]
             for item in items:
-                item.teacher = same if item.teacher is t else item.teacher
+                if item.teacher is t:
+                    item.teacher = same
     return Study(spec.name, path, [*teachers.values(), *items], list(teachers.values()))
 
 

@@ -35,7 +35,7 @@ from ebtl_core.analysis import stats
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
-from ebtl_core.analysis.tables import config_label, config_of, distinguishing_keys, short_names
+from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
 
 #: one colour per method, the same in every figure
@@ -127,19 +127,18 @@ def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
     return [config_label(c, vary, names) for c in configs], [config_label(c, general, names) for c in configs]
 
 
-def _pooled_teachers(store, teacher_ids) -> dict[int, tuple[int, str]]:
+def _pooled_teachers(store, teacher_ids: set[int]) -> dict[int, tuple[int, str]]:
     """Teacher run id -> (the lowest id among the teachers whose configuration differs from its only in
     the seed, a label naming them and their seeds): students of those teachers pool as seeds of one row."""
-    ids = sorted({int(t) for t in pd.Series(list(teacher_ids)).dropna()})
-    groups: dict[str, list[int]] = {}
-    for tid in ids:
-        cfg = {k: v for k, v in flat_config(store.get_run(tid)["recipe_text"]).items() if k != "seed"}
-        groups.setdefault(repr(sorted(cfg.items())), []).append(tid)
+    groups: dict[str, list[dict]] = {}   # config_of leaves out the seed, as report compare's pooling does
+    for tid in sorted(teacher_ids):
+        teacher = store.get_run(tid)
+        groups.setdefault(config_key(config_of(teacher)), []).append(teacher)
     out = {}
     for members in groups.values():
-        seeds = ", ".join(str(store.get_run(t)["seed"]) for t in members)
-        label = store.get_run(members[0])["name"] + (f" (teacher seeds {seeds})" if len(members) > 1 else "")
-        out.update({t: (members[0], label) for t in members})
+        seeds = ", ".join(str(t["seed"]) for t in members)
+        label = members[0]["name"] + (f" (teacher seeds {seeds})" if len(members) > 1 else "")
+        out.update({int(t["id"]): (int(members[0]["id"]), label) for t in members})
     return out
 
 
@@ -150,7 +149,9 @@ def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd
     first of the teachers that differ from its own only in the seed (a study whose student seed s has
     teacher seed s), so those students are seeds of one row."""
     rows = []
-    pooled = _pooled_teachers(store, runs["teacher_run_id"]) if pool_teacher_seeds else {}
+    ids = {int(t) for t in runs["teacher_run_id"].dropna()}
+    teachers = (_pooled_teachers(store, ids) if pool_teacher_seeds       # teacher id -> (its row's id, label)
+                else {t: (t, store.get_run(t)["name"]) for t in ids})
     variants, settings = _variants(runs)
     for run, variant, setting in zip(runs.to_dict("records"), variants, settings):
         cfg = flat_config(run["recipe_text"])
@@ -163,8 +164,7 @@ def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd
         if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
             row.update({k: v for k, v in guidance_summary(store.steps(run["id"], ["guided", "familiar"])).items() if k != "steps"})
         if pd.notna(row["teacher"]):
-            row["teacher"], row["teacher_label"] = pooled.get(int(row["teacher"])) or (
-                int(row["teacher"]), store.get_run(int(row["teacher"]))["name"])
+            row["teacher"], row["teacher_label"] = teachers[int(row["teacher"])]
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -36,7 +36,8 @@ def config_of(run: dict) -> dict:
     return cfg
 
 
-def _key(cfg: dict) -> str:
+def config_key(cfg: dict) -> str:
+    """A short stable hash of a configuration (config_of): runs of one key are seeds of one group."""
     return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
@@ -121,7 +122,7 @@ def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher
         evals = store.evaluations(run["id"])
         q = run.get("quantile") if run["method"] == "ebtl" else None  # the run's resolved quantile
         row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "q": q, "seed": run["seed"],
-               "teacher": run.get("teacher_run_id"), "steps": run["current_step"], "group": _key(cfg),
+               "teacher": run.get("teacher_run_id"), "steps": run["current_step"], "group": config_key(cfg),
                **{names[k]: _cell(cfg.get(k)) for k in vary},
                "auc": curve_auc(evals), "final_return": final_return(evals)}
         if not evals.empty and evals["success_rate"].notna().any():
