@@ -783,6 +783,40 @@ def test_concurrent_first_open_of_a_fresh_file(db_path):
         new_run(s)
 
 
+def test_concurrent_wal_conversions_of_fresh_files_all_succeed(tmp_path):
+    """SQLite runs no busy handler for PRAGMA journal_mode = WAL: eight connections converting one fresh
+    file at once failed with 'database is locked' in ~5% of files (raw, on SQLite 3.40) until the
+    conversion was retried. 100 files x 8 threads here; every file must end in WAL mode."""
+    import sqlite3
+    import threading
+
+    from ebtl_core.store.store import _set_wal
+
+    errors = []
+    for i in range(100):
+        path = tmp_path / f"{i}.db"
+        barrier = threading.Barrier(8)
+
+        def convert():
+            conn = sqlite3.connect(path, timeout=30, isolation_level=None)
+            try:
+                barrier.wait()
+                _set_wal(conn.cursor())
+            except sqlite3.Error as err:
+                errors.append(f"{path.name}: {err}")
+            finally:
+                conn.close()
+
+        threads = [threading.Thread(target=convert) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        with sqlite3.connect(path) as conn:
+            assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert errors == []
+
+
 def test_alembic_command_line(tmp_path):
     """The documented developer workflow: alembic -c db/alembic.ini -x db=URL ..."""
     from ebtl_core.store import DB_DIR

@@ -266,7 +266,7 @@ def _install_sqlite_hooks(engine: Engine, readonly: bool = False) -> None:
                 cur.execute("PRAGMA query_only = ON")
                 return
             cur.execute("PRAGMA foreign_keys = ON")
-            cur.execute("PRAGMA journal_mode = WAL")
+            _set_wal(cur)
             # WAL + NORMAL: a commit is atomic and survives a killed process; only an OS crash or power
             # loss can lose the last few commits (never corrupting the file).
             cur.execute("PRAGMA synchronous = NORMAL")
@@ -276,6 +276,28 @@ def _install_sqlite_hooks(engine: Engine, readonly: bool = False) -> None:
     @event.listens_for(engine, "begin")
     def _on_begin(conn):  # pragma: no cover - exercised through every transaction
         conn.exec_driver_sql(conn.get_execution_options().get("ebtl_begin", "BEGIN"))
+
+
+def _set_wal(cur) -> None:
+    """Put the file in WAL mode (persistent: after the first open there is nothing to do).
+
+    SQLite does not run the busy handler for the conversion itself, so two processes opening a fresh
+    file at once could fail with "database is locked" at once; the conversion is retried with backoff
+    within the busy timeout, and another process converting meanwhile counts as done."""
+    import sqlite3
+
+    deadline = time.monotonic() + BUSY_TIMEOUT_S
+    delay = 0.002
+    while True:
+        try:
+            if cur.execute("PRAGMA journal_mode").fetchone()[0].lower() != "wal":
+                cur.execute("PRAGMA journal_mode = WAL")  # ':memory:' answers 'memory': nothing to convert
+            return
+        except sqlite3.OperationalError as err:
+            if "locked" not in str(err) or time.monotonic() + delay > deadline:
+                raise
+        time.sleep(delay * (1 + random.random()))
+        delay = min(delay * 2, 0.1)
 
 
 def _sqlite_readonly_connect(path: Path):
