@@ -583,6 +583,27 @@ def test_steps_round_trip_all_columns(store):
     assert np.allclose(tail["phi"], more["phi"])
 
 
+def test_guidance_counts_in_the_database_match_the_summary_of_the_rows(store):
+    """Store.guidance_counts (SQL) and guidance_summary (the rows) give one summary, NULLs included."""
+    from ebtl_core.analysis.metrics import guidance_summary, guidance_summary_of_counts
+
+    run_id = new_run(store)
+    batch = make_batch(512, 0)
+    familiar = batch["familiar"].astype(object)
+    familiar[::7] = None                      # NULL familiar counts as unfamiliar
+    store.add_steps(run_id, {**batch, "familiar": familiar})
+    counts = store.guidance_counts(run_id)
+    rows = store.steps(run_id, ["guided", "familiar"])
+    assert counts["steps"] == counts["recorded"] == 512
+    assert counts["guided"] == int(batch["guided"].sum()) and counts["correct"] + counts["incorrect"] == counts["guided"]
+    assert guidance_summary_of_counts(counts) == guidance_summary(rows)
+    other = new_run(store, "t2")
+    store.add_steps(other, {**make_batch(16, 0), "guided": None})   # method none records no guided value
+    summary = guidance_summary_of_counts(store.guidance_counts(other))
+    assert summary["steps"] == 16 and summary["guided"] == 0 and np.isnan(summary["guided_fraction"])
+    assert store.guidance_counts(9999) == dict.fromkeys(counts, 0)
+
+
 def test_steps_missing_optional_columns_are_null(store):
     run_id = new_run(store)
     n = 6

@@ -29,28 +29,41 @@ def final_return(evals: pd.DataFrame) -> float:
 
 
 def guidance_summary(steps: pd.DataFrame) -> dict[str, float]:
-    """From step records: how often the teacher acted, and in which states.
-
-    Over all steps: guided_fraction = guided / steps, correct_of_steps = guided in familiar states /
-    steps, incorrect_of_steps = guided in unfamiliar states / steps. Over teacher steps:
-    correct_rate = guided in familiar states / guided, incorrect_rate = 1 - correct_rate."""
-    nan = float("nan")
-    if steps.empty or "guided" not in steps or steps["guided"].isna().all():
-        return {"steps": int(len(steps)), "guided": 0, "guided_fraction": nan, "correct_rate": nan,
-                "incorrect_rate": nan, "correct_of_steps": nan, "incorrect_of_steps": nan, "familiar_fraction": nan}
+    """From step records (columns guided, familiar): :func:`guidance_summary_of_counts` of their counts.
+    A missing guided / familiar value counts as False."""
+    if steps.empty or "guided" not in steps:
+        return guidance_summary_of_counts({"steps": len(steps), "recorded": 0})
     guided = steps["guided"].fillna(False).astype(bool).to_numpy()
     familiar = steps["familiar"].fillna(False).astype(bool).to_numpy()
-    n, n_guided = len(guided), int(guided.sum())
-    correct, incorrect = int((guided & familiar).sum()), int((guided & ~familiar).sum())
+    return guidance_summary_of_counts({
+        "steps": len(guided), "recorded": int(steps["guided"].notna().sum()), "guided": int(guided.sum()),
+        "correct": int((guided & familiar).sum()), "incorrect": int((guided & ~familiar).sum()),
+        "familiar": int(familiar.sum())})
+
+
+def guidance_summary_of_counts(counts: dict[str, int]) -> dict[str, float]:
+    """How often the teacher acted, and in which states, from a run's step counts (``steps``, ``recorded``
+    = steps with a guided value, ``guided``, ``correct`` = guided in familiar states, ``incorrect``,
+    ``familiar``; :meth:`Store.guidance_counts` gives them without reading the rows).
+
+    Over all steps: guided_fraction = guided / steps, correct_of_steps = correct / steps,
+    incorrect_of_steps = incorrect / steps. Over teacher steps: correct_rate = correct / guided,
+    incorrect_rate = 1 - correct_rate. All NaN when no step recorded a guided value."""
+    nan = float("nan")
+    n = int(counts["steps"])
+    if n == 0 or not counts["recorded"]:
+        return {"steps": n, "guided": 0, "guided_fraction": nan, "correct_rate": nan,
+                "incorrect_rate": nan, "correct_of_steps": nan, "incorrect_of_steps": nan, "familiar_fraction": nan}
+    n_guided, correct, incorrect = int(counts["guided"]), int(counts["correct"]), int(counts["incorrect"])
     return {
-        "steps": int(n),
+        "steps": n,
         "guided": n_guided,
-        "guided_fraction": float(guided.mean()),
+        "guided_fraction": n_guided / n,
         "correct_rate": correct / n_guided if n_guided else nan,
         "incorrect_rate": incorrect / n_guided if n_guided else nan,
         "correct_of_steps": correct / n,
         "incorrect_of_steps": incorrect / n,
-        "familiar_fraction": float(familiar.mean()),
+        "familiar_fraction": int(counts["familiar"]) / n,
     }
 
 

@@ -34,7 +34,7 @@ import pandas as pd
 from ebtl_core.analysis import stats
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
-from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
+from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
 
@@ -162,7 +162,7 @@ def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd
                "decay": cfg.get(f"transfer.{run['method']}.decay_fraction"), "variant": variant, "setting": setting,
                "auc": curve_auc(evals), "final_return": final_return(evals)}
         if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
-            row.update({k: v for k, v in guidance_summary(store.steps(run["id"], ["guided", "familiar"])).items() if k != "steps"})
+            row.update({k: v for k, v in guidance_summary_of_counts(store.guidance_counts(run["id"])).items() if k != "steps"})
         if pd.notna(row["teacher"]):
             row["teacher"], row["teacher_label"] = teachers[int(row["teacher"])]
         rows.append(row)

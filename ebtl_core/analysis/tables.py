@@ -13,7 +13,7 @@ import warnings
 import pandas as pd
 
 from ebtl_core.analysis.config import flat_config
-from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary
+from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
 from ebtl_core.analysis.stats import summarize
 from ebtl_core.errors import EbtlWarning
 from ebtl_core.methods.registry import method_order
@@ -128,7 +128,7 @@ def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher
         if not evals.empty and evals["success_rate"].notna().any():
             row["final_success"] = float(evals.sort_values("step")["success_rate"].iloc[-1])
         if guidance:
-            g = guidance_summary(store.steps(run["id"], ["guided", "familiar"]))
+            g = guidance_summary_of_counts(store.guidance_counts(run["id"]))
             row.update(guided_fraction=g["guided_fraction"], correct_rate=g["correct_rate"])
         rows.append(row)
     df = pd.DataFrame(rows)
