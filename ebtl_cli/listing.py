@@ -20,6 +20,12 @@ class Format(str, Enum):
     csv = "csv"
 
 
+class RecordFormat(str, Enum):
+    """One run's record (``show run``): nested, so no csv."""
+    table = "table"
+    json = "json"
+
+
 #: above this many rows a table is printed as aligned plain text (rich takes ~2 ms per row)
 RICH_MAX_ROWS = 100
 
@@ -64,7 +70,7 @@ def list_runs(
     status: Optional[str] = typer.Option(None, help="created | running | finished | failed | interrupted | stale (running, but no heartbeat for EBTL_STALE_S=120 s)"),
     recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     method: Optional[str] = typer.Option(None, help="transfer method"),
-    env: Optional[str] = typer.Option(None, help="env label, e.g. minigrid/alt_goal/target"),
+    env: Optional[str] = typer.Option(None, help="env label, e.g. minigrid-alt_goal-target (substring or pattern such as 'minigrid-*')"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
 ):
@@ -92,7 +98,7 @@ def _schema_note(store) -> None:
 @show_app.command("run")
 def show_run(
     run: str = typer.Argument(..., help="run id or name"),
-    fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json"),
+    fmt: RecordFormat = typer.Option(RecordFormat.table, "--format", "-f", help="table | json"),
     db: Optional[str] = DbOption,
 ):
     """A run's status, resolved recipe, evaluation curve, checkpoints and energy scores."""
@@ -110,7 +116,7 @@ def show_run(
             qs = np.quantile(scores, [0.0, 0.1, 0.2, 0.5, 0.8, 0.9, 1.0])
             energy = {"count": int(len(scores)), "mean": float(scores.mean()),
                       "quantiles": {q: float(v) for q, v in zip(("0", "0.1", "0.2", "0.5", "0.8", "0.9", "1"), qs)}}
-        if fmt is Format.json:
+        if fmt is RecordFormat.json:
             # strict JSON: a non-finite float (tau = -inf for q = -1) is written as a string, e.g. "-inf"
             out = {k: (v.isoformat() if hasattr(v, "isoformat") else
                        str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in info.items()}

@@ -10,13 +10,13 @@ import typer
 from ebtl_cli.common import DbOption, UserError, console, err_console, user_errors
 from ebtl_cli.listing import Format, print_frame
 
-report_app = typer.Typer(help="Rebuild tables from the results database.", no_args_is_help=True)
+report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
 
 EnvFilter = typer.Option(None, "--env", help="env label of the target task, e.g. minigrid-alt_goal-target (substring or pattern)")
 RecipeFilter = typer.Option(None, "--recipe", help="substring of the recipe path or run name, or a pattern such as 'alt-*'")
 RunsOption = typer.Option(None, "--run", help="explicit run ids or names (repeatable)")
 TeacherFilter = typer.Option(None, "--teacher", "-t", help="only students of this teacher run (id or name)")
-StudyFilter = typer.Option(None, "--study", help="a study file: exactly its finished runs (`ebtl study run`)")
+StudyFilter = typer.Option(None, "--study", help="a study file: its finished runs (`ebtl study run`); --env, --recipe, --run and --teacher narrow them")
 StudiesArg = typer.Argument(None, help="study files (YAML) whose finished runs the report covers")
 OutDir = typer.Option(Path("ebtl-report"), "--out", "-o", help="directory for the figures (PNG and PDF) and report files")
 ItemStudies = typer.Option(None, "--study", help="study file (repeatable): exactly its finished runs")
@@ -32,14 +32,22 @@ class TableFormat(str, Enum):
 
 
 def _transfer_selection(store, env, recipe, runs, teacher, study=None):
-    """The finished transfer runs the filters (or a study) pick; a one-line error when none match."""
+    """The finished transfer runs the filters pick, within a study's when one is given; a one-line
+    error when none match."""
     from ebtl_core.analysis.tables import transfer_runs
+    filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher))
     if study is not None:
         from ebtl_core.studies import load_study, study_runs
         chosen = study_runs(load_study(study), store)
         chosen = chosen[chosen["kind"] == "transfer"].reset_index(drop=True) if not chosen.empty else chosen
         if chosen.empty:
             raise UserError(f"study {study} has no finished transfer runs yet; `ebtl study status {study}` shows it")
+        if filtered:   # --env / --recipe / --run / --teacher narrow the study's runs
+            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
+            ids = set(picked["id"]) if not picked.empty else set()
+            chosen = chosen[chosen["id"].isin(ids)].reset_index(drop=True)
+            if chosen.empty:
+                raise UserError(f"none of study {study}'s finished transfer runs match --env / --recipe / --run / --teacher")
         return chosen
     chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
     if chosen.empty:
@@ -102,10 +110,13 @@ def plot(
         console.print(f"wrote {plot_curves(curves, out)}")
 
 
+ENERGY_PNG = Path("ebtl-energy.png")
+
+
 @report_app.command("energy")
 def energy(
     run: Optional[str] = typer.Argument(None, help="a transfer run id or name (its step records hold phi and the familiar label)"),
-    out: Path = typer.Option(Path("ebtl-energy.png"), "--out", "-o", help="PNG file to write (with --study: a directory)"),
+    out: Path = typer.Option(ENERGY_PNG, "--out", "-o", help="PNG file to write (with --study: a directory, default ebtl-report)"),
     q: Optional[float] = typer.Option(None, "--q", help="quantile for tau (default: the tau the run used, if any)"),
     study: Optional[list[Path]] = ItemStudies,
     db: Optional[str] = DbOption,
@@ -114,7 +125,11 @@ def energy(
     with how well tau separates them. With --study: the paper's figure over all its runs and seeds,
     with the source-target divergences."""
     if study:
-        return _item("energy")(study=study, out=out, fmt=TableFormat.markdown, db=db)
+        with user_errors():
+            if run is not None or q is not None:
+                raise UserError("report energy: give a RUN (and --q), or --study STUDY.yaml, not both")
+        out = OutDir.default if out == ENERGY_PNG else out   # --study writes a directory of figures
+        return _item("energy")(study=study, out=out, fmt=TableFormat.markdown, pool_teacher_seeds=False, db=db)
     with user_errors():
         if run is None:
             raise UserError("name a transfer run, or pass --study STUDY.yaml")
@@ -163,6 +178,8 @@ def sensitivity(
         from ebtl_core.analysis.config import flat_config
         from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
         from ebtl_core.store import Store
+        if study and (recipe is not None or runs):
+            raise UserError("report sensitivity: choose the teachers by --study, or by --recipe / --run, not both")
         with Store.open(db, readonly=True) as store:
             if study:
                 chosen = _paper_runs(store, [str(x) for x in study])

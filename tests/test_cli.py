@@ -212,6 +212,8 @@ def test_report_plot_and_energy_write_pngs(db, guided_runs, tmp_path):
     assert "familiar share" in res.output and (tmp_path / "e.png").exists()
     res = ebtl("report", "energy", "tiny-teacher", "--db", db)
     assert res.exit_code == 1 and "no teacher" in res.output
+    res = ebtl("report", "energy", "g-ebtl", "--study", tmp_path / "s.yaml", "--db", db)   # once ignored the run
+    assert res.exit_code == 1 and "not both" in res.output and len(res.output.strip().splitlines()) == 1
 
 
 def test_transfer_from_an_earlier_teacher_checkpoint(db, guided_runs):

@@ -28,6 +28,8 @@ def test_sensitivity_report(tmp_path, monkeypatch):
     assert all(r["groups"] == 2 for r in rows)
     res = runner.invoke(app, ["report", "sensitivity", "--recipe", "no-such-teacher", "--db", db])
     assert res.exit_code == 1 and "no finished energy-regularised teacher" in res.output
+    res = runner.invoke(app, ["report", "sensitivity", "--study", str(tmp_path / "x.yaml"), "--recipe", "m10", "--db", db])
+    assert res.exit_code == 1 and "not both" in res.output   # --recipe was once ignored beside --study
 
 
 def test_sensitivity_keeps_envs_apart_and_json_is_one_document(tmp_path, monkeypatch):

@@ -164,6 +164,13 @@ grids:
     assert len(rows) == 5 and all(r["seeds"] == 2 for r in rows)         # never pooled, seed counts shown
     ebtl_rows = {(r["q"], r["decay_fraction"]) for r in rows if r["method"] == "ebtl"}
     assert ebtl_rows == {(0.2, 0.25), (0.2, 0.5), (0.5, 0.25), (0.5, 0.5)}
+    # the run filters narrow a study's runs (they were once ignored beside --study)
+    res = ebtl("report", "compare", "--study", study, "--run", "grid/none-s0", "--run", "grid/none-s1",
+               "--format", "json", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert [(r["method"], r["seeds"]) for r in json.loads(res.stdout)] == [("none", 2)]
+    res = ebtl("report", "compare", "--study", study, "--env", "overcooked", "--db", db)
+    assert res.exit_code == 1 and "none of study" in res.output and len(res.output.strip().splitlines()) == 1
     # a group whose runs reached different budgets is refused in one line
     with Store.open(db) as store:
         a, b = store.get_run("grid/ebtl-q0.2-d0.25-s0"), store.get_run("grid/ebtl-q0.2-d0.25-s1")
