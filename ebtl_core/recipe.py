@@ -151,7 +151,7 @@ class TrainConfig(_Section):
 
 class EnergyConfig(_Section):
     temperature: float = Field(1.0, ge=1e-3, le=1e3, description="T in phi = T logsumexp(f/T)")
-    masked: bool = Field(False, description="compute phi over valid actions only (default: raw, unmasked logits)")
+    masked: bool = Field(False, description="phi over valid actions only: not supported (tau's stored scores are unmasked); phi uses the raw logits")
     regularize: bool = Field(False, description="train the teacher with the energy loss (Liu et al. 2020)")
     weight: float = Field(0.1, ge=0, le=1e4, description="lambda in L_RL + lambda L_energy")
     m_in: float = Field(10.0, description="in-distribution margin")
@@ -160,6 +160,16 @@ class EnergyConfig(_Section):
     ood_episodes: int = Field(100, ge=1, le=100_000, description="OOD set: random-policy episodes in ood_env")
     ood_env: dict[str, Any] | None = Field(None, description="overrides of `env` that build the OOD env (the target task)")
     batch: int = Field(128, ge=1, description="ID and OOD states sampled per minibatch for the energy loss")
+
+    @field_validator("masked")
+    @classmethod
+    def _unmasked_only(cls, masked: bool) -> bool:
+        # A teacher's stored scores (tau's quantile, the OOD set) and its energy loss are over all
+        # actions: the states are kept without their masks, so a masked phi would meet an unmasked tau.
+        if masked:
+            raise ValueError("true is not supported: tau and the stored energy scores are computed over all "
+                             "actions (the kept states carry no action masks); leave energy.masked false")
+        return masked
 
 
 #: flat keys of the first release's ``transfer:`` section -> the method sections that own them now

@@ -139,10 +139,10 @@ class Collector:
         fields: dict = {}
         if self.own_phi:  # a teacher's own run: its own familiarity
             cfg = self.energy_cfg
-            phi = energy_score(logits, cfg.temperature, mask_t if cfg.masked else None)
+            phi = energy_score(logits, cfg.temperature)
         if self.run_teacher:
             t_logp = masked_log_probs(t_logits, mask_t)
-            phi = energy_score(t_logits, teacher.temperature, mask_t if teacher.masked else None)
+            phi = energy_score(t_logits, teacher.temperature)
             ep_step = torch.as_tensor(cursor.info["episode_step"])
             guided, fields = method.teacher_acts(StepContext(step, self.total_steps, ep_step, phi, generator))
             guided = guided.to(device)  # methods decide on the CPU generator

@@ -77,7 +77,7 @@ def load_teacher(store, ref, step: int | None = None, device: torch.device | str
         scores = score_states(ck.net, ck.kept_states(), recipe.energy.temperature, device)
     if len(scores) == 0:
         raise RunError(f"teacher run {run['id']} has no stored energy scores; it must finish training to store them")
-    return Teacher(ck.net, np.asarray(scores), recipe.energy.temperature, recipe.energy.masked, run["id"], ck.step,
+    return Teacher(ck.net, np.asarray(scores), recipe.energy.temperature, run["id"], ck.step,
                    tuple(state["obs_shape"]), int(state["num_actions"]), run["env"], run["name"])
 
 

@@ -3,6 +3,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -139,6 +140,24 @@ def guided_runs(db):
         res = ebtl("transfer", TRANSFER, "--method", method, "--teacher", "tiny-teacher", *TINY, "--name", f"g-{method}", "--db", db)
         assert res.exit_code == 0, res.output
     return ["g-aa", "g-ebtl"]
+
+
+def test_a_students_tau_is_the_q_quantile_of_its_teachers_stored_training_state_scores(db, guided_runs):
+    """tau = the q-quantile of phi over the teacher's own training states (the scores the finished
+    teacher stored), and every step row of the run carries that tau; aa (q = -1) guides everywhere."""
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.store import Store
+    from ebtl_core.thresholds import threshold
+    q = load_recipe(TRANSFER).transfer.options.q
+    with Store.open(db, readonly=True) as store:
+        run, teacher = store.get_run("g-ebtl"), store.get_run("tiny-teacher")
+        scores = store.energy_scores(teacher["id"])
+        assert len(scores) > 0 and np.unique(scores).size > 1
+        assert run["tau"] == pytest.approx(float(np.quantile(scores, q)), rel=1e-6)
+        assert run["tau"] == pytest.approx(threshold(scores, q), rel=1e-12)
+        taus = store.steps(run["id"], ["tau"])["tau"].unique()
+        assert len(taus) == 1 and taus[0] == pytest.approx(run["tau"], rel=1e-6)
+        assert store.get_run("g-aa")["tau"] == float("-inf")
 
 
 def test_report_compare_reads_the_runs(db, guided_runs):

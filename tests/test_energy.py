@@ -61,3 +61,45 @@ def test_regularisation_gradient_raises_id_scores_and_lowers_ood_scores():
     loss.backward()
     assert (logits_in.grad < 0).all()   # descending raises in-distribution phi
     assert (logits_out.grad > 0).all()  # descending lowers out-of-distribution phi
+
+
+def test_state_ring_keeps_the_most_recent_states_oldest_first_across_the_wrap():
+    from ebtl_core.states import StateRing
+    ring = StateRing(5, (2,), np.float32)
+    assert len(ring.recent(3)) == 0                       # empty: nothing yet
+    ring.add(np.arange(6, dtype=np.float32).reshape(3, 2))          # states 0, 1, 2
+    assert ring.recent(10)[:, 0].tolist() == [0, 2, 4]               # fewer than asked: all, oldest first
+    ring.add(np.arange(6, 14, dtype=np.float32).reshape(4, 2))      # states 3..6: wraps past capacity 5
+    assert ring.recent(5)[:, 0].tolist() == [4, 6, 8, 10, 12]        # states 2..6
+    assert ring.recent(2)[:, 0].tolist() == [10, 12]
+
+
+def test_energy_regularization_term_is_lambda_times_the_loss_over_recent_and_ood_states():
+    """The teacher's loss term: lambda * L_energy, its ID states drawn from the ring's most recent
+    in_frames (fixed at the start of the update; older states never), its OOD states from the fixed
+    set, energy.batch of each per minibatch."""
+    from types import SimpleNamespace
+
+    from ebtl_core.energy import EnergyRegularization
+    from ebtl_core.nets import build_actor_critic
+    from ebtl_core.states import StateRing
+
+    torch.manual_seed(0)
+    net = build_actor_critic("mlp", (4,), 3)
+    ring = StateRing(50, (4,), np.float32)
+    ring.add(np.full((40, 4), 100.0, dtype=np.float32))             # old states: must never be drawn
+    recent = np.random.default_rng(0).normal(size=(10, 4)).astype(np.float32)
+    ring.add(recent)
+    ood = torch.as_tensor(np.random.default_rng(1).normal(size=(7, 4)).astype(np.float32))
+    cfg = SimpleNamespace(in_frames=10, batch=16, temperature=1.0, m_in=10.0, m_out=15.0, weight=0.3)
+    term = EnergyRegularization(cfg, net, ring, ood, torch.Generator().manual_seed(5), torch.device("cpu"))
+    term.begin_update(global_step=0)
+    assert np.array_equal(term.ids, recent)
+    ring.add(np.full((5, 4), 100.0, dtype=np.float32))              # states added mid-update: not used
+    got = term.extra_loss(None, None, 0)
+    g = torch.Generator().manual_seed(5)                             # the same draws, by hand
+    pick_in, pick_out = torch.randint(10, (16,), generator=g), torch.randint(7, (16,), generator=g)
+    phi_in = energy_score(net.logits(torch.as_tensor(recent[pick_in.numpy()])))
+    phi_out = energy_score(net.logits(ood[pick_out]))
+    assert got.item() == pytest.approx(0.3 * energy_regularization_loss(phi_in, phi_out, 10.0, 15.0).item(), rel=1e-6)
+    assert got.item() > 0 and got.requires_grad                       # a loss the update can follow

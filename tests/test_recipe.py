@@ -51,6 +51,8 @@ def test_extends_chain_and_overrides(tmp_path):
     ("kind: teacher\nenv: {family: minigrid, task: alt_goal, num_envs: 7}\n", "multiple of env.num_envs"),
     ("kind: transfer\nenv: {family: minigrid, task: alt_goal}\ntransfer: {q: 3}\n", "q must be in [0, 1] or -1"),
     ("kind: transfer\nenv: {family: minigrid, task: alt_goal}\ntransfer: {method: magic}\n", "'transfer.method'"),
+    # tau's stored scores are unmasked: a masked phi would be gated against another scale
+    ("kind: teacher\nenv: {family: minigrid, task: alt_goal}\nenergy: {masked: true}\n", "'energy.masked': true is not supported"),
 ])
 def test_bad_recipes_give_one_line_errors_naming_the_key(tmp_path, text, message):
     p = write(tmp_path, "bad.yaml", text)

@@ -153,7 +153,7 @@ def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
     calls = []
     score = rollout_mod.energy_score
     monkeypatch.setattr(rollout_mod, "energy_score", lambda *a: calls.append(1) or score(*a))
-    energy_cfg = SimpleNamespace(temperature=1.0, masked=False)
+    energy_cfg = SimpleNamespace(temperature=1.0)
     off, _, _ = run_with(lambda t: Method(None, None, 4000), record=False, energy_cfg=energy_cfg, with_teacher=False)
     assert calls == []
     on, _, _ = run_with(lambda t: Method(None, None, 4000), record=True, energy_cfg=energy_cfg, with_teacher=False)
@@ -185,3 +185,49 @@ def test_a_collector_driven_from_outside_equals_collect():
     assert batch.tensors.keys() == ref.tensors.keys()
     assert all(torch.equal(batch.tensors[k], ref.tensors[k]) for k in ref.tensors)
     assert all(np.array_equal(batch.records[k], ref.records[k]) for k in ref.records)
+
+
+# -- what the PPO update is given: behaviour log-probs, valid actions, value-loss weights
+
+
+def test_behaviour_log_prob_is_the_teachers_on_guided_steps_and_the_students_elsewhere():
+    """The off-policy correction rests on this: action_log_prob is log pi_T(a|s) where the teacher
+    acted and log pi_S(a|s) where the student did (recomputed here from the two networks, which
+    rollout() builds after the same torch seed), and every action taken is valid under the mask."""
+    from ebtl_core.nets import masked_log_probs
+
+    batch, _ = rollout(record=False)
+    t = batch.tensors
+    torch.manual_seed(0)
+    student = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    teacher = build_actor_critic("grid_conv", (9, 9, 3), 7)
+    obs, mask, action = t["observation"].flatten(0, 1), t["action_mask"].flatten(0, 1), t["action"].flatten()
+    with torch.no_grad():
+        s_lp = masked_log_probs(student.logits(obs), mask).gather(1, action[:, None]).squeeze(1)
+        t_lp = masked_log_probs(teacher.logits(obs), mask).gather(1, action[:, None]).squeeze(1)
+    guided = t["guided"].flatten()
+    assert guided.any() and (~guided).any()
+    assert not torch.allclose(s_lp[guided], t_lp[guided], atol=1e-3)   # the two differ: the test can tell them apart
+    assert torch.allclose(t["action_log_prob"].flatten()[guided], t_lp[guided], atol=1e-5)
+    assert torch.allclose(t["action_log_prob"].flatten()[~guided], s_lp[~guided], atol=1e-5)
+    assert torch.allclose(t["student_log_prob"].flatten(), s_lp, atol=1e-5)
+    assert mask.gather(1, action[:, None]).all()                     # never an invalid action, by either policy
+
+
+def test_value_loss_weight_is_the_clamped_student_over_behaviour_ratio():
+    """Runner.update_batch: value_weight = min(exp(log pi_S - log pi_behaviour), ppo.value_ratio_max):
+    1 on the student's own steps, the detached ratio on teacher steps, never above the cap."""
+    from ebtl_core.runner import Runner
+
+    batch, _ = rollout(record=False)
+    t = batch.tensors
+    ratio = (t["student_log_prob"] - t["action_log_prob"]).exp().flatten()
+    guided = t["guided"].flatten()
+    cap = float(ratio[guided].quantile(0.9))  # above 1 (the student's own steps), below some teacher steps
+    assert cap > 1
+    recipe = SimpleNamespace(ppo=SimpleNamespace(gamma=0.99, gae_lambda=0.95, value_ratio_max=cap))
+    flat = Runner.update_batch(SimpleNamespace(recipe=recipe, ring=None), batch)
+    w = flat["value_weight"]
+    assert torch.equal(w[~guided], torch.ones(int((~guided).sum())))
+    assert torch.allclose(w[guided], ratio[guided].clamp(max=cap))
+    assert (w[guided] == cap).any() and (w[guided] < cap).any()

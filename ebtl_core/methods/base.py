@@ -34,8 +34,7 @@ class Teacher:
 
     net: ActorCritic
     scores: np.ndarray          # phi of the teacher's own training states
-    temperature: float = 1.0
-    masked: bool = False
+    temperature: float = 1.0   # phi over the raw logits of every action (energy.masked is refused)
     run_id: int | None = None
     step: int | None = None
     obs_shape: tuple | None = None  # what the network was trained on
