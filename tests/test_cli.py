@@ -61,6 +61,20 @@ def test_every_method_runs_end_to_end(db, method):
     assert "finished" in res.output
 
 
+def test_jsrl_judges_its_curriculum_on_a_combined_evaluation_at_every_evaluation(db):
+    """The runner's JSRL wiring: each evaluation of the policy alone is followed by one of the combined
+    policy (teacher for the first h steps), recorded as combined_eval_return at the same step."""
+    from ebtl_core.store import Store
+    res = ebtl("transfer", TRANSFER, "--method", "jsrl", "--teacher", "tiny-teacher", *TINY, "--name", "j", "--db", db)
+    assert res.exit_code == 0, res.output
+    with Store.open(db, readonly=True) as store:
+        run = store.get_run("j")
+        eval_steps = store.evaluations(run["id"])["step"].tolist()
+        combined = store.metrics(run["id"], "combined_eval_return")
+    assert len(eval_steps) >= 2 and combined["step"].tolist() == eval_steps
+    assert combined["value"].between(0, 1).all()
+
+
 def test_transfer_step_records_cover_every_step(db):
     from ebtl_core.store import Store
     res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "tiny-teacher", *TINY, "--name", "rec", "--db", db)

@@ -119,6 +119,36 @@ def test_greedy_evaluation_is_deterministic_and_needs_no_draws(monkeypatch):
         evaluate(net, cfg, actions="sample", **kw)
 
 
+class PrefersLeft(FixedLogits):
+    """A second fixed policy: left (always valid) above everything."""
+
+    def __init__(self):
+        super().__init__()
+        self.row = torch.tensor([9.0, 1.0, 2.0, -1.0, -1.0, -1.0, 3.0])
+
+
+def test_combined_policy_evaluation_takes_the_teachers_action_where_the_guide_says(monkeypatch):
+    """JSRL's curriculum is judged on the combined policy: the teacher's action in the first h steps
+    of each episode (the guide's mask over episode steps), the policy's own after them."""
+    seen: dict = {}
+    monkeypatch.setattr(evaluation, "make_env", recording_make_env(seen))
+    guide_saw = []
+
+    def guide(episode_step):
+        guide_saw.append(np.array(episode_step))
+        return np.asarray(episode_step) < 3
+
+    cfg = FourRoomsConfig(task="alt_goal", variant="target", max_steps=20)
+    evaluate(FixedLogits(), cfg, episodes=4, seed=0, device=torch.device("cpu"), teacher=PrefersLeft(), guide=guide,
+             actions="greedy")
+    masks = np.stack([m for m, _ in seen["steps"]])
+    actions = np.stack([a for _, a in seen["steps"]])
+    ep = np.stack(guide_saw)
+    assert ep.shape == actions.shape and (ep < 3).any() and (ep >= 3).any()
+    student = np.where(masks[..., 2], 2, 1)
+    assert (actions == np.where(ep < 3, 0, student)).all()
+
+
 def test_sample_evaluation_is_the_default_and_unchanged():
     cfg = FourRoomsConfig(task="alt_goal", variant="target")
     torch.manual_seed(0)
