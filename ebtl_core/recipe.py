@@ -79,10 +79,15 @@ ADDED_LATER = {"added_later": True}
 #: The stored recipe keeps the key (a run still says how it was trained).
 EXECUTION = {"execution": True}
 
+#: ``Field(..., json_schema_extra=LABEL)`` marks a name for people (the recipe's ``name``, the base of
+#: run names): never part of the recipe hash, so two recipe files that differ only in it make the same
+#: runs. (Until schema revision 0004 it was; that revision rehashed the stored runs.)
+LABEL = {"label": True}
+
 
 def identity_dump(model: BaseModel) -> Any:
-    """``model_dump(mode="json")`` without the ADDED_LATER fields that hold their default: what the
-    recipe hash is taken over."""
+    """``model_dump(mode="json")`` without the ADDED_LATER fields that hold their default, the
+    EXECUTION fields and the LABEL fields: what the recipe hash is taken over."""
     data = model.model_dump(mode="json")
 
     def prune(obj: Any, dumped: Any) -> Any:
@@ -93,7 +98,7 @@ def identity_dump(model: BaseModel) -> Any:
                 extra = info.json_schema_extra if info is not None else None
                 if isinstance(extra, dict) and extra.get("added_later") and getattr(obj, name) == info.get_default(call_default_factory=True):
                     continue
-                if isinstance(extra, dict) and extra.get("execution"):
+                if isinstance(extra, dict) and (extra.get("execution") or extra.get("label")):
                     continue
                 # the active method's section is serialised under its name from the excluded `options`
                 child = getattr(obj, name, None) if info is not None else (
@@ -252,7 +257,7 @@ class TransferConfig(_Section):
 
 class Recipe(_Section):
     kind: Literal["teacher", "transfer"] = Field(description="teacher: PPO on a source task; transfer: a student on a target task")
-    name: str | None = Field(None, description="base name of runs made from this recipe")
+    name: str | None = Field(None, json_schema_extra=LABEL, description="base name of runs made from this recipe (not part of their identity)")
     seed: int = Field(0, ge=0, description="seed of everything (envs, networks, guidance draws)")
     env: EnvConfig
     model: ModelConfig = ModelConfig()
@@ -285,7 +290,8 @@ class Recipe(_Section):
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
 
     def hash(self) -> str:
-        """Run identity: the resolved recipe, less the keys added later that hold their default."""
+        """Run identity: the resolved recipe, less the keys added later that hold their default, the
+        execution keys and the recipe's name."""
         return hashlib.sha256(yaml.safe_dump(identity_dump(self), sort_keys=False).encode()).hexdigest()[:16]
 
 

@@ -18,6 +18,7 @@ from ebtl_core.methods import Method
 from ebtl_core.nets import build_actor_critic
 from ebtl_core.rollout import EnvCursor, collect
 from ebtl_core.store import Store, models
+from ebtl_core.store.store import _script_info
 
 #: BatchedEnv facing codes of the direction names (0 right, 1 down, 2 left, 3 up)
 DIR_CODE = {"right": 0, "down": 1, "left": 2, "up": 3}
@@ -242,7 +243,7 @@ def test_database_at_0002_migrates_to_0003_keeping_its_steps(tmp_path):
         from alembic.runtime.migration import MigrationContext
 
         with s.engine.connect() as conn:
-            assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == "0003"
+            assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalar() == _script_info()[0]
             assert compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), models.metadata) == []
 
 

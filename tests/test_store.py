@@ -23,7 +23,7 @@ from ebtl_core.store.store import _script_info
 
 from _pg import BACKENDS, backend_url
 
-from _pg import BACKENDS, backend_url
+ROOT = Path(__file__).resolve().parents[1]
 
 UTC = dt.timezone.utc
 
@@ -206,6 +206,56 @@ def test_database_at_0001_migrates_to_head_keeping_its_runs(db_path):
 
         with s.engine.connect() as conn:
             assert compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), models.metadata) == []
+
+
+def test_0004_rehashes_runs_without_the_recipe_name_and_leaves_unreproducible_hashes(db_path):
+    """Revision 0004: a run whose stored hash the old rule (name included) reproduces gets the new
+    Recipe.hash() (what a study plans now, so it is still found); a run whose hash is not reproducible
+    from its recipe, or whose recipe is not one, keeps its hash. The downgrade restores the old ones."""
+    import importlib.util
+
+    from ebtl_core.recipe import load_recipe
+
+    spec = importlib.util.spec_from_file_location("rev0004", ROOT / "db/versions/0004_identity_without_recipe_name.py")
+    rev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rev)
+    recipe = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
+    renamed = recipe.model_copy(update={"name": "another-name"})
+    assert recipe.hash() == renamed.hash()                       # the name is a label, not identity
+    assert recipe.model_copy(update={"seed": 3}).hash() != recipe.hash()
+    old, new = rev.hashes(recipe)
+    assert new == recipe.hash() and old != new and rev.hashes(renamed)[0] != old   # the old rule counted the name
+    _upgrade_to(db_path, "0003")
+    engine = sa.create_engine(f"sqlite:///{db_path}")
+    with engine.begin() as conn:
+        for name, text, stored in (("kept-by-rule", recipe.to_yaml(), old), ("unreproducible", recipe.to_yaml(), "elsewhere"),
+                                   ("not-a-recipe", "a: 1", "h")):
+            conn.execute(sa.text(
+                "INSERT INTO runs (kind, name, status, env, seed, recipe_text, recipe_hash, total_steps, current_step, "
+                "created_at, device) VALUES ('teacher', :n, 'finished', 'minigrid-alt_goal-source', 0, :t, :h, 1, 1, "
+                "'2026-01-01 00:00:00.000000', 'cpu')"), {"n": name, "t": text, "h": stored})
+    engine.dispose()
+    with Store.open(str(db_path)) as s:                         # a writing open migrates to head
+        assert {n: s.get_run(n)["recipe_hash"] for n in ("kept-by-rule", "unreproducible", "not-a-recipe")} == \
+            {"kept-by-rule": new, "unreproducible": "elsewhere", "not-a-recipe": "h"}
+    _downgrade_to(db_path, "0003")
+    with sa.create_engine(f"sqlite:///{db_path}").connect() as conn:
+        assert conn.exec_driver_sql("SELECT recipe_hash FROM runs ORDER BY id").scalars().all() == [old, "elsewhere", "h"]
+
+
+def _downgrade_to(db_path: Path, revision: str) -> None:
+    from alembic import command
+
+    from ebtl_core.store import alembic_config, make_engine
+
+    engine = make_engine(f"sqlite:///{db_path}")
+    try:
+        with engine.connect() as conn:
+            conn.execution_options(ebtl_begin="BEGIN IMMEDIATE")
+            with conn.begin():
+                command.downgrade(alembic_config(conn), revision)
+    finally:
+        engine.dispose()
 
 
 def test_each_database_has_its_own_uuid(tmp_path):
