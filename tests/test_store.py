@@ -156,8 +156,9 @@ def test_reopen_existing_database_is_idempotent_and_quick(db_path):
         assert conn.exec_driver_sql("SELECT version_num FROM alembic_version").scalars().all() == [_script_info()[0]]
 
 
-def _upgrade_to(db_path: Path, revision: str) -> None:
-    """Bring a SQLite file to ``revision`` with alembic (as an older ebtl would have left it)."""
+def _upgrade_to(db_path: Path, revision: str, direction: str = "upgrade") -> None:
+    """Bring a SQLite file to ``revision`` with alembic (as an older ebtl would have left it);
+    ``direction="downgrade"`` goes down to it."""
     from alembic import command
 
     from ebtl_core.store import alembic_config, make_engine
@@ -167,7 +168,7 @@ def _upgrade_to(db_path: Path, revision: str) -> None:
         with engine.connect() as conn:
             conn.execution_options(ebtl_begin="BEGIN IMMEDIATE")
             with conn.begin():
-                command.upgrade(alembic_config(conn), revision)
+                getattr(command, direction)(alembic_config(conn), revision)
     finally:
         engine.dispose()
 
@@ -238,24 +239,9 @@ def test_0004_rehashes_runs_without_the_recipe_name_and_leaves_unreproducible_ha
     with Store.open(str(db_path)) as s:                         # a writing open migrates to head
         assert {n: s.get_run(n)["recipe_hash"] for n in ("kept-by-rule", "unreproducible", "not-a-recipe")} == \
             {"kept-by-rule": new, "unreproducible": "elsewhere", "not-a-recipe": "h"}
-    _downgrade_to(db_path, "0003")
+    _upgrade_to(db_path, "0003", "downgrade")
     with sa.create_engine(f"sqlite:///{db_path}").connect() as conn:
         assert conn.exec_driver_sql("SELECT recipe_hash FROM runs ORDER BY id").scalars().all() == [old, "elsewhere", "h"]
-
-
-def _downgrade_to(db_path: Path, revision: str) -> None:
-    from alembic import command
-
-    from ebtl_core.store import alembic_config, make_engine
-
-    engine = make_engine(f"sqlite:///{db_path}")
-    try:
-        with engine.connect() as conn:
-            conn.execution_options(ebtl_begin="BEGIN IMMEDIATE")
-            with conn.begin():
-                command.downgrade(alembic_config(conn), revision)
-    finally:
-        engine.dispose()
 
 
 def test_each_database_has_its_own_uuid(tmp_path):
