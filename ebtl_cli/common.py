@@ -76,6 +76,16 @@ def user_errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+def read_store(db: Optional[str]):
+    """The database opened read-only for a listing or report command, its schema note (a database
+    older than this ebtl, read as far as it goes) printed on stderr."""
+    from ebtl_core.store import Store
+    store = Store.open(db, readonly=True)
+    if store.schema_note:
+        err_console.print(f"note: {store.schema_note}", highlight=False, soft_wrap=True)
+    return store
+
+
 #: the run a training command is working on (named by the Ctrl-C message)
 current_run: list = []
 

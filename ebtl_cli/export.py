@@ -7,7 +7,7 @@ with the ``runs`` file on ``id``. Runs are read one at a time (the steps table i
 global steps), appended to the file as they come, so memory stays bounded however many steps there
 are. The file appears whole or not at all: it is written to a temporary file next to it and renamed.
 
-Read-only (``Store.open(db, readonly=True)``) and torch-free; pandas is imported when the command runs,
+Read-only (``common.read_store``) and torch-free; pandas is imported when the command runs,
 not when the CLI starts."""
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Iterator, Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, err_console, user_errors
+from ebtl_cli.common import DbOption, UserError, console, read_store, user_errors
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -72,10 +72,7 @@ def export(
                 typer.echo(f"error: {PARQUET_HINT}", err=True)
                 raise typer.Exit(1) from None
         _check_out(out, force)
-        from ebtl_core.store import Store
-        with Store.open(db, readonly=True) as store:
-            if store.schema_note:
-                err_console.print(f"note: {store.schema_note}", highlight=False, soft_wrap=True)
+        with read_store(db) as store:
             chosen = select_runs(store, kind=kind, status=status, recipe=recipe, method=method, env=env,
                                  runs=runs, study=study)
             try:

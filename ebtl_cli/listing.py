@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, console, err_console, user_errors
+from ebtl_cli.common import DbOption, console, read_store, user_errors
 
 list_app = typer.Typer(help="List things in the results database.", no_args_is_help=True)
 show_app = typer.Typer(help="Show one thing from the results database in detail.", no_args_is_help=True)
@@ -76,10 +76,8 @@ def list_runs(
 ):
     """List runs, newest last."""
     with user_errors():
-        from ebtl_core.store import Store
         filters = dict(kind=kind, status=status, recipe=recipe, method=method, env=env, columns=RUN_COLUMNS)
-        with Store.open(db, readonly=True) as store:
-            _schema_note(store)
+        with read_store(db) as store:
             if fmt is Format.table:  # plain records: a table needs no pandas (~0.2 s to import)
                 records = store.run_records(**filters)
             else:
@@ -88,11 +86,6 @@ def list_runs(
             print_table(RUN_COLUMNS, [[rec[c] for c in RUN_COLUMNS] for rec in records], title="runs")
         else:
             print_frame(df, fmt, title="runs")
-
-
-def _schema_note(store) -> None:
-    if store.schema_note:
-        err_console.print(f"note: {store.schema_note}", highlight=False, soft_wrap=True)
 
 
 @show_app.command("run")
@@ -104,9 +97,7 @@ def show_run(
     """A run's status, resolved recipe, evaluation curve, checkpoints and energy scores."""
     with user_errors():
         import numpy as np
-        from ebtl_core.store import Store
-        with Store.open(db, readonly=True) as store:
-            _schema_note(store)
+        with read_store(db) as store:
             info = store.get_run(run)
             evals = store.evaluations(info["id"])
             ckpts = store.checkpoints(info["id"])

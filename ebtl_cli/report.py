@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, err_console, user_errors
+from ebtl_cli.common import DbOption, UserError, console, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
 
 report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
@@ -74,8 +74,7 @@ def compare(
     configuration (everything but the seed): q, decay, teacher and budget are never pooled."""
     with user_errors():
         from ebtl_core.analysis.tables import GroupError, compare_methods, display_table, run_summaries
-        from ebtl_core.store import Store
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study),
                                       pool_teacher_seeds=pool_teacher_seeds)
             names = {int(t): store.get_run(int(t))["name"] for t in summaries["teacher"].dropna().unique()}
@@ -104,8 +103,7 @@ def plot(
     """Evaluation-return curves per method (mean +- std over seeds), one panel per target env."""
     with user_errors():
         from ebtl_core.analysis.plots import curves_frame, plot_curves
-        from ebtl_core.store import Store
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study))
         console.print(f"wrote {plot_curves(curves, out)}")
 
@@ -135,8 +133,7 @@ def energy(
             raise UserError("name a transfer run, or pass --study STUDY.yaml")
         import numpy as np
         from ebtl_core.analysis.plots import plot_energy
-        from ebtl_core.store import Store
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             info = store.get_run(run)
             if info["teacher_run_id"] is None:
                 raise UserError(f"run {info['id']} has no teacher, so no teacher energy scores to show")
@@ -177,10 +174,9 @@ def sensitivity(
     with user_errors():
         from ebtl_core.analysis.config import flat_config
         from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
-        from ebtl_core.store import Store
         if study and (recipe is not None or runs):
             raise UserError("report sensitivity: choose the teachers by --study, or by --recipe / --run, not both")
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             if study:
                 chosen = _paper_runs(store, [str(x) for x in study])
                 tids = set(chosen.loc[chosen["kind"] == "teacher", "id"]) | set(chosen["teacher_run_id"].dropna().astype(int))
@@ -233,10 +229,9 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
     figure also as PNG and PDF; items whose runs are missing say what to run."""
     with user_errors():
         from ebtl_core.analysis.paper import build_report, write_report
-        from ebtl_core.store import Store
         if not studies:
             raise UserError("name one or more study files, e.g. `ebtl report paper studies/alt_goal_main.yaml`")
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             runs = _paper_runs(store, [str(s) for s in studies])
             sections = build_report(store, runs, out, [str(s) for s in studies], pool_teacher_seeds)
         title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
@@ -256,10 +251,9 @@ def _item(name: str):
         with user_errors():
             import pandas as pd
             from ebtl_core.analysis.paper import build_report
-            from ebtl_core.store import Store
             if not study:
                 raise UserError(f"pass --study STUDY.yaml (repeatable) to choose the runs of `report {name}`")
-            with Store.open(db, readonly=True) as store:
+            with read_store(db) as store:
                 runs = _paper_runs(store, [str(s) for s in study])
                 sections = [s for s in build_report(store, runs, out, [str(s) for s in study], pool_teacher_seeds) if s.key == name]
             if not sections:

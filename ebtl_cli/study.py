@@ -10,7 +10,7 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, DeviceOption, UserError, console, err_console, user_errors
+from ebtl_cli.common import DbOption, DeviceOption, UserError, console, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
 
 study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", no_args_is_help=True)
@@ -194,10 +194,9 @@ def status_cmd(
     """Planned / finished / running / stale / failed counts of a study, and its runs in each."""
     with user_errors():
         import pandas as pd
-        from ebtl_core.store import Store
         from ebtl_core.studies import load_study, status
         study = load_study(study_path)
-        with Store.open(db, readonly=True) as store:
+        with read_store(db) as store:
             rows = pd.DataFrame(status(study, store))
         counts = rows["status"].value_counts().to_dict()
         if fmt is Format.table:

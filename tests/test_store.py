@@ -236,6 +236,8 @@ def test_0004_rehashes_runs_without_the_recipe_name_and_leaves_unreproducible_ha
                 "created_at, device) VALUES ('teacher', :n, 'finished', 'minigrid-alt_goal-source', 0, :t, :h, 1, 1, "
                 "'2026-01-01 00:00:00.000000', 'cpu')"), {"n": name, "t": text, "h": stored})
     engine.dispose()
+    with Store.open(str(db_path), readonly=True) as s:          # read-only: not migrated, and says what that means
+        assert "finds none of its runs" in s.schema_note and s.get_run("kept-by-rule")["recipe_hash"] == old
     with Store.open(str(db_path)) as s:                         # a writing open migrates to head
         assert {n: s.get_run(n)["recipe_hash"] for n in ("kept-by-rule", "unreproducible", "not-a-recipe")} == \
             {"kept-by-rule": new, "unreproducible": "elsewhere", "not-a-recipe": "h"}

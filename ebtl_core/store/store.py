@@ -456,6 +456,9 @@ def _script_info() -> tuple[str, frozenset[str]]:
     return _SCRIPT_INFO
 
 
+#: The revision that took the recipe's name out of run identity (a data migration of runs.recipe_hash).
+IDENTITY_REVISION = "0004"
+
 #: Alembic's bookkeeping table (db/env.py keeps alembic's default name and schema).
 _VERSION_TABLE = sa.table("alembic_version", sa.column("version_num", sa.String(32)))
 
@@ -795,8 +798,11 @@ class Store:
         self._absent_columns = absent_columns
         self.schema_note = (
             f"database '{shown}' is at schema revision {', '.join(sorted(current))}, older than this ebtl's "
-            f"{head}: shown as far as it goes; any writing command (train, transfer, resume) migrates it"
+            f"{head}: shown as far as it goes; any writing command (train, transfer, resume, study run) migrates it"
         )
+        if min(current) < IDENTITY_REVISION:   # revision ids are zero-padded numbers
+            self.schema_note += (f" (until then a study finds none of its runs: revision {IDENTITY_REVISION} "
+                                 f"rehashes them without the recipe's name)")
 
     def _columns(self, table: sa.Table) -> list:
         """Select-list for all of ``table``'s columns; on an older schema a missing column reads as NULL."""
