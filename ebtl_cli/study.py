@@ -24,7 +24,8 @@ def _duration(seconds: float) -> str:
 
 
 def _plan_line(summary: dict, jobs: int) -> str:
-    return (f"{summary['runs']} runs ({summary['teachers']} teachers), {summary['env_steps']:,} env steps; "
+    teachers = f"{summary['teachers']} teacher{'s' if summary['teachers'] != 1 else ''}"
+    return (f"{summary['runs']} runs ({teachers}), {summary['env_steps']:,} env steps; "
             f"{summary['finished']} finished, {summary['to_train']} to train ({summary['env_steps_left']:,} env steps, "
             f"about {_duration(summary['estimate_s'])} with {jobs} job(s) at this database's recorded throughput)")
 

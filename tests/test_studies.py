@@ -53,7 +53,7 @@ def test_a_study_runs_reruns_for_free_and_changes_make_only_new_runs(env):
     study = write_study(env / "tiny.yaml")
     res = ebtl("study", "run", study, "--dry-run", "--db", db)
     assert res.exit_code == 0, res.output
-    assert "5 runs (1 teachers)" in res.output and "0 finished" in res.output
+    assert "5 runs (1 teacher)" in res.output and "0 finished" in res.output
     assert not (env / "s.db").exists()                                 # a dry run writes nothing
 
     res = ebtl("study", "run", study, "--db", db)
