@@ -1618,12 +1618,7 @@ class Store:
         by the database (a quarter of the time of reading the rows on SQLite): ``steps``, ``recorded``
         (steps with a guided value), ``guided``, ``correct`` (guided in a familiar state), ``incorrect``
         (guided elsewhere), ``familiar``. A NULL guided / familiar counts as False."""
-        t = m.steps
-        absent = self._absent_columns.get(t.name, frozenset())
-        if {"guided", "familiar"} & absent:   # an older schema (read-only): nothing recorded
-            with self._read() as conn:
-                n = conn.execute(sa.select(sa.func.count()).where(t.c.run_id == int(run_id))).scalar_one()
-            return {"steps": int(n), "recorded": 0, "guided": 0, "correct": 0, "incorrect": 0, "familiar": 0}
+        t = m.steps   # guided and familiar are in every schema revision (0001 on)
 
         def count(cond):
             return sa.func.coalesce(sa.func.sum(sa.case((cond, 1), else_=0)), 0)
