@@ -191,20 +191,32 @@ def test_stats_needs_no_torch():
     assert out.stdout.strip() == "False"
 
 
-def test_agrees_with_rliable_where_it_imports():
-    """rliable (with arch) does not import next to pandas 3; where it does, the intervals agree to
-    Monte-Carlo error (different random draws, the same definitions)."""
-    try:
-        from rliable import library as rly, metrics
-    except Exception as exc:  # ImportError, or arch failing at import (pandas 3)
-        pytest.skip(f"rliable unavailable: {type(exc).__name__}")
+@pytest.mark.parametrize("statistic", ["mean", "iqm"])
+def test_agrees_with_scipy_bootstrap(statistic):
+    """A peer that imports everywhere (rliable does not import beside pandas 3): scipy.stats.bootstrap
+    with the percentile method resamples each of several unpaired samples on its own, which is the
+    stratified bootstrap. Same definitions: the bounds must agree to Monte-Carlo error (scipy 1.17 even
+    draws the same indices from the same generator seed, so there they are equal)."""
+    from scipy.stats import bootstrap, trim_mean
+    per_task = {"mean": np.mean, "iqm": lambda a, axis: trim_mean(a, 0.25, axis=axis)}[statistic]
     x = np.random.default_rng(3).normal(size=(10, 3))  # runs x tasks
-    for stat, f in (("iqm", metrics.aggregate_iqm), ("mean", metrics.aggregate_mean)):
-        pt, ci = rly.get_interval_estimates({"k": x}, lambda s: np.array([f(s)]), reps=50000,
-                                            random_state=np.random.RandomState(0))
-        mine = stratified_interval({i: x[:, i] for i in range(3)}, stat, reps=50000)
-        assert mine[0] == pytest.approx(float(pt["k"][0]))
-        np.testing.assert_allclose(mine[1:], np.ravel(ci["k"]), atol=0.03)
+    tasks = [x[:, i] for i in range(3)]
+
+    def aggregate(*samples, axis=-1):  # rliable's: mean of per-task means; IQM of all runs pooled
+        if statistic == "mean":
+            return np.mean([s.mean(axis=axis) for s in samples], axis=0)
+        return per_task(np.concatenate(samples, axis=axis), axis=axis)
+
+    peer = bootstrap(tasks, aggregate, n_resamples=50000, method="percentile", paired=False,
+                     vectorized=True, random_state=np.random.default_rng(0))
+    mine = stratified_interval({i: t for i, t in enumerate(tasks)}, statistic, reps=50000)
+    assert mine[0] == pytest.approx(float(aggregate(*tasks)))
+    np.testing.assert_allclose(mine[1:], (peer.confidence_interval.low, peer.confidence_interval.high),
+                               atol=0.02)
+    one = bootstrap((tasks[0],), lambda s, axis=-1: per_task(s, axis=axis), n_resamples=50000,
+                    method="percentile", vectorized=True, random_state=np.random.default_rng(0))
+    np.testing.assert_allclose(interval(tasks[0], statistic, reps=50000)[1:],
+                               (one.confidence_interval.low, one.confidence_interval.high), atol=0.03)
 
 
 def test_auroc_is_the_mann_whitney_probability():
