@@ -1,9 +1,13 @@
 """`ebtl study run|status`: a study file's grid of runs, resumable, shareable by many processes."""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Optional
@@ -134,54 +138,121 @@ def _execute(study, study_path, url, store, jobs, executor, address, device, pop
         from ebtl_core.ray_executor import run_on_ray
         done = run_on_ray(study, url, address, device, on_event=_event_printer)
     elif jobs == 1:
-        with StudyProgress(study, store) as bar:
+        with _sigterm_as_ctrl_c(), StudyProgress(study, store) as bar:
             def progress_for(item, job):
                 return lambda p: bar.refresh() if p.step % (job.recipe.ppo.batch_size * 8) == 0 else None
             done = work(study, store, device, on_event=lambda k, i, r: (_event_printer(k, i, r), bar.refresh()),
                         on_progress_for=progress_for, population=population)
     else:
-        done = _run_workers(study, study_path, url, jobs, device, store, population)
+        with _sigterm_as_ctrl_c():
+            done = _run_workers(study, study_path, url, jobs, device, store, population)
     return done
 
 
-def _run_workers(study, study_path, url, jobs, device, store, population: int = 1) -> dict:
-    cmd = [sys.executable, "-m", "ebtl_cli.main", "study", "work", str(study_path), "--db", url, "--device", device,
-           "--population", str(population)]
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(jobs)]
-    outcome: dict[str, list[str]] = {"trained": [], "skipped": [], "failed": []}
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c():
+    """SIGTERM (a batch scheduler's stop, `kill PID`) stops the study as Ctrl-C does, between runs too,
+    with the same message and exit code, instead of killing it silently. In the main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        with StudyProgress(study, store) as bar:
-            while any(p.poll() is None for p in procs):
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _stop_when_orphaned(parent: int, poll_s: float = 1.0) -> None:
+    """In a worker: once its coordinator ``parent`` is gone (even killed by SIGKILL), send this process
+    one SIGTERM, so its run stops at the next update boundary with a checkpoint and nothing trains on
+    unwatched. Polled, not Linux's parent-death signal: that one comes once per thread of a dying
+    multi-threaded parent, and a second SIGTERM means "stop at once, unsaved"."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
+
+
+def _run_workers(study, study_path, url, jobs, device, store, population: int = 1) -> dict:
+    """Start ``jobs`` `study work` processes and wait for them. Stopping is the coordinator's alone: the
+    workers run in their own process group, so a Ctrl-C or a group kill reaches only this process,
+    which passes one SIGTERM to each worker (each stops its run at the next update boundary with a
+    checkpoint); a second signal passes a second SIGTERM (stop at once). Their output goes to files,
+    not pipes, so a chatty worker can never block on a full pipe that nobody reads until the end."""
+    import tempfile
+    cmd = [sys.executable, "-m", "ebtl_cli.main", "study", "work", str(study_path), "--db", url, "--device", device,
+           "--population", str(population), "--parent", str(os.getpid())]
+    logs = [(tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")) for _ in range(jobs)]
+    procs = []
+    try:
+        procs = [subprocess.Popen(cmd, stdout=out, stderr=err, text=True, start_new_session=True)
+                 for out, err in logs]
+        try:
+            with StudyProgress(study, store) as bar:
+                while any(p.poll() is None for p in procs):
+                    bar.refresh()
+                    time.sleep(2.0)
                 bar.refresh()
-                time.sleep(2.0)
-            bar.refresh()
-        for p in procs:
-            out, err = p.communicate()
-            lines = [line for line in out.splitlines() if line.startswith("{")]
-            if p.returncode != 0 or not lines:
-                last = (err.strip().splitlines() or ["(no output)"])[-1]
-                outcome["failed"].append(f"worker {p.pid} (exit {p.returncode}: {last})")
-                continue
-            for k, v in json.loads(lines[-1]).items():
-                outcome.setdefault(k, []).extend(v)
-    except KeyboardInterrupt:
-        for p in procs:  # each worker stops its run at the next update boundary and checkpoints
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=120)
-        raise
+        except KeyboardInterrupt:
+            _stop_workers(procs)
+            raise
+        return _outcome(procs, logs)
+    finally:
+        for p in procs:   # never leave one behind (a failure here, or the wait above cut short)
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for out, err in logs:
+            out.close(); err.close()
+
+
+def _stop_workers(procs, grace_s: float = 120.0) -> None:
+    """One SIGTERM each, then wait for them; another Ctrl-C / SIGTERM meanwhile sends a second (stop at
+    once); past ``grace_s`` a worker is killed (its run resumes from its last checkpoint)."""
+    for p in procs:
+        p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        while p.poll() is None:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+            except KeyboardInterrupt:
+                for q in procs:
+                    if q.poll() is None:
+                        q.terminate()
+
+
+def _outcome(procs, logs) -> dict:
+    """The workers' outcomes (each prints one JSON line last); a worker that did not, as a failure."""
+    outcome: dict[str, list[str]] = {"trained": [], "skipped": [], "failed": []}
+    for p, (out, err) in zip(procs, logs):
+        out.seek(0); err.seek(0)
+        lines = [line for line in out.read().splitlines() if line.startswith("{")]
+        if p.returncode != 0 or not lines:
+            last = (err.read().strip().splitlines() or ["(no output)"])[-1]
+            outcome["failed"].append(f"worker {p.pid} (exit {p.returncode}: {last})")
+            continue
+        for k, v in json.loads(lines[-1]).items():
+            outcome.setdefault(k, []).extend(v)
     return outcome
 
 
 @study_app.command("work", hidden=True)
 def work_cmd(study_path: Path = StudyArg, db: Optional[str] = DbOption, device: str = DeviceOption,
-             population: int = typer.Option(1, "--population", min=1, max=256)):
+             population: int = typer.Option(1, "--population", min=1, max=256),
+             parent: Optional[int] = typer.Option(None, "--parent", help="stop when this process (the coordinator) is gone")):
     """One worker of `study run --jobs N`: trains what it can claim; prints its outcome as JSON."""
     with user_errors():
         from ebtl_core.store import Store
         from ebtl_core.studies import load_study, work
         study = load_study(study_path)
-        with Store.open(db) as store:
+        if parent is not None:
+            _stop_when_orphaned(parent)
+        with Store.open(db) as store, _sigterm_as_ctrl_c():
             done = work(study, store, device, population=population)
         typer.echo(json.dumps(done))
 

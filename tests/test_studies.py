@@ -114,6 +114,78 @@ def test_a_killed_study_resumes_and_trains_every_run_exactly_once(env):
             assert len(steps) == 512 and not steps.duplicated(["global_step", "env_index"]).any()
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:   # a zombie (exited, not yet reaped by init) counts as gone
+        return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _workers_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the workers' parent-death signal is Linux's")
+@pytest.mark.parametrize("sig, group", [(signal.SIGTERM, False), (signal.SIGKILL, False), (signal.SIGINT, True)],
+                         ids=["sigterm", "sigkill", "ctrl-c"])
+def test_stopping_the_coordinator_stops_every_worker_at_a_checkpoint(env, sig, group):
+    """`study run --jobs 2` stopped by a signal to its own process only (a scheduler's SIGTERM, `kill
+    PID`, the OOM killer's SIGKILL) or by Ctrl-C (SIGINT to the terminal's process group): no worker
+    goes on training; each stops its run at an update boundary with a checkpoint there (one stop
+    request each: a second would stop it at once, unsaved), marked interrupted. SIGTERM and Ctrl-C
+    also exit 130 with the message."""
+    db = f"sqlite:///{env / 'sig.db'}"
+    study = env / "sig.yaml"
+    study.write_text(f"""
+name: sig
+recipe: {ROOT / 'recipes/minigrid/alt_goal/transfer.yaml'}
+teacher: {{recipe: {ROOT / 'recipes/minigrid/alt_goal/teacher.yaml'}, seed: 0,
+          set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256}}}}
+set: {{train.steps: 2000000, train.eval_episodes: 2}}
+grids: [{{transfer.method: [none], seed: [0, 1, 2]}}]
+""")
+    proc = subprocess.Popen(_study_cmd(study, db, "--jobs", "2"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "EBTL_ARTIFACTS": str(env / "art")}, start_new_session=True)
+    workers: list[int] = []
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline:   # both workers are training a student
+            time.sleep(0.5)
+            try:
+                r = runs_of(db)
+            except StoreError:
+                continue
+            students = r[r["kind"] == "transfer"]
+            if len(students) == 2 and (students["current_step"] > 0).all():
+                break
+        workers = _workers_of(proc.pid)
+        assert len(workers) == 2
+        os.killpg(proc.pid, sig) if group else proc.send_signal(sig)
+        _, err = proc.communicate(timeout=150)
+        deadline = time.time() + 150
+        while any(_alive(w) for w in workers) and time.time() < deadline:
+            time.sleep(0.5)
+        assert not any(_alive(w) for w in workers), "a worker outlived its coordinator"
+    finally:
+        proc.kill()
+        for w in workers:
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
+    if sig != signal.SIGKILL:
+        assert proc.returncode == 130, err.decode()
+        assert b"Traceback" not in err and b"interrupted: study sig stopped" in err
+    students = runs_of(db)
+    students = students[students["kind"] == "transfer"]
+    assert len(students) == 2 and (students["status"] == "interrupted").all()   # no third run was started
+    with Store.open(db, readonly=True) as store:
+        for rid, step in zip(students["id"], students["current_step"]):
+            ckpt = store.latest_checkpoint(int(rid))   # stopped at a boundary, saved there
+            assert ckpt is not None and ckpt["step"] == step > 0, f"run {rid} stopped unsaved at step {step}"
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_two_concurrent_studies_on_one_database_share_the_work(env, backend):
     db = backend_url(backend, env / "c.db")
