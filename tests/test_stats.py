@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from ebtl_core.analysis.metrics import aggregate
-from ebtl_core.analysis.stats import curve_band, interval, iqm, stratified_interval, summarize
+from ebtl_core.analysis.stats import (curve_band, difference_interval, interval, iqm, stratified_interval,
+                                      summarize)
 
 
 def test_iqm_of_known_arrays():
@@ -217,6 +218,31 @@ def test_agrees_with_scipy_bootstrap(statistic):
                     method="percentile", vectorized=True, random_state=np.random.default_rng(0))
     np.testing.assert_allclose(interval(tasks[0], statistic, reps=50000)[1:],
                                (one.confidence_interval.low, one.confidence_interval.high), atol=0.03)
+
+
+@pytest.mark.parametrize("statistic", ["mean", "iqm"])
+def test_difference_interval_is_the_two_sample_bootstrap(statistic):
+    """after - before, each group resampled on its own: scipy.stats.bootstrap with two unpaired samples
+    and the percentile method is the same definition (bounds within Monte-Carlo error)."""
+    from scipy.stats import bootstrap, trim_mean
+    per = {"mean": np.mean, "iqm": lambda a, axis: trim_mean(a, 0.25, axis=axis)}[statistic]
+    rng = np.random.default_rng(4)
+    before, after = rng.normal(0.0, 1.0, 10), rng.normal(1.5, 1.0, 8)
+    point, low, high = difference_interval(before, after, statistic, reps=50000)
+    assert point == pytest.approx(float(per(after, axis=None) - per(before, axis=None)))
+    peer = bootstrap((before, after), lambda a, b, axis=-1: per(b, axis=axis) - per(a, axis=axis),
+                     n_resamples=50000, method="percentile", paired=False, vectorized=True,
+                     random_state=np.random.default_rng(0))
+    np.testing.assert_allclose((low, high), (peer.confidence_interval.low, peer.confidence_interval.high), atol=0.03)
+    assert low > 0   # 1.5 apart with 8-10 seeds: the interval excludes 0
+    same = difference_interval(before, before + 0.0, statistic, reps=2000)
+    assert same[0] == 0 and same[1] < 0 < same[2]   # a group against itself: 0 inside
+    # the arguments' order is the sign; fixed seed, fixed numbers; NaN dropped; tiny groups
+    flipped = difference_interval(after, before, statistic, reps=50000)
+    assert flipped[0] == -point and flipped[1] < 0 and flipped[2] < 0
+    assert difference_interval(before, after, statistic, reps=500) == difference_interval(before, after, statistic, reps=500)
+    assert difference_interval([*before, np.nan], after, statistic, reps=500) == difference_interval(before, after, statistic, reps=500)
+    assert np.isnan(difference_interval([1.0], after)[1]) and np.isnan(difference_interval([], after)[0])
 
 
 def test_auroc_is_the_mann_whitney_probability():

@@ -501,9 +501,29 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     ax.set_ylabel("AUC (mean evaluation return)")
     ax.set_title(f"{env}: filled = energy-regularised teacher, open = plain (mean, 95% CI)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"regularisation_{env}"))
-    sec.rows, sec.body = rows, _table(rows, list(rows[0]))
+    sec.rows, sec.body = rows, _table(rows, list(rows[0])) + _regularisation_differences(t, by)
     sec.runs = sorted(t["name"])
     return sec
+
+
+def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
+    """Per configuration with students of both teachers: AUC with the energy-regularised teacher minus
+    AUC with the plain one, its 95% two-group bootstrap interval (``stats.difference_interval``)."""
+    keys = [k for k in by if k != "regularised"]
+    rows = []
+    for key, g in t.groupby(keys, dropna=False, sort=True):
+        plain, energy = g.loc[~g["regularised"].astype(bool), "auc"], g.loc[g["regularised"].astype(bool), "auc"]
+        if plain.empty or energy.empty:
+            continue
+        row = {k: ("–" if isinstance(v, float) and v != v else v) for k, v in zip(keys, key)}
+        row["AUC energy − plain, mean [95% CI]"] = _fmt_ci(*stats.difference_interval(plain, energy, "mean"))
+        row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
+        rows.append(row)
+    if not rows:
+        return ""
+    return ("\nThe difference per configuration (each teacher's students resampled on their own; an interval "
+            "that excludes 0 says the energy-regularised teacher changed that method's AUC):\n\n"
+            + _table(rows, list(rows[0])))
 
 
 def item_heatmap(store, runs, env, out_dir, cmd) -> Section:

@@ -102,6 +102,28 @@ def interval(x, statistic: str = "mean", confidence: float = 0.95, reps: int = D
     return point, float(low), float(high)
 
 
+def difference_interval(before, after, statistic: str = "mean", confidence: float = 0.95,
+                        reps: int = DEFAULT_REPS, seed: int = 0) -> tuple[float, float, float]:
+    """``(point, low, high)`` of ``statistic(after) - statistic(before)`` for two independent groups of
+    per-seed values (runs of two configurations), with a percentile-bootstrap interval: each
+    resample draws each group's seeds with replacement from that group alone (``before`` first,
+    then ``after``, from one ``default_rng(seed)``), as ``scipy.stats.bootstrap`` with two unpaired
+    samples. An interval that excludes 0 says the two differ at that confidence. NaN values are
+    dropped; a group with one value gives NaN bounds, an empty one all NaN."""
+    _check(statistic, confidence, reps)
+    a, b = _values(before), _values(after)
+    if a.size == 0 or b.size == 0:
+        return (float("nan"),) * 3
+    point = _stat(b, statistic) - _stat(a, statistic)
+    if a.size < 2 or b.size < 2:
+        return point, float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    boot_a = _stat(a[rng.integers(0, a.size, size=(int(reps), a.size))], statistic, axis=1)
+    boot_b = _stat(b[rng.integers(0, b.size, size=(int(reps), b.size))], statistic, axis=1)
+    low, high = _bounds(boot_b - boot_a, confidence)
+    return point, float(low), float(high)
+
+
 def _aggregate(tasks: Sequence[np.ndarray], statistic: str, axis: int | None = None):
     """rliable's aggregates over tasks: mean = the mean of the per-task means (every task weighs the
     same); IQM = the IQM of all runs of all tasks pooled. ``axis=1``: per resample (arrays [reps, n_i])."""
