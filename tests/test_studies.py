@@ -128,7 +128,7 @@ def _workers_of(pid: int) -> list[int]:
     return [int(x) for x in out.split()]
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the workers' parent-death signal is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to tell a zombie from a live worker")
 @pytest.mark.parametrize("sig, group", [(signal.SIGTERM, False), (signal.SIGKILL, False), (signal.SIGINT, True)],
                          ids=["sigterm", "sigkill", "ctrl-c"])
 def test_stopping_the_coordinator_stops_every_worker_at_a_checkpoint(env, sig, group):
