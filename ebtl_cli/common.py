@@ -76,6 +76,12 @@ def user_errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+def duration(seconds: float) -> str:
+    """``1h05m`` / ``4m09s``: for plans and progress lines."""
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
 def read_store(db: Optional[str]):
     """The database opened read-only for a listing or report command, its schema note (a database
     older than this ebtl, read as far as it goes) printed on stderr."""

@@ -1,13 +1,14 @@
 """`ebtl report ...`: tables rebuilt from the results database."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from enum import Enum
 from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, err_console, read_store, user_errors
+from ebtl_cli.common import DbOption, UserError, console, duration, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
 
 report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
@@ -233,7 +234,12 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
             raise UserError("name one or more study files, e.g. `ebtl report paper studies/alt_goal_main.yaml`")
         with read_store(db) as store:
             runs = _paper_runs(store, [str(s) for s in studies])
-            sections = build_report(store, runs, out, [str(s) for s in studies], pool_teacher_seeds)
+            t0 = time.monotonic()
+
+            def progress(message: str) -> None:   # one line per step on stderr: a big report takes minutes
+                err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
+                                  soft_wrap=True)
+            sections = build_report(store, runs, out, [str(s) for s in studies], pool_teacher_seeds, on_progress=progress)
         title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
         index, md = write_report(sections, out, title, PAPER_DEFINITIONS)
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))

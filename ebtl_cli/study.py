@@ -14,7 +14,7 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, DeviceOption, UserError, console, err_console, read_store, user_errors
+from ebtl_cli.common import DbOption, DeviceOption, UserError, console, duration, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
 
 study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", no_args_is_help=True)
@@ -22,16 +22,11 @@ study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", 
 StudyArg = typer.Argument(..., help="study file (YAML), e.g. studies/alt_goal_main.yaml")
 
 
-def _duration(seconds: float) -> str:
-    seconds = int(seconds)
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
-
-
 def _plan_line(summary: dict, jobs: int) -> str:
     teachers = f"{summary['teachers']} teacher{'s' if summary['teachers'] != 1 else ''}"
     return (f"{summary['runs']} runs ({teachers}), {summary['env_steps']:,} env steps; "
             f"{summary['finished']} finished, {summary['to_train']} to train ({summary['env_steps_left']:,} env steps, "
-            f"about {_duration(summary['estimate_s'])} with {jobs} job(s) at this database's recorded throughput)")
+            f"about {duration(summary['estimate_s'])} with {jobs} job(s) at this database's recorded throughput)")
 
 
 class StudyProgress:

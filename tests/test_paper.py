@@ -57,6 +57,7 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     out = tmp_path / "report"
     res = ebtl("report", "paper", study, "--out", out, "--db", db)
     assert res.exit_code == 0, res.output
+    assert "report [0m" in res.output and "energy scores of every recorded step of" in res.output   # progress lines
     md = (out / "report.md").read_text()
     for title in ("Relative transfer performance", "Correct and incorrect guidance", "Evaluation returns",
                   "Energy-score distributions", "With vs without energy regularisation", "Energy quantile per cell",

@@ -25,6 +25,7 @@ import base64
 import html
 import shlex
 import textwrap
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -689,9 +690,11 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
 # ---------------------------------------------------------------- the report
 
 def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
-                 pool_teacher_seeds: bool = False) -> list[Section]:
+                 pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None) -> list[Section]:
     """Every paper item the selected runs can fill (per target env), in the paper's order.
-    ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run)."""
+    ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
+    ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes)."""
+    say = on_progress or (lambda message: None)
     out = Path(out)
     figs = out / "figures"
 
@@ -701,17 +704,25 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     transfers = runs[runs["kind"] == "transfer"].reset_index(drop=True)
     teacher_ids = set(transfers["teacher_run_id"].dropna().astype(int)) | set(runs.loc[runs["kind"] == "teacher", "id"])
     teachers = pd.DataFrame([store.get_run(int(i)) for i in sorted(teacher_ids)])
+    if not transfers.empty:
+        say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
     sections: list[Section] = []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
         family = "overcooked" if env.startswith("overcooked") else "minigrid"
+        n = int((transfers["env"] == env).sum())
         if family == "minigrid":
+            say(f"{env}: relative transfer performance and guidance")
             sections += [item_transfer_grid(store, table, env, figs, cmd), item_guidance(store, table, env, figs, cmd)]
+        say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
+        say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
         sections.append(item_energy(store, transfers, env, figs, cmd))
         if family == "minigrid":
+            say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
     if not teachers.empty:
+        say(f"teachers ({len(teachers)}), tables and sensitivity")
         sections.append(item_teachers(store, teachers, cmd))
         sections.append(item_tables(store, transfers if not transfers.empty else teachers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
