@@ -205,11 +205,16 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
+def _key_cell(value):
+    """A configuration key's table cell: "–" for NaN (a key that is not this method's)."""
+    return "–" if isinstance(value, float) and value != value else value
+
+
 def _summary_rows(table: pd.DataFrame, by: list[str], values: list[str]) -> list[dict]:
     summ = stats.summarize(table, by, values)
     rows = []
     for r in summ.to_dict("records"):
-        row = {k: ("–" if isinstance(r[k], float) and r[k] != r[k] else r[k]) for k in by}   # NaN: not this method's key
+        row = {k: _key_cell(r[k]) for k in by}
         for v in values:
             row[f"{v} mean [95% CI]"] = _fmt_ci(r[f"{v}_mean"], r[f"{v}_mean_low"], r[f"{v}_mean_high"])
             row[f"{v} IQM [95% CI]"] = _fmt_ci(r[f"{v}_iqm"], r[f"{v}_iqm_low"], r[f"{v}_iqm_high"])
@@ -513,10 +518,11 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
     keys = [k for k in by if k != "regularised"]
     rows = []
     for key, g in t.groupby(keys, dropna=False, sort=True):
-        plain, energy = g.loc[~g["regularised"].astype(bool), "auc"], g.loc[g["regularised"].astype(bool), "auc"]
+        regularised = g["regularised"].astype(bool)
+        plain, energy = g.loc[~regularised, "auc"], g.loc[regularised, "auc"]
         if plain.empty or energy.empty:
             continue
-        row = {k: ("–" if isinstance(v, float) and v != v else v) for k, v in zip(keys, key)}
+        row = {k: _key_cell(v) for k, v in zip(keys, key)}
         row["AUC energy − plain, mean [95% CI]"] = _fmt_ci(*stats.difference_interval(plain, energy, "mean"))
         row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
         rows.append(row)

@@ -75,6 +75,11 @@ def _stat(a: np.ndarray, statistic: str, axis: int | None = None):
     return iqm(a, axis=axis) if statistic == "iqm" else (float(a.mean()) if axis is None else a.mean(axis=axis))
 
 
+def _boot(rng: np.random.Generator, a: np.ndarray, statistic: str, reps: int) -> np.ndarray:
+    """``statistic`` of ``reps`` resamples of ``a`` (each ``a.size`` values drawn with replacement)."""
+    return _stat(a[rng.integers(0, a.size, size=(int(reps), a.size))], statistic, axis=1)
+
+
 def _bounds(boot: np.ndarray, confidence: float, axis: int = 0) -> tuple:
     q = [100.0 * (1.0 - confidence) / 2.0, 100.0 * (1.0 + confidence) / 2.0]
     low, high = np.percentile(boot, q, axis=axis)
@@ -96,9 +101,7 @@ def interval(x, statistic: str = "mean", confidence: float = 0.95, reps: int = D
     point = _stat(a, statistic)
     if n == 1:
         return point, float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    boot = _stat(a[rng.integers(0, n, size=(int(reps), n))], statistic, axis=1)
-    low, high = _bounds(boot, confidence)
+    low, high = _bounds(_boot(np.random.default_rng(seed), a, statistic, reps), confidence)
     return point, float(low), float(high)
 
 
@@ -118,9 +121,8 @@ def difference_interval(before, after, statistic: str = "mean", confidence: floa
     if a.size < 2 or b.size < 2:
         return point, float("nan"), float("nan")
     rng = np.random.default_rng(seed)
-    boot_a = _stat(a[rng.integers(0, a.size, size=(int(reps), a.size))], statistic, axis=1)
-    boot_b = _stat(b[rng.integers(0, b.size, size=(int(reps), b.size))], statistic, axis=1)
-    low, high = _bounds(boot_b - boot_a, confidence)
+    boot_a = _boot(rng, a, statistic, reps)   # before first: the order of the draws is documented
+    low, high = _bounds(_boot(rng, b, statistic, reps) - boot_a, confidence)
     return point, float(low), float(high)
 
 
