@@ -200,6 +200,14 @@ def test_transfer_grid_gives_auc_and_flags_a_near_zero_baseline(tmp_path):
     assert f"below {SMALL_BASELINE_AUC} in 1 of 2 runs (lowest 0.0010)" in sec.body
     table.loc[table["method"] == "none", "auc"] = [0.1, 0.2]
     assert "below" not in item_transfer_grid(Store(), table, "e", tmp_path, lambda args: "").body
+    # one q (a chosen cell retrained on fresh seeds) is one row, paired by seed with no transfer
+    one = table[(table["method"] == "none") | (table["q"] == 0.5)]
+    sec = item_transfer_grid(Store(), one, "e", tmp_path, lambda args: "")
+    assert not sec.missing and len(sec.rows) == 1
+    assert sec.rows[0]["rtp mean [95% CI]"].startswith("162.500")    # seed 0: 100 x (0.35 - 0.1) / 0.1, seed 1: 75
+    # no EBTL run at all: missing, saying what to run
+    assert "needs EBTL runs" in item_transfer_grid(Store(), table[table["method"] == "none"], "e", tmp_path,
+                                                   lambda args: "").missing
 
 
 def test_report_pools_students_of_teachers_that_differ_only_in_their_seed(tmp_path):

@@ -254,8 +254,9 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
         sec.missing = ("the no-transfer runs never scored (AUC 0), so performance relative to them is undefined; "
                        "train longer (the paper's Locked Room budget is 1M steps)")
         return sec
-    if grid["q"].nunique() < 2 or (t["method"] == "none").sum() == 0:
-        sec.missing = ("needs EBTL runs at two or more q (q = -1 or action advising for guidance everywhere) and "
+    # one q is enough: a study that retrains one chosen cell on fresh seeds asks for exactly this number
+    if grid.empty or (t["method"] == "none").sum() == 0:
+        sec.missing = ("needs EBTL runs (or action advising: q = -1, guidance everywhere) and "
                        f"no-transfer runs of the same env and budget: {_study_to_run(env, 'grid')}")
         return sec
     grid["decay"] = grid["decay"].astype(float)
