@@ -272,8 +272,12 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
         for line, g in summ[summ["teacher"] == teacher].groupby([k for k in by if k not in ("teacher", "q")]):
             g = g.sort_values("q")
             label = f"decays to 0 at {line[0]:.0%} of training" + (f", {line[1]}" if len(line) > 1 and line[1] else "")
-            ax.plot(g["q"], g["rtp_mean"], marker="o", label=label)
-            ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
+            (drawn,) = ax.plot(g["q"], g["rtp_mean"], marker="o", label=label)
+            if len(g) == 1:  # one q: a band over one point is invisible, so an error bar
+                ax.errorbar(g["q"], g["rtp_mean"], yerr=[g["rtp_mean"] - g["rtp_mean_low"], g["rtp_mean_high"] - g["rtp_mean"]],
+                            fmt="none", capsize=4, color=drawn.get_color())
+            else:
+                ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xlabel("energy threshold q (-1: guidance in every state)")
         ax.set_title(_panel_title(teacher), fontsize=9)
