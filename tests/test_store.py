@@ -217,7 +217,7 @@ def test_0004_rehashes_runs_without_the_recipe_name_and_leaves_unreproducible_ha
 
     from ebtl_core.recipe import load_recipe
 
-    spec = importlib.util.spec_from_file_location("rev0004", ROOT / "db/versions/0004_identity_without_recipe_name.py")
+    spec = importlib.util.spec_from_file_location("rev0004", ROOT / "ebtl_core/store/migrations/versions/0004_identity_without_recipe_name.py")
     rev = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(rev)
     recipe = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
@@ -877,7 +877,7 @@ def test_concurrent_wal_conversions_of_fresh_files_all_succeed(tmp_path):
 
 
 def test_alembic_command_line(tmp_path):
-    """The documented developer workflow: alembic -c db/alembic.ini -x db=URL ..."""
+    """The documented developer workflow: alembic -c ebtl_core/store/migrations/alembic.ini -x db=URL ..."""
     from ebtl_core.store import DB_DIR
 
     from alembic.config import CommandLine, Config

@@ -1,6 +1,6 @@
 """Tables of the results database (SQLAlchemy Core).
 
-The schema is owned by Alembic (``db/versions``); these definitions are the in-code mirror used for
+The schema is owned by Alembic (``ebtl_core/store/migrations/versions``); these definitions are the in-code mirror used for
 queries and for ``alembic revision --autogenerate``. ``tests/test_store.py`` checks that the migrated
 schema and these tables agree, so a change here without a migration fails the tests.
 

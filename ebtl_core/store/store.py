@@ -54,8 +54,8 @@ else:
 
     np = _LazyNumpy()
 
-#: The Alembic migration environment of this checkout (repo-root ``db/``).
-DB_DIR = Path(ebtl_core.__file__).resolve().parents[1] / "db"
+#: The Alembic migration environment, shipped inside the package (so a wheel install can open a database).
+DB_DIR = Path(__file__).resolve().parent / "migrations"
 BUSY_TIMEOUT_S = 30.0
 DEFAULT_DB_NAME = "ebtl.db"
 ARTIFACTS_DIR_NAME = "ebtl-artifacts"
@@ -443,7 +443,7 @@ def _parse_versions(versions: Path) -> tuple[str, frozenset[str]] | None:
 
 
 def _script_info() -> tuple[str, frozenset[str]]:
-    """(head revision, all known revisions) of db/versions; read once per process."""
+    """(head revision, all known revisions) of migrations/versions; read once per process."""
     global _SCRIPT_INFO
     if _SCRIPT_INFO is None:
         info = _parse_versions(DB_DIR / "versions")
@@ -459,7 +459,7 @@ def _script_info() -> tuple[str, frozenset[str]]:
 #: The revision that took the recipe's name out of run identity (a data migration of runs.recipe_hash).
 IDENTITY_REVISION = "0004"
 
-#: Alembic's bookkeeping table (db/env.py keeps alembic's default name and schema).
+#: Alembic's bookkeeping table (migrations/env.py keeps alembic's default name and schema).
 _VERSION_TABLE = sa.table("alembic_version", sa.column("version_num", sa.String(32)))
 
 

@@ -4,7 +4,7 @@ Two ways in:
 - programmatically, from ``ebtl_core.store.Store.open``: the caller passes an open connection (already
   inside a write transaction) in ``config.attributes["connection"]``; it is reused as is, so the whole
   upgrade is one transaction and SQLite's pragmas (WAL, busy timeout, foreign keys) apply;
-- from the alembic command line (``alembic -c db/alembic.ini ...``): the database is ``-x db=URL``, else
+- from the alembic command line (``alembic -c ebtl_core/store/migrations/alembic.ini ...``): the database is ``-x db=URL``, else
   ``EBTL_DB``, else ``./ebtl.db`` (the same rule as ``ebtl --db``), and the engine is built the way ebtl
   builds it.
 """
