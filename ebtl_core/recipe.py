@@ -17,6 +17,7 @@ import yaml
 from pydantic import (BaseModel, ConfigDict, Field, PlainSerializer, PlainValidator, ValidationError, field_validator,
                       model_serializer, model_validator)
 
+from ebtl_core import shipped
 from ebtl_core.errors import RecipeError  # noqa: F401  (raised here; its torch-free home serves the CLI)
 
 
@@ -428,7 +429,9 @@ def validate(data: dict, source: str = "recipe") -> Recipe:
 
 
 def load_recipe(path: str | Path, overrides: list[str] | None = None) -> Recipe:
-    data = apply_overrides(load_raw(path), overrides or [])
+    """A recipe file, or a shipped recipe by name (``minigrid/demo``; ``ebtl_core.shipped``), resolved
+    and validated; ``overrides`` are ``--set`` texts."""
+    data = apply_overrides(load_raw(shipped.resolve(path, "recipe")), overrides or [])
     return validate(data, str(path))
 
 

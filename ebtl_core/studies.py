@@ -32,6 +32,7 @@ from typing import Any, Callable
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from ebtl_core import shipped
 from ebtl_core.errors import RecipeError, RunError
 from ebtl_core.recipe import Recipe, load_recipe
 from ebtl_core.store import StoreError
@@ -154,8 +155,9 @@ def _flatten_axes(axes: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_study(path: str | Path) -> Study:
-    """Read, validate and expand a study file; every planned recipe is validated now (one line on error)."""
-    path = Path(path)
+    """Read, validate and expand a study file (or a shipped study by name, ``alt_goal_main``;
+    ``ebtl_core.shipped``); every planned recipe is validated now (one line on error)."""
+    path = shipped.resolve(path, "study")
     if not path.is_file():
         raise RecipeError(f"study file not found: {path}")
     try:

@@ -104,7 +104,7 @@ def test_same_seed_same_numbers(db):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["teacher", "train", "nope.yaml"], "recipe file not found"),
+    (["teacher", "train", "nope.yaml"], "no recipe 'nope.yaml': not a file, and not a shipped recipe"),
     (["teacher", "train", TEACHER, "--set", "ppo.lrr=1"], "unknown key 'ppo.lrr'"),
     (["teacher", "train", TEACHER, "--set", "ppo.gamma=2"], "'ppo.gamma'"),
     (["teacher", "train", TRANSFER], "use `ebtl transfer`"),
