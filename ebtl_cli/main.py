@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from ebtl_cli import envs, export, listing, report, study, training
+from ebtl_cli import envs, export, listing, recipes, report, study, training
 
 app = typer.Typer(
     name="ebtl",
@@ -21,6 +21,7 @@ app.add_typer(listing.list_app, name="list")
 app.add_typer(listing.show_app, name="show")
 app.add_typer(report.report_app, name="report")
 app.add_typer(envs.env_app, name="env")
+app.add_typer(recipes.recipes_app, name="recipes")
 app.command("export")(export.export)
 
 
