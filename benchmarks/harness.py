@@ -218,7 +218,7 @@ def create_run(runner_mod, store, recipe, name: str, recipe_path: Path, **kw) ->
     """``ebtl_core.runs.create_run`` without its git-revision lookup (it runs `git rev-parse`; the
     benchmarks record the code version in ``conditions["code_sha256"]`` instead and run no git)."""
     from ebtl_core import runs
-    with patched(runs, "git_revision", lambda: None):
+    with patched(runs, "git_revision", lambda: None), patched(runs, "git_dirty", lambda: None):
         return runs.create_run(store, recipe, name=name, recipe_path=str(recipe_path), command=None, **kw)
 
 

@@ -102,6 +102,7 @@ def show_run(
             evals = store.evaluations(info["id"])
             ckpts = store.checkpoints(info["id"])
             scores = store.energy_scores(info["id"])
+            segments = store.segments(info["id"])
         energy = None
         if len(scores):
             qs = np.quantile(scores, [0.0, 0.1, 0.2, 0.5, 0.8, 0.9, 1.0])
@@ -114,11 +115,12 @@ def show_run(
             out["evaluations"] = json.loads(evals.to_json(orient="records"))
             out["checkpoints"] = json.loads(ckpts.to_json(orient="records", date_format="iso"))
             out["energy_scores"] = energy
+            out["segments"] = [{**seg, "started_at": seg["started_at"].isoformat()} for seg in segments]
             typer.echo(json.dumps(out, indent=2, default=str))
             return
         fields = ["id", "name", "kind", "method", "env", "seed", "status", "stored_status", "current_step", "total_steps",
-                  "teacher_run_id", "quantile", "tau", "recipe_path", "recipe_hash", "git_rev", "device", "pid", "host",
-                  "created_at", "started_at", "finished_at", "heartbeat_at", "error"]
+                  "teacher_run_id", "quantile", "tau", "recipe_path", "recipe_hash", "git_rev", "git_dirty", "device", "pid",
+                  "host", "created_at", "started_at", "finished_at", "heartbeat_at", "error"]
         from rich.table import Table
         table = Table(show_header=False, title=f"run {info['id']}")
         for f in fields:
@@ -127,6 +129,12 @@ def show_run(
             if info.get(f) is not None:
                 table.add_row(f, str(info[f]))
         console.print(table)
+        if segments:
+            from ebtl_core.provenance import platform_summary
+            print_table(["segment", "from step", "started", "git", "platform"],
+                        [(seg["idx"], f"{seg['start_step']:,}", seg["started_at"].strftime("%Y-%m-%d %H:%M:%S"),
+                          (seg["git_rev"] or "-") + (" dirty" if seg["git_dirty"] else ""), platform_summary(seg["platform"]))
+                         for seg in segments], title="where it trained (bit identity holds on one platform)")
         if not evals.empty:
             cols = [c for c in ("step", "episodes", "mean_return", "std_return", "success_rate") if c in evals.columns]
             print_frame(evals[cols], Format.table, title="evaluations (policy alone)")

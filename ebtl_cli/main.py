@@ -12,6 +12,20 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from ebtl_core.provenance import version_text
+        typer.echo(version_text())
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and git revision (dirty: uncommitted changes) and exit")):
+    """Energy-Based Transfer Learning: train teachers, transfer to students, report from the results database."""
+
 app.add_typer(training.teacher_app, name="teacher")
 app.command("transfer")(training.transfer)
 app.command("resume")(training.resume)

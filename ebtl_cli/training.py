@@ -157,25 +157,49 @@ def reproduce(
     device: str = DeviceOption,
 ):
     """Train a finished run again from the recipe it recorded (its teacher first) and compare every recorded
-    row: exit 0 when all are identical, 1 when any differs."""
+    row. Where the stored runs trained on this platform (CPU, kernel ISA, library versions, threads), bit
+    identity is expected: exit 0 when all rows are identical, 1 when any differs. On another platform it
+    reports how far the two agree (first differing action, AUC beside the seed-to-seed spread) and exits 1
+    only if the runs do not even record the same rows."""
     import tempfile
     from unittest import mock
     with user_errors():
-        from ebtl_core.reproduce import compare, retrain
+        from ebtl_core.reproduce import agreement, compare, expectation, retrain
         from ebtl_core.store import Store
         from ebtl_cli.listing import print_table
         device = check_device(device)
         with Store.open(db) as source, tempfile.TemporaryDirectory(prefix="ebtl-reproduce-") as scratch:
             run_id = source.get_run(run)["id"]  # a bad reference fails before anything is made
+            expect = expectation(source, run_id, device)
+            if expect.bit_identical:
+                notice("same platform as every stored segment: expecting bit-identical rows")
+            else:
+                notice("another platform than the stored run's: expecting last-bit differences, so agreement is "
+                       "reported instead of bit identity")
+                for reason in expect.reasons:
+                    notice(f"  {reason}")
+                if expect.hint:
+                    notice(expect.hint)
             url = into or f"sqlite:///{Path(scratch) / 'reproduce.db'}"
             # a scratch database keeps its checkpoints in the scratch directory too (removed with it)
             artifacts = {"EBTL_ARTIFACTS": str(Path(scratch) / "artifacts")} if into is None else {}
             with mock.patch.dict(os.environ, artifacts), Store.open(url) as target:
                 trained = retrain(source, target, run_id, device, _train, notice)
                 rows = [c for src, dst in trained.items() for c in compare(source, src, target, dst)]
+                agree = [] if expect.bit_identical else [agreement(source, src, target, dst) for src, dst in trained.items()]
         print_table(["run", "table", "rows", "rerun rows", "same", "detail"],
                     [(c.run, c.table, c.rows, c.rerun_rows, "yes" if c.same else "NO", c.detail) for c in rows])
         bad = [c for c in rows if not c.same]
+        if bad and agree:
+            for a in agree:
+                console.print(f"{a.run}: {a.line()}", highlight=False, markup=False, soft_wrap=True)
+            if not all(a.structure_same for a in agree):
+                console.print("differs beyond platform noise: the rerun did not record the same rows (steps, "
+                              "evaluations or checkpoints)", highlight=False)
+                raise typer.Exit(1)
+            console.print(f"agrees as far as another platform allows: {len(bad)} of {len(rows)} tables differ in "
+                          f"values, none in structure", highlight=False)
+            return
         if bad:
             console.print(f"differs: {len(bad)} of {len(rows)} tables are not identical", highlight=False)
             raise typer.Exit(1)

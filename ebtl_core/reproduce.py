@@ -1,10 +1,17 @@
 """Train a stored run again from the recipe it recorded (its teacher first, the same way) into another
 database, and compare every row the two recorded: the check that the same recipe and seed give the
-same numbers on this machine with this code (``ebtl reproduce RUN``).
+same numbers with this code (``ebtl reproduce RUN``).
 
 What is compared: the step, episode, evaluation and metric rows, the teacher's energy scores and OOD
 scores, and the checkpoint steps, ids and timestamps aside. A column the stored run never filled (a
 database older than it) is left out and said; anything else must be equal, bit for bit.
+
+Bit identity is expected only where every segment of the stored runs trained on this platform
+(``expectation``: the CPU, torch's kernel ISA, library versions, threads; ebtl_core/provenance.py).
+On another platform the numbers drift in the last bits and a sampled action flips sooner or later,
+after which the two runs are different samples of one experiment; ``agreement`` then says how far
+they agree: the first step where an action differs, the largest float difference before it, and the
+AUC / final-return difference beside the seed-to-seed spread of the stored run's configuration.
 """
 from __future__ import annotations
 
@@ -15,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.errors import RunError
+from ebtl_core.provenance import numeric_platform, platform_differences
 from ebtl_core.recipe import stored_recipe
 
 UNCOMPARED = ("id", "run_id", "created_at")
@@ -110,7 +118,8 @@ def _first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str:
         same = (x.isna() & y.isna()) | (x == y)
         if not bool(same.all()):
             i = int(np.flatnonzero(~same.to_numpy())[0])
-            return f"{col} differs in {int((~same).sum()):,} rows, first at row {i}: {x.iloc[i]!r} stored, {y.iloc[i]!r} rerun"
+            shown = [v.item() if hasattr(v, "item") else v for v in (x.iloc[i], y.iloc[i])]
+            return f"{col} differs in {int((~same).sum()):,} rows, first at row {i}: {shown[0]!r} stored, {shown[1]!r} rerun"
     return ""
 
 
@@ -128,3 +137,122 @@ def compare(source, run_id: int, target, rerun_id: int) -> list[Comparison]:
         note = f"not compared (not recorded in the stored run): {', '.join(unfilled)}" if unfilled else ""
         out.append(Comparison(name, table, len(a), len(b), detail == "", detail or note))
     return out
+
+
+# ---------------------------------------------------------------- across platforms
+
+@dataclass
+class Expectation:
+    """Whether a rerun here should give the stored rows bit for bit, and why not."""
+
+    bit_identical: bool
+    reasons: list[str]  # one line per stored segment that ran elsewhere (or was never recorded)
+    hint: str = ""      # how to force the stored kernels here, where only the kernel level differs
+
+
+def _chain(source, run_id: int) -> list[dict]:
+    info = source.get_run(run_id)
+    teacher = info.get("teacher_run_id")
+    return [info] + (_chain(source, int(teacher)) if teacher is not None else [])
+
+
+def expectation(source, run_id: int, device: str = "cpu") -> Expectation:
+    """Compare the platform of every training segment of ``run_id`` and its teachers with this one."""
+    here = numeric_platform(device)
+    reasons, forced = [], set()
+    for info in _chain(source, run_id):
+        segments = source.segments(info["id"])
+        if not segments:
+            reasons.append(f"run {info['id']} ({info['name']}) recorded no platform (made before ebtl recorded "
+                           f"one): bit identity only if it trained on a platform like this one")
+        for seg in segments:
+            diff = platform_differences(seg["platform"], {**here, "threads": seg["platform"].get("threads")})
+            p = seg["platform"]
+            if diff and all(d.split(":")[0] in ("cpu_capability", "kernel_variables") for d in diff):
+                forced.add(tuple(sorted({"ATEN_CPU_CAPABILITY": str(p.get("cpu_capability")).lower(),
+                                         **(p.get("kernel_variables") or {})}.items())))
+            if diff:
+                reasons.append(f"run {info['id']} ({info['name']}) segment {seg['idx']} (from step "
+                               f"{seg['start_step']:,}) trained elsewhere: {'; '.join(diff)}")
+    hint = ""
+    if len(forced) == 1 and len(reasons) == sum(1 for r in reasons if "trained elsewhere" in r):
+        hint = ("the stored runs differ from this platform in the kernel level only: "
+                + " ".join(f"{k}={v}" for k, v in next(iter(forced))) + " ebtl reproduce ... forces it here "
+                "(bit identity on a CPU of the same vendor that supports it)")
+    return Expectation(not reasons, reasons, hint)
+
+
+@dataclass
+class Agreement:
+    """How far a rerun on another platform agrees with the stored run."""
+
+    run: str
+    first_action_difference: int | None    # global step; None: every action equal (or no step rows)
+    step_rows: int
+    max_rel_difference: float | None        # largest relative float difference before it (phi, reward, ...)
+    auc: float
+    rerun_auc: float
+    final_return: float
+    rerun_final_return: float
+    seed_spread: float | None               # std of AUC over the stored configuration's seeds (None: < 2)
+    seeds: int
+    structure_same: bool                    # the same rows exist (counts of steps, evaluations, checkpoints)
+
+    def line(self) -> str:
+        if self.step_rows == 0:
+            actions = "no step rows recorded"
+        elif self.first_action_difference is None:
+            actions = f"every action of {self.step_rows:,} step rows equal"
+        else:
+            actions = f"actions equal up to global step {self.first_action_difference:,}"
+        if self.max_rel_difference is not None:
+            before = "" if self.first_action_difference is None else " before it"
+            actions += f" (phi and reward{before} within {self.max_rel_difference:.1e} relative)"
+        d_auc = self.rerun_auc - self.auc
+        if self.seed_spread is None:
+            spread = "no seed-to-seed spread to scale it (fewer than 2 finished seeds of this configuration here)"
+        elif self.seed_spread == 0:
+            spread = f"the configuration's {self.seeds} seeds have the same AUC (sd 0 over {self.seeds} seeds)"
+        else:
+            spread = (f"{abs(d_auc) / self.seed_spread:.2f} seed-to-seed standard deviations "
+                      f"(sd {self.seed_spread:.3f} over {self.seeds} seeds)")
+        return (f"{actions}; AUC {self.auc:.4f} stored, {self.rerun_auc:.4f} rerun ({d_auc:+.4f}: {spread}); "
+                f"final return {self.final_return:.3f} stored, {self.rerun_final_return:.3f} rerun")
+
+
+def _seed_spread(source, run_id: int) -> tuple[float | None, int]:
+    from ebtl_core.analysis.metrics import curve_auc
+    from ebtl_core.analysis.tables import config_key, config_of
+    info = source.get_run(run_id)
+    runs = source.list_runs(kind=info["kind"], status="finished")
+    key = config_key(config_of(info))
+    aucs = [curve_auc(source.evaluations(r["id"])) for r in runs.to_dict("records")
+            if config_key(config_of(r)) == key]
+    aucs = [a for a in aucs if a == a]
+    return (float(np.std(aucs, ddof=1)) if len(aucs) >= 2 else None), len(aucs)
+
+
+def agreement(source, run_id: int, target, rerun_id: int) -> Agreement:
+    """How far ``rerun_id`` (trained here, on another platform) agrees with ``run_id``."""
+    from ebtl_core.analysis.metrics import curve_auc, final_return
+    a_all, b_all = _tables(source, run_id), _tables(target, rerun_id)
+    a, b = _clean(a_all["steps"], "steps"), _clean(b_all["steps"], "steps")
+    structure = all(len(_clean(a_all[t], t)) == len(_clean(b_all[t], t)) for t in ("steps", "evaluations", "checkpoints"))
+    first, max_rel = None, None
+    if len(a) and len(a) == len(b):
+        differs = a["action"].to_numpy() != b["action"].to_numpy()
+        cut = int(np.argmax(differs)) if differs.any() else len(a)
+        first = int(a["global_step"].iloc[cut]) if differs.any() else None
+        rel = [0.0]
+        for col in ("phi", "reward"):
+            if col in a.columns:
+                x = a[col].iloc[:cut].to_numpy(dtype=float)
+                y = b[col].iloc[:cut].to_numpy(dtype=float)
+                ok = ~(np.isnan(x) | np.isnan(y))
+                if ok.any():
+                    rel.append(float(np.max(np.abs(x[ok] - y[ok]) / np.maximum(np.abs(x[ok]), 1e-12))))
+        max_rel = max(rel)
+    spread, seeds = _seed_spread(source, run_id)
+    ea, eb = a_all["evaluations"], b_all["evaluations"]
+    return Agreement(source.get_run(run_id)["name"], first, len(a), max_rel, curve_auc(ea), curve_auc(eb),
+                     final_return(ea), final_return(eb), spread, seeds, structure)

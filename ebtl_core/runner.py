@@ -24,6 +24,7 @@ import torch
 from ebtl_core import checkpoints
 from ebtl_core.energy import EnergyRegularization, score_states
 from ebtl_core.envs import episode_limit, family, make_env
+from ebtl_core.provenance import git_dirty, git_revision, numeric_platform
 from ebtl_core.errors import RunError  # noqa: F401  (re-exported: runner errors are RunErrors)
 from ebtl_core.evaluation import EVAL_SEED_OFFSET, evaluate
 from ebtl_core.methods import Method, Teacher, get
@@ -248,6 +249,8 @@ class Runner:
                 self._restore()
             if self.method.run_fields():
                 self.store.update_run(self.run_id, **self.method.run_fields())
+            # each stretch of training records what it computes on: bit identity holds within a platform
+            self.store.add_segment(self.run_id, self.step, numeric_platform(str(self.device)), git_revision(), git_dirty())
             self.store.set_status(self.run_id, "running")
         except KeyboardInterrupt:
             self._fail("interrupted", f"run {self.run_id} interrupted by the user before it started")

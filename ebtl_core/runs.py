@@ -10,7 +10,6 @@ checks what it can before it writes anything, creates the run row, and returns a
 from __future__ import annotations
 
 import fnmatch
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -24,18 +23,10 @@ from ebtl_core.envs import env_label, make_env
 from ebtl_core.errors import RunError
 from ebtl_core.methods import Teacher, get
 from ebtl_core.nets import tanh_saturation
+from ebtl_core.provenance import git_dirty, git_revision
 from ebtl_core.recipe import Recipe, stored_recipe
 from ebtl_core.store import StoreError
 from ebtl_core.runner import Progress, Runner, build_net
-
-
-def git_revision() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
-                             cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
 
 
 def run_name(base: str, method: str | None, seed: int) -> str:
@@ -57,7 +48,7 @@ def create_run(store, recipe: Recipe, *, name: str | None, recipe_path: str | No
     fields = dict(kind=recipe.kind, env=env_label(recipe.env), seed=recipe.seed, recipe_text=recipe.to_yaml(),
                   recipe_hash=recipe.hash(), total_steps=recipe.train.steps, method=method,
                   teacher_run_id=teacher.run_id if teacher else None, recipe_path=recipe_path, command=command,
-                  git_rev=git_revision(), device=device)
+                  git_rev=git_revision(), git_dirty=git_dirty(), device=device)
     if name is not None:
         return store.create_run(name=name, **fields)
     return store.create_run(name=default_name(recipe, recipe_path), unique=True, **fields)

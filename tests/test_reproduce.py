@@ -31,6 +31,7 @@ def test_reproduce_retrains_teacher_and_student_and_finds_a_changed_row(tmp_path
 
     res = _invoke(["reproduce", "S"], db)
     assert "reproduced: all 14 tables of 2 run(s) are identical" in res.output
+    assert "same platform as every stored segment: expecting bit-identical rows" in res.output
     assert "retraining run 1 (T" in res.output and "retraining run 2 (S" in res.output
     with Store.open(f"sqlite:///{db}") as store:
         assert [r["name"] for r in store.list_runs().to_dict("records")] == ["T", "S"]  # nothing added to the source
@@ -63,3 +64,35 @@ def test_reproduce_refuses_what_it_cannot_compare(tmp_path, monkeypatch):
     engine.dispose()
     res = _invoke(["reproduce", "T"], db, code=1)
     assert "is interrupted, not finished" in res.output and "ebtl resume 1" in res.output
+
+
+def test_reproduce_on_another_platform_reports_agreement(tmp_path, monkeypatch):
+    """A run made with torch's default (non-vector) kernels, as on another CPU, then reproduced with this
+    machine's own: bit identity is not promised, so reproduce says so before training and reports how far
+    the two agree; a rerun that does not even record the same rows still fails."""
+    import os
+    import subprocess
+    import sys
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = tmp_path / "r.db"
+    for seed in (0, 1):  # two seeds: the AUC difference is shown beside their spread
+        subprocess.run([sys.executable, "-m", "ebtl_cli.main", "teacher", "train", str(MG / "teacher.yaml"), *TINY,
+                        "--seed", str(seed), "--name", f"T{seed}", "--db", f"sqlite:///{db}"], check=True,
+                       capture_output=True, env={**os.environ, "ATEN_CPU_CAPABILITY": "default"})
+    res = _invoke(["show", "run", "T0"], db)
+    assert "where it trained" in res.output and "DEFAULT kernels" in res.output and "ATEN_CPU_CAPABILITY=default" in res.output
+
+    res = _invoke(["reproduce", "T0"], db)
+    assert "another platform than the stored run's" in res.output
+    assert "cpu_capability: 'DEFAULT' ->" in res.output
+    assert "ATEN_CPU_CAPABILITY=default ebtl reproduce ... forces it here" in res.output
+    assert "T0: every action of 512 step rows equal" in res.output or "T0: actions equal up to global step" in res.output
+    assert "over 2 seeds)" in res.output  # the AUC difference beside the configuration's seed spread
+    assert "agrees as far as another platform allows" in res.output
+
+    engine = sa.create_engine(f"sqlite:///{db}")
+    with engine.begin() as conn:  # the stored run lost an evaluation: not platform noise
+        conn.execute(sa.text("DELETE FROM evaluations WHERE step = 256 AND run_id = 1"))
+    engine.dispose()
+    res = _invoke(["reproduce", "T0"], db, code=1)
+    assert "differs beyond platform noise" in res.output

@@ -45,6 +45,9 @@ def test_interrupted_run_resumes_to_identical_results(tmp_path):
         assert ea["mean_return"].tolist() == eb["mean_return"].tolist()
         assert list(store.energy_scores(full)) == pytest.approx(list(store.energy_scores(cut)))
         assert store.checkpoints(cut)["step"].tolist() == [512, 1024, 1536]
+        # each stretch of training recorded where it ran: the first start and the resume from 512
+        assert [(s["idx"], s["start_step"]) for s in store.segments(cut)] == [(0, 0), (1, 512)]
+        assert [s["start_step"] for s in store.segments(full)] == [0]
 
 
 def test_a_signal_stops_the_cli_cleanly(tmp_path):

@@ -112,6 +112,8 @@ runs = Table(
     Column("host", String(255), nullable=True),
     Column("quantile", Float, nullable=True),
     Column("tau", Float, nullable=True),
+    # 0005: the checkout had uncommitted changes when the run was created (NULL: unknown)
+    Column("git_dirty", Boolean, nullable=True),
     UniqueConstraint("name"),
     Index(None, "kind", "status"),
     Index(None, "teacher_run_id"),
@@ -215,6 +217,20 @@ ood_scores = Table(
     Column("phi", Float, nullable=False),
     Column("familiar", Boolean, nullable=False),
     sqlite_with_rowid=False,
+)
+
+# 0005: one row each time a run starts training (first start, every resume): the numeric platform
+# (JSON: CPU, torch's kernel ISA, library versions, threads) and the code revision of that stretch
+run_segments = Table(
+    "run_segments",
+    metadata,
+    Column("run_id", Integer, _run_fk(), primary_key=True, autoincrement=False),
+    Column("idx", Integer, primary_key=True, autoincrement=False),
+    Column("start_step", BigInteger, nullable=False),
+    Column("started_at", UTCDateTime, nullable=False),
+    Column("git_rev", String(64), nullable=True),
+    Column("git_dirty", Boolean, nullable=True),
+    Column("platform", Text, nullable=False),
 )
 
 # 0002: facts about the database itself; key 'database_id' holds a UUID made by the migration that

@@ -935,6 +935,7 @@ class Store:
         recipe_path: str | None = None,
         command: str | None = None,
         git_rev: str | None = None,
+        git_dirty: bool | None = None,
         device: str = "cpu",
         unique: bool = False,
     ) -> int:
@@ -961,6 +962,7 @@ class Store:
             recipe_path=None if recipe_path is None else str(recipe_path),
             command=command,
             git_rev=git_rev,
+            git_dirty=git_dirty,
             total_steps=int(total_steps),
             current_step=0,
             device=str(device),
@@ -1261,6 +1263,37 @@ class Store:
                 rows = list(zip([run_id] * values.size, range(values.size), values.tolist()))
                 self._bulk_insert(conn, t, ["run_id", "idx", "phi"], rows)
         return int(values.size)
+
+    def add_segment(self, run_id: int, start_step: int, platform: dict[str, Any], git_rev: str | None = None,
+                    git_dirty: bool | None = None) -> int:
+        """Record that ``run_id`` starts (or resumes) training at ``start_step`` on ``platform`` (a JSON-able
+        dict) with this code revision. Returns the segment's index (0 for the first start)."""
+        run_id = int(run_id)
+        t = m.run_segments
+        with self._write(f"record a segment of run {run_id}") as conn:
+            self._require_run(conn, run_id, "record a segment")
+            last = conn.execute(sa.select(sa.func.max(t.c.idx)).where(t.c.run_id == run_id)).scalar()
+            idx = 0 if last is None else int(last) + 1
+            conn.execute(t.insert().values(run_id=run_id, idx=idx, start_step=int(start_step), started_at=_now(),
+                                           git_rev=git_rev, git_dirty=git_dirty,
+                                           platform=json.dumps(platform, sort_keys=True)))
+        return idx
+
+    def segments(self, run_id: int) -> list[dict[str, Any]]:
+        """A run's training segments in order: idx, start_step, started_at, git_rev, git_dirty and
+        platform (a dict); empty for a run made before segments were recorded."""
+        t = m.run_segments
+        if t.name in self._absent_tables:
+            return []
+        with self._read() as conn:
+            rows = conn.execute(sa.select(t).where(t.c.run_id == int(run_id)).order_by(t.c.idx)).all()
+        out = []
+        for row in rows:
+            d = _row_dict(row)
+            d.pop("run_id", None)
+            d["platform"] = json.loads(d["platform"])
+            out.append(d)
+        return out
 
     def add_ood_scores(self, run_id: int, phi: Any, familiar: Any) -> int:
         """Store a teacher's energy scores on its fixed OOD set of target states (idx 0..n-1) with their
