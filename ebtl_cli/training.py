@@ -83,9 +83,13 @@ def teacher_train(
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device))
 
 
-def _method_help() -> str:
-    from ebtl_core.methods import methods
-    return "; ".join(f"{n}: {c.help}" for n, c in methods().items())
+def _list_methods(value: bool) -> None:
+    """``--list-methods``: eager, so it needs no RECIPE (as `--help` needs none)."""
+    if value:
+        from ebtl_core.methods import methods
+        for n, c in methods().items():
+            console.print(f"{n:10s} {c.help}", highlight=False)
+        raise typer.Exit()
 
 
 def transfer(
@@ -95,16 +99,12 @@ def transfer(
     set_: Optional[list[str]] = SetOption, steps: Optional[int] = StepsOption, seed: Optional[int] = SeedOption,
     name: Optional[str] = NameOption, db: Optional[str] = DbOption, device: str = DeviceOption,
     allow_teacher_mismatch: bool = typer.Option(False, "--allow-teacher-mismatch", help="use a teacher whose source task is not one the recipe's transfer.teacher_envs names"),
-    list_methods: bool = typer.Option(False, "--list-methods", help="list the transfer methods and exit"),
+    list_methods: bool = typer.Option(False, "--list-methods", callback=_list_methods, is_eager=True,
+                                      help="list the transfer methods and exit (no RECIPE needed)"),
     population: Optional[int] = PopulationOption,
 ):
     """Train a student on the target task with a transfer method guided by a frozen teacher."""
     with user_errors():
-        if list_methods:
-            from ebtl_core.methods import methods
-            for n, c in methods().items():
-                console.print(f"{n:10s} {c.help}", highlight=False)
-            return
         from ebtl_core import runs
         from ebtl_core.methods import methods
         from ebtl_core.recipe import load_recipe
