@@ -32,27 +32,29 @@ class TableFormat(str, Enum):
 
 
 
-def _transfer_selection(store, env, recipe, runs, teacher, study=None):
-    """The finished transfer runs the filters pick, within a study's when one is given; a one-line
-    error when none match."""
+def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer"):
+    """The finished runs of ``kind`` (None: teachers and students) the filters pick, within a study's
+    when one is given; a one-line error when none match."""
     from ebtl_core.analysis.tables import transfer_runs
+    what = f"finished {kind} runs" if kind else "finished runs"
     filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher))
     if study is not None:
         from ebtl_core.studies import load_study, study_runs
         chosen = study_runs(load_study(study), store)
-        chosen = chosen[chosen["kind"] == "transfer"].reset_index(drop=True) if not chosen.empty else chosen
+        if kind and not chosen.empty:
+            chosen = chosen[chosen["kind"] == kind].reset_index(drop=True)
         if chosen.empty:
-            raise UserError(f"study {study} has no finished transfer runs yet; `ebtl study status {study}` shows it")
+            raise UserError(f"study {study} has no {what} yet; `ebtl study status {study}` shows it")
         if filtered:   # --env / --recipe / --run / --teacher narrow the study's runs
-            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
+            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind)
             ids = set(picked["id"]) if not picked.empty else set()
             chosen = chosen[chosen["id"].isin(ids)].reset_index(drop=True)
             if chosen.empty:
-                raise UserError(f"none of study {study}'s finished transfer runs match --env / --recipe / --run / --teacher")
+                raise UserError(f"none of study {study}'s {what} match --env / --recipe / --run / --teacher")
         return chosen
-    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher)
+    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind)
     if chosen.empty:
-        raise UserError("no finished transfer runs match; see `ebtl list runs --kind transfer`")
+        raise UserError(f"no {what} match; see `ebtl list runs{' --kind ' + kind if kind else ''}`")
     return chosen
 
 
@@ -101,11 +103,13 @@ def plot(
     teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter,
     db: Optional[str] = DbOption,
 ):
-    """Evaluation-return curves per method (mean +- std over seeds), one panel per target env."""
+    """Training curves per configuration (mean over seeds, shaded +- 1 std), one column per env: evaluation
+    return, success rate (where the env records it) and the guided fraction (students with a teacher).
+    Teachers plot too (their source task is a column of its own); --teacher keeps to its students."""
     with user_errors():
         from ebtl_core.analysis.plots import curves_frame, plot_curves
         with read_store(db) as store:
-            curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study))
+            curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study, kind=None))
         console.print(f"wrote {plot_curves(curves, out)}")
 
 

@@ -38,3 +38,38 @@ def test_list_methods_needs_no_recipe():
     assert [line.split()[0] for line in lines] == ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"]
     res = ebtl("transfer")   # without it a recipe is still required
     assert res.exit_code == 2 and "RECIPE" in res.output.upper()
+
+
+@pytest.fixture(scope="module")
+def student(db):
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "ux-teacher-s0", *TINY, "--name", "ux-ebtl", "--db", db)
+    assert res.exit_code == 0, res.output
+    return "ux-ebtl"
+
+
+def _figures(monkeypatch):
+    """The figures `report plot` saves, kept for a look at their panels and legends."""
+    from ebtl_core.analysis import plots
+    saved, real = [], plots._save
+    monkeypatch.setattr(plots, "_save", lambda plt, fig, out: (saved.append(
+        ([ax.get_ylabel() for ax in fig.axes], [t.get_text() for ax in fig.axes if ax.get_legend()
+                                                for t in ax.get_legend().get_texts()])), real(plt, fig, out))[1])
+    return saved
+
+
+def test_report_plot_draws_teachers_success_and_guidance_with_a_labelled_band(db, student, tmp_path, monkeypatch):
+    saved = _figures(monkeypatch)
+    for args in (["--run", "ux-teacher-s0"], ["--run", "1"], ["--env", "minigrid-alt_goal-source"]):
+        res = ebtl("report", "plot", *args, "--out", tmp_path / "t.png", "--db", db)
+        assert res.exit_code == 0 and "Traceback" not in res.output, res.output
+        assert (tmp_path / "t.png").read_bytes()[:4] == b"\x89PNG"
+    ylabels, legend = saved[-1]
+    assert "evaluation success rate" in ylabels and any(t.startswith("teacher") for t in legend)
+    res = ebtl("report", "plot", "--env", "minigrid-alt_goal-target", "--out", tmp_path / "s.png", "--db", db)
+    assert res.exit_code == 0, res.output
+    ylabels, legend = saved[-1]
+    assert ylabels[:3] == ["evaluation return", "evaluation success rate", "guided fraction (teacher acts)"]
+    assert any(t.startswith("ebtl (q=") for t in legend)
+    assert any(t.startswith("shaded: mean ± 1 std over seeds") for t in legend)   # the band says what it is
+    res = ebtl("report", "plot", "--env", "no-such-env", "--out", tmp_path / "n.png", "--db", db)
+    assert res.exit_code == 1 and "no finished runs match" in res.output

@@ -26,54 +26,112 @@ def _save(plt, fig, out: Path) -> Path:
 
 
 def method_label(row) -> str:
+    """A curve's name: the method (``teacher`` for a teacher run), with EBTL's q."""
+    if not isinstance(row.get("method"), str):
+        return "teacher"
     q = row.get("q")
     return f"{row['method']} (q={q:g})" if q is not None and not (isinstance(q, float) and np.isnan(q)) else row["method"]
 
 
+#: the panels of ``report plot``, top to bottom: (metric, y label); a panel is drawn where any run recorded it
+CURVE_METRICS = (("return", "evaluation return"), ("success", "evaluation success rate"),
+                 ("guided", "guided fraction (teacher acts)"))
+
+
 def curves_frame(store, runs: pd.DataFrame) -> pd.DataFrame:
-    """Long frame of evaluation curves: label, group, seed, step, mean_return (one row per
-    evaluation). A label is one configuration group: its method and the keys that vary."""
+    """Long frame of training curves: label, method, group, seed, env, run, metric, step, value. The
+    metrics: ``return`` and ``success`` (per evaluation; success where the env records it) and
+    ``guided`` (the share of a rollout's steps where the teacher acted, per update: the
+    ``guided_fraction`` metric of students with a teacher). A label is one configuration group: its
+    method (``teacher`` for teacher runs) and the keys that vary among the runs of its kind."""
     from ebtl_core.analysis.tables import VALUE_COLUMNS, run_summaries
-    summaries = run_summaries(store, runs, guidance=False)
-    fixed = {"id", "name", "env", "method", "q", "seed", "teacher", "steps", "group", *VALUE_COLUMNS}
-    varying = [c for c in summaries.columns if c not in fixed]
-    several_teachers = summaries["teacher"].dropna().nunique() > 1
     parts = []
-    for row in summaries.to_dict("records"):
-        e = store.evaluations(row["id"])[["step", "mean_return"]].copy()
-        label = method_label(row)
-        extra = [f"{c}={row[c]:g}" if isinstance(row[c], float) else f"{c}={row[c]}" for c in varying
-                 if c != "teacher_run" and row[c] is not None and row[c] == row[c]]
-        if extra:
-            label += " " + " ".join(extra)
-        if several_teachers and row["teacher"] is not None and row["teacher"] == row["teacher"]:
-            label += f" [teacher {store.get_run(int(row['teacher']))['name']}]"
-        e["label"], e["method"], e["seed"], e["env"], e["group"] = label, row["method"], row["seed"], row["env"], row["group"]
-        e["run"] = row["id"]
-        parts.append(e)
-    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    for _, of_kind in runs.groupby("kind", sort=False):   # teachers and students: labels within each kind
+        summaries = run_summaries(store, of_kind.reset_index(drop=True), guidance=False)
+        fixed = {"id", "name", "env", "method", "q", "seed", "teacher", "steps", "group", *VALUE_COLUMNS}
+        varying = [c for c in summaries.columns if c not in fixed]
+        several_teachers = summaries["teacher"].dropna().nunique() > 1
+        for row in summaries.to_dict("records"):
+            label = method_label(row)
+            extra = [f"{c}={row[c]:g}" if isinstance(row[c], float) else f"{c}={row[c]}" for c in varying
+                     if c != "teacher_run" and row[c] is not None and row[c] == row[c]]
+            if extra:
+                label += " " + " ".join(extra)
+            if several_teachers and row["teacher"] is not None and row["teacher"] == row["teacher"]:
+                label += f" [teacher {store.get_run(int(row['teacher']))['name']}]"
+            e = store.evaluations(row["id"])
+            frames = [e[["step"]].assign(metric="return", value=e["mean_return"])]
+            if e["success_rate"].notna().any():
+                frames.append(e[["step"]].assign(metric="success", value=e["success_rate"]))
+            if row["teacher"] is not None and row["teacher"] == row["teacher"]:
+                g = store.metrics(row["id"], "guided_fraction")
+                if not g.empty:
+                    frames.append(g[["step"]].assign(metric="guided", value=g["value"]))
+            for f in frames:
+                parts.append(f.assign(label=label, method=row["method"] if isinstance(row["method"], str) else "teacher",
+                                      seed=row["seed"], env=row["env"], group=row["group"], run=row["id"]))
+    columns = ["label", "method", "group", "seed", "env", "run", "metric", "step", "value"]
+    return pd.concat(parts, ignore_index=True)[columns] if parts else pd.DataFrame(columns=columns)
+
+
+def _smooth(values: np.ndarray, window: int = 5) -> np.ndarray:
+    """A centred moving average (per-update metrics are noisy; evaluations are left as they are)."""
+    if len(values) < window:
+        return values
+    return pd.Series(values).rolling(window, center=True, min_periods=1).mean().to_numpy()
 
 
 def plot_curves(curves: pd.DataFrame, out: Path, title: str | None = None) -> Path:
-    """Mean evaluation return over seeds per method, with a +-1 std band; one panel per env."""
+    """Mean over seeds per configuration with a ±1 std band (labelled in the legend), one column per
+    env and one row per metric that any run recorded: evaluation return, success rate, guided fraction."""
     plt = _pyplot()
+    from matplotlib.patches import Patch
     envs = sorted(curves["env"].unique())
-    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
-    for ax, env in zip(axes[0], envs):
-        sub = curves[curves["env"] == env]
-        for label in sorted(sub["label"].unique(), key=lambda l: (method_order(l.split()[0]), l)):
-            c = sub[sub["label"] == label]
-            # align seeds on a common step grid (evaluations land on the first batch past each boundary)
-            grid = np.linspace(c["step"].min(), c["step"].max(), 50)
-            # one curve per run (runs of a seed repeated in a group stay apart, not merged)
-            ys = np.array([np.interp(grid, g["step"], g["mean_return"]) for _, g in c.groupby(["group", "seed", "run"])])
-            mean, std = ys.mean(0), ys.std(0)
-            ax.plot(grid, mean, label=f"{label} ({len(ys)} seeds)")
-            ax.fill_between(grid, mean - std, mean + std, alpha=0.15)
-        ax.set_title(env)
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("evaluation return")
-        ax.legend(fontsize=8)
+    metrics = [(m, y) for m, y in CURVE_METRICS if (curves["metric"] == m).any()]
+    fig, axes = plt.subplots(len(metrics), len(envs), figsize=(6 * len(envs), 3.2 * len(metrics) + 0.8),
+                             squeeze=False, sharex="col")
+    colors = {}
+    for col, env in enumerate(envs):
+        of_env = curves[curves["env"] == env]
+        labels = sorted(of_env["label"].unique(),
+                        key=lambda l: (method_order(of_env.loc[of_env["label"] == l, "method"].iloc[0]), l))
+        for row, (metric, ylabel) in enumerate(metrics):
+            ax = axes[row][col]
+            sub = of_env[of_env["metric"] == metric]
+            banded = False
+            for label in labels:
+                c = sub[sub["label"] == label]
+                if c.empty:
+                    continue
+                # align seeds on a common step grid (evaluations land on the first batch past each boundary)
+                grid = np.linspace(c["step"].min(), c["step"].max(), 50)
+                # one curve per run (runs of a seed repeated in a group stay apart, not merged)
+                ys = []
+                for _, g in c.groupby(["group", "seed", "run"]):
+                    g = g.sort_values("step")
+                    v = g["value"].to_numpy(dtype=float)
+                    ys.append(np.interp(grid, g["step"], _smooth(v) if metric == "guided" else v))
+                ys = np.array(ys)
+                mean, std = ys.mean(0), ys.std(0)
+                n = len(ys)
+                line, = ax.plot(grid, mean, color=colors.get(label), label=f"{label} ({n} seed{'s' * (n != 1)})")
+                colors.setdefault(label, line.get_color())
+                if n > 1:
+                    ax.fill_between(grid, mean - std, mean + std, alpha=0.15, color=colors[label])
+                    banded = True
+            ax.set_ylabel(ylabel)
+            if metric in ("success", "guided"):
+                ax.set_ylim(-0.02, 1.02)
+            if row == 0:
+                ax.set_title(env)
+                handles, names = ax.get_legend_handles_labels()
+                handles.append(Patch(color="grey", alpha=0.3))
+                names.append("shaded: mean ± 1 std over seeds" + ("" if banded else " (one seed each: none)"))
+                ax.legend(handles, names, fontsize=8)
+            if row == len(metrics) - 1:
+                ax.set_xlabel("env steps")
+            if sub.empty:
+                ax.text(0.5, 0.5, "not recorded for these runs", ha="center", va="center", transform=ax.transAxes, color="grey")
     if title:
         fig.suptitle(title)
     return _save(plt, fig, out)

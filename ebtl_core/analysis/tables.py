@@ -81,12 +81,12 @@ def short_names(keys: list[str]) -> dict[str, str]:
 
 
 def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs: list[str] | None = None,
-                  status: str = "finished", teacher: str | None = None) -> pd.DataFrame:
-    """The transfer runs a report covers: ``runs`` by id or name, else every ``status`` run that
-    matches ``env``, ``recipe`` and (id or name of) ``teacher``."""
+                  status: str = "finished", teacher: str | None = None, kind: str | None = "transfer") -> pd.DataFrame:
+    """The runs a report covers: ``runs`` by id or name, else every ``status`` run of ``kind`` (None:
+    teachers too) that matches ``env``, ``recipe`` and (id or name of) ``teacher``."""
     if runs:
         return pd.DataFrame([store.get_run(r) for r in runs])
-    chosen = store.list_runs(kind="transfer", status=status, env=env, recipe=recipe)
+    chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe)
     if teacher is not None:
         chosen = chosen[chosen["teacher_run_id"] == store.get_run(teacher)["id"]].reset_index(drop=True)
     return chosen
