@@ -92,6 +92,12 @@ def read_store(db: Optional[str]):
     return store
 
 
+def db_location(store) -> str:
+    """A database for people: a SQLite file's path, else its URL (password masked)."""
+    url = store.display_url
+    return url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else url
+
+
 #: the run a training command is working on (named by the Ctrl-C message)
 current_run: list = []
 
@@ -124,10 +130,21 @@ def check_device(device: str) -> str:
     return device
 
 
-class TrainingBar:
-    """A rich progress bar fed by the runner's progress callback."""
+def whole_updates(recipe) -> int:
+    """The step a run of ``recipe`` ends at: its budget ``train.steps`` rounded up to whole updates of
+    ``ppo.batch_size`` env steps (the loop updates until the budget is reached, never part of a batch)."""
+    batch = recipe.ppo.batch_size
+    return -(-recipe.train.steps // batch) * batch
 
-    def __init__(self, description: str, total: int, start: int = 0):
+
+class TrainingBar:
+    """A rich progress bar fed by the runner's progress callback; on a pipe or log, one line per
+    evaluation instead. With ``store`` and ``run_id`` of a student with a teacher it also shows the
+    guided fraction of the latest update (the run's ``guided_fraction`` metric) and its tau."""
+
+    REFRESH_S = 2.0   # how often the guidance figures are read back from the store
+
+    def __init__(self, description: str, total: int, start: int = 0, store=None, run_id: int | None = None):
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         self.progress = Progress(
@@ -135,13 +152,20 @@ class TrainingBar:
             TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
             TextColumn("{task.fields[rate]:>6.0f} steps/s"),
             TextColumn("return {task.fields[ret]}"), TextColumn("eval {task.fields[eval]}"),
-            TimeElapsedColumn(), TimeRemainingColumn(),
+            TextColumn("{task.fields[guide]}"),
+            TextColumn("elapsed"), TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
             console=err_console.real, disable=not sys.stderr.isatty(), transient=False,
         )
-        self.task = self.progress.add_task(description, total=total, completed=start, rate=0.0, ret="-", eval="-")
-        self.description = description
+        self.task = self.progress.add_task(description, total=total, completed=start, rate=0.0, ret="-", eval="-", guide="")
+        self.description, self.total = description, total
         self.plain = not sys.stderr.isatty()   # logs and pipes get one line per evaluation instead of a bar
         self.last_logged = None
+        self.store, self.run_id = store, run_id
+        guided = False
+        if store is not None and run_id is not None:
+            run = store.get_run(run_id)
+            guided = run["kind"] == "transfer" and run["teacher_run_id"] is not None
+        self.guided, self.tau, self.guide, self.read_at = guided, None, "", 0.0
 
     def __enter__(self):
         self.progress.__enter__()
@@ -150,6 +174,23 @@ class TrainingBar:
     def __exit__(self, *exc):
         return self.progress.__exit__(*exc)
 
+    def _guidance(self, force: bool) -> str:
+        """``guided 12% tau 3.41``: the latest update's guided fraction and the run's tau (read back at
+        most every REFRESH_S seconds; tau is a run field the run sets as it starts)."""
+        import math
+        import time
+        if not self.guided or (not force and time.monotonic() - self.read_at < self.REFRESH_S):
+            return self.guide
+        self.read_at = time.monotonic()
+        if self.tau is None:
+            self.tau = self.store.get_run(self.run_id).get("tau")
+        g = self.store.metrics(self.run_id, "guided_fraction")
+        text = f"guided {g['value'].iloc[-1]:.0%}" if not g.empty else ""
+        if self.tau is not None and math.isfinite(self.tau):
+            text += f" tau {self.tau:.3g}"
+        self.guide = text.strip()
+        return self.guide
+
     def update(self, p) -> None:
         ev = "-"
         if p.last_eval is not None:
@@ -157,8 +198,15 @@ class TrainingBar:
             if p.last_eval.get("success_rate") is not None:
                 ev += f" ({p.last_eval['success_rate']:.0%})"
         ret = f"{p.recent_return:.2f}" if p.recent_return is not None else "-"
-        self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, ret=ret, eval=ev)
-        if self.plain and p.last_eval is not None and p.last_eval is not self.last_logged:
+        log = self.plain and p.last_eval is not None and p.last_eval is not self.last_logged
+        guide = self._guidance(force=log)
+        self.progress.update(self.task, completed=p.step, rate=p.steps_per_s, ret=ret, eval=ev, guide=guide)
+        if log:
             self.last_logged = p.last_eval
-            err_console.print(f"{self.description}: step {p.step:,}/{p.total:,}  {p.steps_per_s:,.0f} steps/s  "
-                              f"return {ret}  eval {ev}", highlight=False)
+            task = self.progress.tasks[0]
+            timing = f"elapsed {duration(task.elapsed or 0)}"
+            if task.time_remaining is not None:
+                timing += f", about {duration(task.time_remaining)} left"
+            err_console.print(f"{self.description}: step {p.step:,}/{self.total:,}  {p.steps_per_s:,.0f} steps/s  "
+                              f"return {ret}  eval {ev}" + (f"  {guide}" if guide else "") + f"  {timing}",
+                              highlight=False, soft_wrap=True)

@@ -11,29 +11,76 @@ from typing import Optional
 import typer
 
 from ebtl_cli.common import (DbOption, DeviceOption, NameOption, SeedOption, SetOption, StepsOption, TrainingBar,
-                             UserError, check_device, console, current_run, notice, overrides, user_errors)
+                             UserError, check_device, console, current_run, db_location, err_console, notice, overrides,
+                             user_errors, whole_updates)
 
 teacher_app = typer.Typer(help="Train teachers (PPO on a source task, optionally energy-regularised).", no_args_is_help=True)
 
 
-def _train(job) -> None:
-    """Train a prepared job with a progress bar, then print its one-line summary."""
+def _train(job, hints: bool = True) -> None:
+    """Train a prepared job with a progress bar, then print its summary and (``hints``) where its results
+    are and what to run next."""
     current_run[:] = [job.run_id]
-    with TrainingBar(f"run {job.run_id}", job.recipe.train.steps, job.start_step) as bar:
+    run = job.store.get_run(job.run_id)
+    total = whole_updates(job.recipe)
+    if job.resume:
+        err_console.print(f"resuming run {run['id']} ({run['name']}) "
+                          + (f"from its checkpoint at step {job.start_step:,} of {total:,}" if job.start_step
+                             else f"from step 0 of {total:,} (it has no checkpoint)"), highlight=False, soft_wrap=True)
+    with TrainingBar(run["name"], total, job.start_step, job.store, job.run_id) as bar:
         summary = job.run(bar.update, notice)
-    _summary_line(job.store, summary)
+    _summary_line(job.store, summary, job.recipe)
+    if hints:
+        _next_steps(job.store, [run])
 
 
-def _summary_line(store, summary: dict) -> None:
+def _summary_line(store, summary: dict, recipe) -> None:
+    """``run 3 (name) finished: 40,192 steps in 14 s (...)``; a resumed run says where it resumed and
+    counts the steps it trained now; a budget that is not whole updates says why it ran past it."""
     run = store.get_run(summary["run_id"])
     ev = summary.get("last_eval") or {}
-    line = (f"run {run['id']} ({run['name']}) {run['status']}: {summary['steps']:,} steps in {summary['seconds']:.0f} s "
+    start, steps = int(summary.get("start_step") or 0), int(summary["steps"])
+    done = (f"resumed at step {start:,}, trained {steps - start:,} more steps to {steps:,}" if start
+            else f"{steps:,} steps")
+    line = (f"run {run['id']} ({run['name']}) {run['status']}: {done} in {summary['seconds']:.0f} s "
             f"({summary['steps_per_s']:,.0f} steps/s)")
     if ev:
         line += f"; final eval return {ev['mean_return']:.3f}"
         if ev.get("success_rate") is not None:
             line += f", success {ev['success_rate']:.0%}"
-    console.print(line, highlight=False)
+    console.print(line, highlight=False, soft_wrap=True)
+    if steps > recipe.train.steps and steps == whole_updates(recipe):
+        console.print(f"  {steps:,}, not {recipe.train.steps:,}: the budget is rounded up to whole updates of "
+                      f"ppo.batch_size = {recipe.ppo.batch_size:,} env steps", highlight=False, soft_wrap=True)
+
+
+def _db_option(store) -> str:
+    """`` --db PATH`` for a command line that must reach this database ('' for the default one)."""
+    from ebtl_core.store import resolve_db_url
+    return "" if store.url == resolve_db_url(None) else f" --db {shlex.quote(db_location(store))}"
+
+
+def _next_steps(store, runs: list[dict]) -> None:
+    """Where the finished runs' results are, and the command to run next: a transfer from a teacher,
+    a comparison for a student."""
+    runs = [store.get_run(r["id"]) for r in runs]
+    if any(r["status"] != "finished" for r in runs):
+        return
+    names = " ".join(shlex.quote(r["name"]) for r in runs)
+    db = _db_option(store)
+    console.print(f"  results: {db_location(store)} (`ebtl show run {shlex.quote(runs[0]['name'])}{db}`)",
+                  highlight=False, soft_wrap=True)
+    first = runs[0]
+    if first["kind"] == "teacher":
+        from ebtl_core.shipped import transfers_for
+        found = transfers_for(first["env"], first.get("recipe_path"))
+        recipe = found[0] if found else "TRANSFER_RECIPE"
+        console.print(f"  next: ebtl transfer {recipe} --teacher {shlex.quote(first['name'])}{db}"
+                      + ("" if found else "   (a transfer recipe for its task; `ebtl recipes list`)"),
+                      highlight=False, soft_wrap=True)
+    else:
+        console.print(f"  next: ebtl report compare --env {first['env']}{db}   (or `ebtl report plot --run "
+                      f"{names}{db}`)", highlight=False, soft_wrap=True)
 
 
 def _train_population(job) -> None:
@@ -41,11 +88,17 @@ def _train_population(job) -> None:
     ids = job.run_ids
     # the Ctrl-C line then says `ebtl resume <all the ids>`: the command that resumes the population
     current_run[:] = [" ".join(map(str, ids))]
-    total = job.jobs[0].recipe.train.steps
-    with TrainingBar(f"runs {ids[0]}-{ids[-1]} ({len(ids)} seeds)", total, job.start_step) as bar:
+    first = job.jobs[0]
+    if first.resume:
+        err_console.print(f"resuming runs {', '.join(map(str, ids))} as one population from their checkpoints at "
+                          f"step {job.start_step:,}", highlight=False, soft_wrap=True)
+    total = whole_updates(first.recipe)
+    names = [job.store.get_run(i)["name"] for i in ids]
+    with TrainingBar(f"{names[0]} .. {names[-1]} ({len(ids)} seeds)", total, job.start_step) as bar:
         summaries = job.run(bar.update, notice)
     for summary in summaries:
-        _summary_line(job.store, summary)
+        _summary_line(job.store, summary, first.recipe)
+    _next_steps(job.store, [{"id": i} for i in ids])
 
 
 def _start(job) -> None:
@@ -184,7 +237,7 @@ def reproduce(
             # a scratch database keeps its checkpoints in the scratch directory too (removed with it)
             artifacts = {"EBTL_ARTIFACTS": str(Path(scratch) / "artifacts")} if into is None else {}
             with mock.patch.dict(os.environ, artifacts), Store.open(url) as target:
-                trained = retrain(source, target, run_id, device, _train, notice)
+                trained = retrain(source, target, run_id, device, partial(_train, hints=False), notice)
                 rows = [c for src, dst in trained.items() for c in compare(source, src, target, dst)]
                 agree = [] if expect.bit_identical else [agreement(source, src, target, dst) for src, dst in trained.items()]
         print_table(["run", "table", "rows", "rerun rows", "same", "detail"],

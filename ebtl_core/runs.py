@@ -158,7 +158,9 @@ class Job:
     def run(self, on_progress: Callable[[Progress], None] | None = None,
             on_notice: Callable[[str], None] | None = None) -> dict:
         runner = Runner(self.recipe, self.store, self.run_id, None, self.device, self.teacher, on_progress, on_notice)
-        return runner.run(resume=self.resume)
+        summary = runner.run(resume=self.resume)
+        summary["start_step"] = runner.s0   # where this stretch began: the checkpoint a resume restored
+        return summary
 
 
 @dataclass
@@ -188,7 +190,10 @@ class PopulationJob:
             on_notice: Callable[[str], None] | None = None) -> list[dict]:
         from ebtl_core.population import Population
         members = [Runner(j.recipe, self.store, j.run_id, None, j.device, j.teacher, None, on_notice) for j in self.jobs]
-        return Population(members, on_progress, on_notice).run(resume=self.jobs[0].resume)
+        summaries = Population(members, on_progress, on_notice).run(resume=self.jobs[0].resume)
+        for member, summary in zip(members, summaries):
+            summary["start_step"] = member.s0
+        return summaries
 
 
 def population_recipes(recipe: Recipe) -> list[Recipe]:
@@ -268,7 +273,9 @@ def resume(store, ref, device: str = "cpu") -> Job:
     teacher = None
     if info["teacher_run_id"] is not None:
         teacher = load_teacher(store, info["teacher_run_id"], recipe.transfer.teacher_step, device)
-    return Job(store, int(info["id"]), recipe, teacher, device, resume=True, start_step=int(info["current_step"] or 0))
+    # it continues from its newest checkpoint (the runner falls back to an older one, with a note, if that is damaged)
+    ckpt = store.latest_checkpoint(info["id"])
+    return Job(store, int(info["id"]), recipe, teacher, device, resume=True, start_step=int(ckpt["step"]) if ckpt else 0)
 
 
 def resume_many(store, refs: list, device: str = "cpu") -> tuple[PopulationJob | None, list[int], str | None]:

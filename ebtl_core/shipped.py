@@ -12,6 +12,7 @@ listed. Torch-free (``ebtl recipes list`` imports nothing heavy).
 """
 from __future__ import annotations
 
+import fnmatch
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -111,3 +112,22 @@ def description(path: Path, width: int = 100) -> str:
     if len(text) > width:
         text = text[:width - 3].rsplit(" ", 1)[0] + "..."
     return text
+
+
+def transfers_for(env: str, teacher_recipe: str | None = None) -> list[str]:
+    """The shipped transfer recipes (names) whose ``transfer.teacher_envs`` take a teacher trained on
+    ``env``; the one beside ``teacher_recipe`` (its folder's ``transfer.yaml``) first."""
+    from ebtl_core.recipe import load_raw
+    found = []
+    for s in shipped("recipe"):
+        try:
+            data = load_raw(s.path)
+        except RecipeError:
+            continue
+        transfer = data.get("transfer") if isinstance(data.get("transfer"), dict) else {}
+        patterns = transfer.get("teacher_envs") or []
+        if data.get("kind") == "transfer" and any(fnmatch.fnmatchcase(env, str(p)) for p in patterns):
+            found.append(s)
+    beside = Path(teacher_recipe).resolve().parent if teacher_recipe and Path(teacher_recipe).exists() else None
+    found.sort(key=lambda s: (s.path.parent != beside, s.name))
+    return [s.name for s in found]

@@ -73,3 +73,46 @@ def test_report_plot_draws_teachers_success_and_guidance_with_a_labelled_band(db
     assert any(t.startswith("shaded: mean ± 1 std over seeds") for t in legend)   # the band says what it is
     res = ebtl("report", "plot", "--env", "no-such-env", "--out", tmp_path / "n.png", "--db", db)
     assert res.exit_code == 1 and "no finished runs match" in res.output
+
+
+def test_training_progress_names_the_run_labels_its_times_and_explains_the_budget(db):
+    res = ebtl("teacher", "train", TEACHER, "--steps", "500", "--set", "train.eval_episodes=2", "--set",
+               "train.eval_every=256", "--name", "ux-budget", "--db", db)
+    assert res.exit_code == 0, res.output
+    progress = [line for line in res.stderr.splitlines() if line.startswith("ux-budget: step")]
+    assert progress and all("elapsed " in line for line in progress), res.stderr
+    assert progress[-1].startswith("ux-budget: step 512/512 ")   # the bar's total is where the run ends
+    assert "512, not 500: the budget is rounded up to whole updates of ppo.batch_size = 256" in res.stdout
+    # a finished teacher says where its results are and which transfer to run next
+    assert f"results: {db.removeprefix('sqlite:///')}" in res.stdout
+    assert "next: ebtl transfer minigrid/alt_goal/transfer --teacher ux-budget --db " in res.stdout
+
+
+def test_transfer_progress_shows_the_guided_fraction_and_tau(db):
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "ux-teacher-s0", *TINY, "--name", "ux-guided", "--db", db)
+    assert res.exit_code == 0, res.output
+    progress = [line for line in res.stderr.splitlines() if line.startswith("ux-guided: step")]
+    assert any("guided " in line and " tau " in line for line in progress), res.stderr
+    assert "next: ebtl report compare --env minigrid-alt_goal-target" in res.stdout
+
+
+def test_resume_says_its_checkpoint_and_counts_only_the_steps_it_trained(db, tmp_path):
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.runner import Runner
+    from ebtl_core.runs import create_run
+    from ebtl_core.store import Store
+    recipe = load_recipe(TEACHER, ["train.steps=1536", "train.checkpoint_every=512", "train.eval_every=512",
+                                   "train.eval_episodes=2"])
+
+    def stop_at_768(progress):
+        if progress.step == 768:
+            raise KeyboardInterrupt   # as if the process died between two checkpoints
+
+    with Store.open(db) as store:
+        cut = create_run(store, recipe, name="ux-cut", recipe_path=None, command=None)
+        with pytest.raises(KeyboardInterrupt):
+            Runner(recipe, store, cut, tmp_path / "art", on_progress=stop_at_768).run()
+    res = ebtl("resume", "ux-cut", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert f"resuming run {cut} (ux-cut) from its checkpoint at step 512 of 1,536" in res.stderr
+    assert "finished: resumed at step 512, trained 1,024 more steps to 1,536 in " in res.stdout
