@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -14,7 +15,8 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, DeviceOption, UserError, console, duration, err_console, read_store, user_errors
+from ebtl_cli.common import (DbOption, DeviceOption, UserError, console, db_location, duration, err_console, read_store,
+                             user_errors)
 from ebtl_cli.listing import Format, print_frame
 
 study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", no_args_is_help=True)
@@ -26,7 +28,20 @@ def _plan_line(summary: dict, jobs: int) -> str:
     teachers = f"{summary['teachers']} teacher{'s' if summary['teachers'] != 1 else ''}"
     return (f"{summary['runs']} runs ({teachers}), {summary['env_steps']:,} env steps; "
             f"{summary['finished']} finished, {summary['to_train']} to train ({summary['env_steps_left']:,} env steps, "
-            f"about {duration(summary['estimate_s'])} with {jobs} job(s) at this database's recorded throughput)")
+            f"about {duration(summary['estimate_s'])} with {jobs} job(s))")
+
+
+def _estimate_line(summary: dict) -> str | None:
+    """How the estimate was made: the fixed costs, the ordering, and where each rate comes from."""
+    from ebtl_core.studies import PROCESS_START_S, RUN_START_S
+    if not summary["to_train"]:
+        return None
+    rates = ", ".join(f"{family} {kind} {rate:,.0f} ({'measured' if measured else 'assumed'})"
+                      for (family, kind), (rate, measured) in sorted(summary["rates"].items()))
+    return (f"  estimate: {PROCESS_START_S:g} s to start + {RUN_START_S:g} s per run"
+            + (", each teacher before its students" if summary["waits_for_teachers"] else "")
+            + f"; env steps/s per job: {rates} (measured: from this database's finished runs; assumed: it has "
+              f"none of that kind, docs/studies.md)")
 
 
 class StudyProgress:
@@ -56,15 +71,16 @@ class StudyProgress:
         from ebtl_core.studies import status
         rows = status(self.study, self.store)
         done = sum(r["status"] == "finished" for r in rows)
-        flying = [r for r in rows if r["status"] == "running"]
+        # a claimed run is 'created' until it has built its env and nets: in flight too (`study status` counts both)
+        flying = [r for r in rows if r["status"] in ("created", "running")]
         steps = sum(r["steps"] if r["status"] == "finished" else r["step"] for r in rows)
-        runs = f"{done}/{len(rows)} runs, {len(flying)} in flight"
+        runs = f"{done}/{len(rows)} runs finished, {len(flying)} in flight"
         self.progress.update(self.task, completed=steps, runs=runs)
         if self.plain and time.time() - self.last_plain > 30:
             self.last_plain = time.time()
             inflight = ", ".join(f"{r['item']} {r['step']:,}" for r in flying[:4])
             err_console.print(f"{self.study.name}: {runs}; {steps:,}/{self.total_steps:,} env steps"
-                              + (f"; {inflight}" if inflight else ""), highlight=False)
+                              + (f"; {inflight}" if inflight else ""), highlight=False, soft_wrap=True)
 
 
 def _event_printer(kind: str, item, reason: str) -> None:
@@ -99,18 +115,26 @@ def run(
             raise UserError("--population works with the local executor only (a Ray task trains one run); drop one of them")
         url = resolve_db_url(db)
         if dry_run:  # reads the database if there is one, writes nothing
+            from ebtl_cli.listing import print_table
+            from ebtl_core.studies import plan
             try:
                 store = Store.open(url, readonly=True)
             except StoreError:
                 store = Store.open("sqlite://")   # no database yet: plan against an empty one
             with store:
-                console.print(f"study {study.name}: " + _plan_line(plan_summary(study, store, jobs), jobs), highlight=False)
+                rows = plan(study, store, jobs)
+                summary = plan_summary(study, store, jobs, rows)
+            print_table(["run", "kind", "status", "env steps left", "about", "after"],
+                        [(r["item"], r["kind"], r["status"], f"{r['steps_left']:,}",
+                          duration(r["seconds"]) if r["seconds"] else "-", r["teacher"] or "")
+                         for r in rows], title="planned runs (in training order)")
+            _print_plan(study, summary, jobs)
             return
         if executor == "ray":  # refuse a database the cluster cannot share before creating it
             from ebtl_core.ray_executor import check_database
             check_database(url, address)
         with Store.open(url) as store:
-            console.print(f"study {study.name}: " + _plan_line(plan_summary(study, store, jobs), jobs), highlight=False)
+            _print_plan(study, plan_summary(study, store, jobs), jobs)
             try:
                 done = _execute(study, study_path, url, store, jobs, executor, address, device, population)
             except KeyboardInterrupt:
@@ -121,9 +145,20 @@ def run(
         failed = done.get("failed", [])
         console.print(f"study {study.name}: {rows['finished']}/{rows['runs']} runs finished"
                       + (f"; {len(failed)} failed" if failed else ""), highlight=False)
+        where = "" if url == resolve_db_url(None) else f" --db {shlex.quote(db_location(store))}"
+        console.print(f"  results: {db_location(store)}", highlight=False, soft_wrap=True)
+        console.print(f"  next: ebtl report compare --study {shlex.quote(str(study_path))}{where}   (and `ebtl report "
+                      f"plot --study {shlex.quote(str(study_path))}{where} --out curves.png`)", highlight=False, soft_wrap=True)
         if failed:
             raise UserError(f"{len(failed)} run(s) failed: {', '.join(failed[:5])}{' ...' if len(failed) > 5 else ''}; "
                             f"`ebtl study status {study_path}` shows why; rerun the study to resume them")
+
+
+def _print_plan(study, summary: dict, jobs: int) -> None:
+    console.print(f"study {study.name}: " + _plan_line(summary, jobs), highlight=False, soft_wrap=True)
+    how = _estimate_line(summary)
+    if how:
+        console.print(how, highlight=False, soft_wrap=True)
 
 
 def _execute(study, study_path, url, store, jobs, executor, address, device, population: int = 1) -> dict:

@@ -42,6 +42,12 @@ ABBREV = {"transfer.method": "", "seed": "s", "transfer.ebtl.q": "q", "transfer.
           "transfer.aa.decay_fraction": "d", "teacher.seed": "ts"}
 #: env steps per second per process when the database has no finished run of the kind to measure
 FALLBACK_STEPS_PER_S = {"minigrid": 3500.0, "overcooked": 1500.0}
+#: the plan's fixed costs, measured on a 2-core machine (docs/studies.md, "Time estimates"): a `study
+#: run` process's start (importing torch, reading and validating the study, planning), and each run's
+#: own (building its env and nets, loading its teacher, its first evaluation, its final checkpoint and
+#: a teacher's energy scoring), which do not shrink with its budget
+PROCESS_START_S = 8.0
+RUN_START_S = 1.5
 
 
 class TeacherSpec(BaseModel):
@@ -426,8 +432,9 @@ def status(study: Study, store) -> list[dict]:
     return rows
 
 
-def throughput(store, family: str, kind: str) -> float:
-    """Env steps/s per process, from this database's finished runs of the family and kind."""
+def throughput(store, family: str, kind: str) -> tuple[float, bool]:
+    """Env steps/s per process of a run's budget (its fixed RUN_START_S left out), from this database's
+    finished runs of the family and kind; else FALLBACK_STEPS_PER_S. Returns (rate, measured)."""
     import pandas as pd
     runs = store.list_runs(kind=kind, status="finished")
     if not runs.empty:
@@ -436,18 +443,51 @@ def throughput(store, family: str, kind: str) -> float:
         secs = (pd.to_datetime(runs["finished_at"]) - pd.to_datetime(runs["started_at"])).dt.total_seconds()
         ok = secs > 0
         if ok.any():
-            return float(runs.loc[ok, "current_step"].sum() / secs[ok].sum())
-    return FALLBACK_STEPS_PER_S.get(family, 2000.0)
+            budget_s = (secs[ok] - RUN_START_S).clip(lower=0.25 * secs[ok])
+            return float(runs.loc[ok, "current_step"].sum() / budget_s.sum()), True
+    return FALLBACK_STEPS_PER_S.get(family, 2000.0), False
 
 
-def plan_summary(study: Study, store, jobs: int) -> dict:
-    """How many runs and env steps the study plans, how many are done, and an estimate of the time."""
+def plan(study: Study, store, jobs: int) -> list[dict]:
+    """Every planned run with its status, the env steps it has left and a time estimate: RUN_START_S
+    plus its steps at :func:`throughput`, scheduled on ``jobs`` workers in plan order, a student not
+    before its teacher is finished (``start_s`` / ``end_s``: seconds from the start of the training)."""
     rows = status(study, store)
-    todo = [(r, i) for r, i in zip(rows, study.items) if r["status"] != "finished"]
-    seconds = sum((i.steps - r["step"]) / throughput(store, i.family, i.kind) for r, i in todo)
+    rates: dict[tuple[str, str], tuple[float, bool]] = {}
+    free = [0.0] * max(1, jobs)
+    ends: dict[str, float] = {}
+    out = []
+    for row, item in zip(rows, study.items):
+        left = 0 if row["status"] == "finished" else max(0, item.steps - row["step"])
+        key = (item.family, item.kind)
+        if key not in rates:
+            rates[key] = throughput(store, *key)
+        rate, measured = rates[key]
+        seconds = 0.0 if row["status"] == "finished" else RUN_START_S + left / rate
+        teacher = item.teacher.name if isinstance(item.teacher, Item) else None
+        start = 0.0
+        if seconds:
+            worker = min(range(len(free)), key=free.__getitem__)
+            start = max(free[worker], ends.get(teacher, 0.0))
+            free[worker] = start + seconds
+        ends[item.name] = start + seconds
+        out.append({"item": item.name, "kind": item.kind, "status": row["status"], "steps_left": left,
+                    "seconds": seconds, "start_s": start, "end_s": start + seconds, "teacher": teacher,
+                    "steps_per_s": rate, "measured": measured, "family": item.family})
+    return out
+
+
+def plan_summary(study: Study, store, jobs: int, rows: list[dict] | None = None) -> dict:
+    """How many runs and env steps the study plans, how many are done, and an estimate of the time
+    (:func:`plan`'s schedule plus PROCESS_START_S; 0 when nothing is left to train)."""
+    rows = plan(study, store, jobs) if rows is None else rows
+    todo = [r for r in rows if r["status"] != "finished"]
+    makespan = max((r["end_s"] for r in todo), default=0.0)
+    rates = {(r["family"], r["kind"]): (r["steps_per_s"], r["measured"]) for r in todo}
     return {"runs": len(rows), "teachers": len(study.teachers), "finished": len(rows) - len(todo), "to_train": len(todo),
-            "env_steps": sum(i.steps for i in study.items), "env_steps_left": sum(i.steps - r["step"] for r, i in todo),
-            "estimate_s": seconds / max(1, min(jobs, max(1, len(todo))))}
+            "env_steps": sum(i.steps for i in study.items), "env_steps_left": sum(r["steps_left"] for r in todo),
+            "estimate_s": makespan + PROCESS_START_S if todo else 0.0, "rates": rates,
+            "waits_for_teachers": any(r["teacher"] is not None and r["start_s"] > 0 for r in todo)}
 
 
 def study_runs(study: Study, store) -> "Any":
@@ -462,4 +502,4 @@ def study_runs(study: Study, store) -> "Any":
     return pd.DataFrame(rows)
 
 
-__all__ = ["Study", "Item", "load_study", "claim", "work", "status", "plan_summary", "study_runs", "RunError"]
+__all__ = ["Study", "Item", "load_study", "claim", "work", "status", "plan", "plan_summary", "study_runs", "RunError"]

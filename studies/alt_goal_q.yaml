@@ -1,6 +1,6 @@
 # Alternating Goal, EBTL over the paper's threshold grid q (q = -1: guidance in every state), decay at
 # 50% of training, 3 seeds, beside no transfer (paper Fig. 3a at one decay; docs/results.md's q table).
-# The full q x decay grid with 5 seeds is alt_goal_grid.yaml (it reuses these runs). 27 runs, ~5.4M
+# The full q x decay grid with 5 seeds is alt_goal_grid.yaml (it reuses these runs). 28 runs, ~5.6M
 # env steps: ~20 min on 2 cores.
 name: alt-goal-q
 recipe: ../recipes/minigrid/alt_goal/transfer.yaml

@@ -116,3 +116,67 @@ def test_resume_says_its_checkpoint_and_counts_only_the_steps_it_trained(db, tmp
     assert res.exit_code == 0, res.output
     assert f"resuming run {cut} (ux-cut) from its checkpoint at step 512 of 1,536" in res.stderr
     assert "finished: resumed at step 512, trained 1,024 more steps to 1,536 in " in res.stdout
+
+
+def _study(path: Path, name="ux", methods="[none]", seeds="[0, 1]", extra="") -> Path:
+    path.write_text(f"""
+name: {name}
+recipe: {TRANSFER}
+teacher: {{recipe: {TEACHER}, seed: 0, set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256}}}}
+set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256{extra}}}
+grids:
+  - {{transfer.method: {methods}, seed: {seeds}}}
+""")
+    return path
+
+
+def test_study_dry_run_lists_the_runs_and_counts_start_up_and_teachers_first(tmp_path):
+    from ebtl_core.store import Store
+    from ebtl_core.studies import PROCESS_START_S, RUN_START_S, load_study, plan, plan_summary
+    study = _study(tmp_path / "s.yaml", seeds="[0, 1, 2, 3]")
+    res = ebtl("study", "run", study, "--dry-run", "--jobs", "4", "--db", tmp_path / "none.db")
+    assert res.exit_code == 0, res.output
+    lines = res.stdout.splitlines()
+    assert lines[0] == "planned runs (in training order)"
+    assert [line.split()[0] for line in lines[2:7]] == ["ux/teacher", "ux/none-s0", "ux/none-s1", "ux/none-s2", "ux/none-s3"]
+    assert all(line.split()[-1] == "ux/teacher" for line in lines[3:7])   # each waits for the teacher
+    assert "s to start + " in res.stdout and "each teacher before its students" in res.stdout and "(assumed)" in res.stdout
+    assert not (tmp_path / "none.db").exists()
+    with Store.open("sqlite://") as store:
+        s = load_study(study)
+        rows = plan(s, store, 4)
+        summary = plan_summary(s, store, 4, rows)
+    teacher, students = rows[0]["seconds"], [r["seconds"] for r in rows[1:]]
+    assert teacher > RUN_START_S and all(r["start_s"] == teacher for r in rows[1:])   # not before the teacher
+    # four jobs train the four students at once, but only after the teacher, and every process starts first
+    assert summary["estimate_s"] == pytest.approx(PROCESS_START_S + teacher + max(students))
+
+
+def test_a_finished_study_says_where_its_results_are_and_what_next(tmp_path, monkeypatch):
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    study = _study(tmp_path / "s.yaml", seeds="[0]")
+    db = tmp_path / "s.db"
+    res = ebtl("study", "run", study, "--db", db)
+    assert res.exit_code == 0, res.output
+    assert f"results: {db}" in res.stdout
+    assert f"next: ebtl report compare --study {study} --db {db}" in res.stdout
+
+
+def test_study_progress_counts_claimed_runs_in_flight_and_keeps_its_line_whole(tmp_path, capsys):
+    """A run a worker has claimed is 'created' until its env and nets are built: in flight, as `study
+    status` counts it; piped, the line is one line however long."""
+    from ebtl_cli.study import StudyProgress
+    from ebtl_core import runs
+    from ebtl_core.store import Store
+    from ebtl_core.studies import load_study
+    study = load_study(_study(tmp_path / "a-study-with-a-rather-long-name.yaml", name="a-study-with-a-rather-long-name",
+                              seeds="[0]"))
+    with Store.open(f"sqlite:///{tmp_path / 'p.db'}") as store:
+        teacher = study.items[0]
+        runs.new_teacher(store, teacher.resolve(), name=teacher.name)   # created: claimed, not started yet
+        with StudyProgress(study, store) as bar:
+            bar.refresh()
+    err = capsys.readouterr().err
+    line = next(line for line in err.splitlines() if line.startswith("a-study-with-a-rather-long-name: "))
+    assert "0/2 runs finished, 1 in flight" in line and line.endswith("a-study-with-a-rather-long-name/teacher 0"), err
+    assert len(line) > 80
