@@ -197,7 +197,7 @@ class Runner:
 
     def _write(self, batch, update_metrics: dict) -> None:
         if batch.records:
-            self.store.add_steps(self.run_id, batch.records)
+            self.store.add_steps(self.run_id, batch.records, self.recipe.train.record_flush)
         if batch.episodes:
             cols = {k: np.array([e.get(k, np.nan) for e in batch.episodes]) for k in ("global_step", "env_index")}
             cols["ret"] = np.array([e["return"] for e in batch.episodes])
@@ -339,6 +339,7 @@ class Runner:
 
     def finish(self) -> None:
         self._checkpoint()
+        self.store.compact_steps(self.run_id, self.recipe.train.record_flush)
         if self.recipe.kind == "teacher":
             self._finish_teacher()
         self.store.set_status(self.run_id, "finished")

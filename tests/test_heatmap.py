@@ -163,8 +163,9 @@ def test_heatmap_for_run_refuses_runs_it_cannot_draw(db, tmp_path):
     src, dst = sa.create_engine(f"sqlite:///{path}"), sa.create_engine(f"sqlite:///{copy}")
     with src.connect() as a:
         a.exec_driver_sql(f"VACUUM INTO '{copy}'")
+    from step_blocks_edit import edit_step_blocks, set_null
     with dst.begin() as conn:
-        conn.exec_driver_sql("UPDATE steps SET cell_x = NULL, cell_y = NULL, facing = NULL")
+        edit_step_blocks(conn, set_null("cell_x", "cell_y", "facing"))
     src.dispose(), dst.dispose()
     with Store.open(str(copy), readonly=True) as store:
         rid = store.resolve_run("heat-ebtl")

@@ -22,6 +22,20 @@ def _invoke(args, db, code=0):
     return res
 
 
+def _change_one_reward(db, run_id, global_step, env_index, by):
+    """Edit one stored step row in place."""
+    import numpy as np
+    from step_blocks_edit import edit_step_blocks
+
+    def change(part):
+        hit = (part["global_step"][0] == global_step) & (part["env_index"][0] == env_index)
+        part["reward"][0][np.flatnonzero(hit)] += by
+    engine = sa.create_engine(f"sqlite:///{db}")
+    with engine.begin() as conn:
+        edit_step_blocks(conn, change, run_id)
+    engine.dispose()
+
+
 def test_reproduce_retrains_teacher_and_student_and_finds_a_changed_row(tmp_path, monkeypatch):
     monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
     db = tmp_path / "r.db"
@@ -40,11 +54,7 @@ def test_reproduce_retrains_teacher_and_student_and_finds_a_changed_row(tmp_path
     # the scratch database's checkpoints went with the scratch directory: only the source's directory is left
     assert len([d for d in (tmp_path / "art").iterdir() if d.is_dir()]) == 1
 
-    engine = sa.create_engine(f"sqlite:///{db}")
-    with engine.begin() as conn:  # one reward of the stored student changed by the smallest step
-        conn.execute(sa.text("UPDATE steps SET reward = reward + 1e-6 WHERE run_id = :r AND global_step = 8 "
-                             "AND env_index = 3"), {"r": student})
-    engine.dispose()
+    _change_one_reward(db, student, global_step=8, env_index=3, by=1e-6)  # the smallest step
     res = _invoke(["reproduce", "S"], db, code=1)
     assert "differs: 1 of 14 tables are not identical" in res.output
     assert "reward differs in 1 rows" in res.output and f"{n_steps:,}" in res.output

@@ -164,8 +164,10 @@ def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
 
 def test_a_collector_driven_from_outside_equals_collect():
     """The population drives rollout.Collector with forwards it computes itself: given the same
-    logits and values, the batch is collect's, draw for draw."""
-    from ebtl_core.rollout import Collector
+    logits and values, the batch is collect's, draw for draw. Its forwards run under the same oneDNN
+    switch as collect's (and the population's): on an AVX-512 CPU oneDNN's convolution and PyTorch's
+    native one differ in the last bits."""
+    from ebtl_core.rollout import ONEDNN_MIN_BATCH, Collector, onednn
     ref, _ = rollout(record=True)
     torch.manual_seed(0)
     student = build_actor_critic("grid_conv", (9, 9, 3), 7)
@@ -176,7 +178,7 @@ def test_a_collector_driven_from_outside_equals_collect():
     cursor = EnvCursor(obs, info)
     c = Collector(env, cursor, method, teacher, HORIZON, FIRST, 4000, torch.Generator().manual_seed(0),
                   torch.device("cpu"), True)
-    with torch.no_grad():
+    with torch.no_grad(), onednn(N >= ONEDNN_MIN_BATCH):
         for _ in range(HORIZON):
             o = c.obs()
             logits, value = student(o)

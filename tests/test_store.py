@@ -141,7 +141,7 @@ def test_migrated_schema_matches_models(store):
         assert ctx.get_current_heads() == (_script_info()[0],)
         assert compare_metadata(ctx, models.metadata) == []
         tables = set(sa.inspect(conn).get_table_names())
-    assert {"runs", "checkpoints", "evaluations", "episodes", "metrics", "steps", "energy_scores"} <= tables
+    assert {"runs", "checkpoints", "evaluations", "episodes", "metrics", "step_blocks", "run_segments", "energy_scores"} <= tables
 
 
 def test_reopen_existing_database_is_idempotent_and_quick(db_path):
@@ -664,11 +664,13 @@ def test_steps_missing_optional_columns_are_null(store):
         assert df[name].isna().all()
     for name in ("in_distribution", "guided", "familiar", "correct"):
         assert df[name].isna().all() and isinstance(df[name].dtype, pd.BooleanDtype)
+    assert int((df["tau"].isna() & df["guided"].isna() & df["correct"].isna() & df["phi"].isna()).sum()) == 2
+    # stored as NULL, not as zeros: the block holds no column for what was never given
+    from ebtl_core.store import blocks
     with store.engine.connect() as conn:
-        nulls = conn.exec_driver_sql(
-            "SELECT COUNT(*) FROM steps WHERE tau IS NULL AND guided IS NULL AND correct IS NULL AND phi IS NULL"
-        ).scalar()
-    assert nulls == 2
+        data = conn.execute(sa.select(models.step_blocks.c.data)).scalars().one()
+    part = blocks.decode(bytes(data), ["tau", "guided", "phi"])
+    assert part["tau"][1].all() and part["guided"][1].all() and part["phi"][1].sum() == 2
 
 
 def test_steps_accept_torch_tensors_and_lists(store):

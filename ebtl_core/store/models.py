@@ -22,6 +22,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     MetaData,
     String,
     Table,
@@ -174,29 +175,22 @@ metrics = Table(
 # The per-step record: many rows, so no surrogate id. The primary key (run_id, global_step, env_index)
 # is also the (run_id, global_step) index. On SQLite the table is WITHOUT ROWID: rows live in the
 # primary-key B-tree itself (one B-tree instead of table + index: smaller and faster to append to).
-steps = Table(
-    "steps",
+# 0006: a run's step records as compressed columnar blocks (ebtl_core/store/blocks.py), one row per
+# stretch of global steps [start_step, stop_step); the guidance counts of its rows beside the bytes, so
+# guidance_counts is a SUM without decoding. (0001-0005 kept a row per step in ``steps``.)
+step_blocks = Table(
+    "step_blocks",
     metadata,
     Column("run_id", Integer, _run_fk(), primary_key=True, autoincrement=False),
-    Column("global_step", BigInteger, primary_key=True, autoincrement=False),
-    Column("env_index", Integer, primary_key=True, autoincrement=False),
-    Column("episode_step", Integer, nullable=False),
-    Column("phi", Float, nullable=True),
-    Column("tau", Float, nullable=True),
-    Column("delta", Float, nullable=True),
-    Column("in_distribution", Boolean, nullable=True),
-    Column("guided", Boolean, nullable=True),
-    Column("familiar", Boolean, nullable=True),
-    Column("correct", Boolean, nullable=True),
-    Column("action", Integer, nullable=False),
-    Column("reward", Float, nullable=False),
-    Column("done", Boolean, nullable=False),
-    # 0003: the agent's cell (x = column, y = row, from the top-left) and facing (0 right, 1 down, 2 left,
-    # 3 up) in that state; NULL in rows recorded before 0003 or by an env without info["agent_cell"]
-    Column("cell_x", Integer, nullable=True),
-    Column("cell_y", Integer, nullable=True),
-    Column("facing", Integer, nullable=True),
-    sqlite_with_rowid=False,
+    Column("start_step", BigInteger, primary_key=True, autoincrement=False),
+    Column("stop_step", BigInteger, nullable=False),
+    Column("rows", Integer, nullable=False),
+    Column("recorded", Integer, nullable=False),   # rows with a guided value
+    Column("guided", Integer, nullable=False),
+    Column("correct", Integer, nullable=False),    # guided in a familiar state
+    Column("incorrect", Integer, nullable=False),  # guided elsewhere
+    Column("familiar", Integer, nullable=False),
+    Column("data", LargeBinary, nullable=False),
 )
 
 energy_scores = Table(
@@ -244,5 +238,7 @@ meta = Table(
 
 #: Columns of ``steps`` that ``add_steps`` requires; every other column may be left out (-> NULL).
 STEP_REQUIRED = ("global_step", "env_index", "episode_step", "action", "reward", "done")
-STEP_COLUMNS = tuple(c.name for c in steps.columns if c.name != "run_id")
+#: The step columns a frame of ``Store.steps`` has, in order (each block stores the ones a run produced).
+STEP_COLUMNS = ("global_step", "env_index", "episode_step", "phi", "tau", "delta", "in_distribution", "guided",
+                "familiar", "correct", "action", "reward", "done", "cell_x", "cell_y", "facing")
 EPISODE_REQUIRED = ("global_step", "env_index", "ret", "length")

@@ -57,6 +57,8 @@ else:
 #: The Alembic migration environment, shipped inside the package (so a wheel install can open a database).
 DB_DIR = Path(__file__).resolve().parent / "migrations"
 BUSY_TIMEOUT_S = 30.0
+#: Step rows a step block holds once a run's small per-rollout blocks are merged (recipe train.record_flush).
+BLOCK_ROWS = 8192
 DEFAULT_DB_NAME = "ebtl.db"
 ARTIFACTS_DIR_NAME = "ebtl-artifacts"
 DEFAULT_STALE_S = 120.0
@@ -1111,7 +1113,8 @@ class Store:
                     f"{', ...' if len(students) > 3 else ''}); delete those first or pass force"
                 )
             conn.execute(sa.update(m.runs).where(m.runs.c.teacher_run_id == run_id).values(teacher_run_id=None))
-            for table in (m.steps, m.episodes, m.evaluations, m.metrics, m.checkpoints, m.energy_scores, m.ood_scores):
+            for table in (m.step_blocks, m.episodes, m.evaluations, m.metrics, m.checkpoints, m.energy_scores,
+                          m.ood_scores, m.run_segments):
                 conn.execute(sa.delete(table).where(table.c.run_id == run_id))
             conn.execute(sa.delete(m.runs).where(m.runs.c.id == run_id))
         return run_id
@@ -1176,16 +1179,81 @@ class Store:
             conn.execute(sa.insert(m.metrics), rows)
         return len(rows)
 
-    def add_steps(self, run_id: int, columns: Mapping[str, Any]) -> int:
-        """Record a batch of per-step rows given as equal-length 1-D arrays (numpy, lists, or CPU tensors).
+    def add_steps(self, run_id: int, columns: Mapping[str, Any], block_rows: int = BLOCK_ROWS) -> int:
+        """Record a batch of per-step rows given as equal-length 1-D arrays (numpy, lists, or CPU tensors),
+        stored as a compressed columnar block (ebtl_core/store/blocks.py). Each batch is written (and
+        readable) at once; once a run's small trailing blocks hold ``block_rows`` rows together, the same
+        transaction merges them into one (small blocks cost more bytes a row), and
+        :meth:`compact_steps` merges the rest when the run ends.
 
         Required: global_step, env_index, episode_step, action, reward, done. Optional (missing or None
         -> NULL; NaN in a float column -> NULL): phi, tau, delta, in_distribution, guided, familiar,
-        correct, cell_x, cell_y, facing (0003; None entries of an object array -> NULL). A 0-d value is
-        broadcast to every row. One transaction per call; returns the row count.
-        A (run, global_step, env_index) that already exists raises StoreError and writes nothing.
+        correct, cell_x, cell_y, facing (None entries of an object array -> NULL). A 0-d value is
+        broadcast to every row. One transaction per call; returns the row count. A batch that repeats
+        a (global_step, env_index), or whose global steps overlap rows already recorded for the run,
+        raises StoreError and writes nothing.
         """
-        return self._insert_columns("add steps", m.steps, int(run_id), columns, m.STEP_REQUIRED)
+        from ebtl_core.store import blocks
+        run_id = int(run_id)
+        try:
+            cols, n = blocks.check_columns("add steps", columns)
+        except blocks.BlockError as err:
+            raise StoreError(str(err)) from None
+        if n == 0:
+            return 0
+        cols = blocks.sort_rows(cols)
+        g, e = cols["global_step"][0], cols["env_index"][0]
+        if n > 1 and bool(np.any((g[1:] == g[:-1]) & (e[1:] == e[:-1]))):
+            raise StoreError(f"cannot add steps: a (global_step, env_index) repeats within the batch for run {run_id}; "
+                             f"nothing was written")
+        data, facts = blocks.encode(cols)
+        t = m.step_blocks
+        with self._write(f"add steps of run {run_id}") as conn:
+            self._require_run(conn, run_id, "add steps")
+            overlap = conn.execute(sa.select(t.c.start_step).where(
+                t.c.run_id == run_id, t.c.start_step < facts["stop_step"], t.c.stop_step > facts["start_step"]).limit(1)).first()
+            if overlap is not None:
+                raise StoreError(
+                    f"cannot add steps: rows already recorded for run {run_id} in global steps "
+                    f"[{facts['start_step']}, {facts['stop_step']}); nothing was written (on resume, call "
+                    f"truncate_after(run_id, checkpoint_step) first)")
+            conn.execute(t.insert().values(run_id=run_id, data=data, **facts))
+            if facts["rows"] < block_rows:
+                self._merge_small_blocks(conn, run_id, block_rows, at_least=block_rows)
+        return n
+
+    def compact_steps(self, run_id: int, block_rows: int = BLOCK_ROWS) -> int:
+        """Merge a run's trailing blocks smaller than ``block_rows`` into one (what a run's last
+        rollouts leave); returns how many blocks were merged (0: nothing to do)."""
+        run_id = int(run_id)
+        with self._write(f"compact the step blocks of run {run_id}") as conn:
+            return self._merge_small_blocks(conn, run_id, block_rows, at_least=1)
+
+    def _merge_small_blocks(self, conn: Connection, run_id: int, block_rows: int, at_least: int) -> int:
+        """Merge the run's blocks of fewer than ``block_rows`` rows, when there are two or more and they
+        hold ``at_least`` rows together, into one block (rows, NULLs and order unchanged)."""
+        from ebtl_core.store import blocks
+        t = m.step_blocks
+        small = conn.execute(sa.select(t.c.start_step, t.c.rows).where(
+            t.c.run_id == run_id, t.c.rows < block_rows).order_by(t.c.start_step)).all()
+        if len(small) < 2 or sum(int(r) for _, r in small) < at_least:
+            return 0
+        starts = [int(s) for s, _ in small]
+        data = conn.execute(sa.select(t.c.data).where(t.c.run_id == run_id, t.c.start_step.in_(starts))
+                            .order_by(t.c.start_step)).scalars().all()
+        parts = [blocks.decode(bytes(d), list(m.STEP_COLUMNS)) for d in data]
+        merged = {}
+        for name in m.STEP_COLUMNS:
+            masks = [p[name][1] for p in parts]
+            if all(mk is not None and mk.all() for mk in masks):
+                continue  # NULL in every block: stays absent
+            mask = None if all(mk is None for mk in masks) else np.concatenate(
+                [np.zeros(len(p[name][0]), bool) if mk is None else mk for p, mk in zip(parts, masks)])
+            merged[name] = (np.concatenate([p[name][0] for p in parts]), mask)
+        new, facts = blocks.encode(blocks.sort_rows(merged))
+        conn.execute(sa.delete(t).where(t.c.run_id == run_id, t.c.start_step.in_(starts)))
+        conn.execute(t.insert().values(run_id=run_id, data=new, **facts))
+        return len(starts)
 
     def _insert_columns(
         self, what: str, table: sa.Table, run_id: int, columns: Mapping[str, Any], required: Sequence[str]
@@ -1329,8 +1397,8 @@ class Store:
         deleted: dict[str, int] = {}
         with self._write(f"truncate run {run_id} after step {step}") as conn:
             self._require_run(conn, run_id, "truncate")
+            deleted["steps"] = self._truncate_blocks(conn, run_id, step)
             for table, col in (
-                (m.steps, "global_step"),
                 (m.episodes, "global_step"),
                 (m.evaluations, "step"),
                 (m.metrics, "step"),
@@ -1343,6 +1411,27 @@ class Store:
                 sa.update(m.runs).where(m.runs.c.id == run_id, m.runs.c.current_step > step).values(current_step=step)
             )
         return deleted
+
+    def _truncate_blocks(self, conn: Connection, run_id: int, step: int) -> int:
+        """Drop the step rows with global_step >= ``step``: whole blocks past it, and the tail of the one
+        block that straddles it (decoded, cut and written back). Returns the rows dropped."""
+        from ebtl_core.store import blocks
+        t = m.step_blocks
+        dropped = 0
+        rows = conn.execute(sa.select(t.c.start_step, t.c.rows, t.c.data).where(
+            t.c.run_id == run_id, t.c.stop_step > step)).all()
+        for start, count, data in rows:
+            conn.execute(sa.delete(t).where(t.c.run_id == run_id, t.c.start_step == start))
+            if start >= step:
+                dropped += int(count)
+                continue
+            part = blocks.decode(bytes(data), list(m.STEP_COLUMNS))
+            keep = part["global_step"][0] < step
+            dropped += int((~keep).sum())
+            kept = {k: v for k, v in blocks.select(part, keep).items() if not (v[1] is not None and v[1].all())}
+            new, facts = blocks.encode(kept)
+            conn.execute(t.insert().values(run_id=run_id, data=new, **facts))
+        return dropped
 
     # -- queries -----------------------------------------------------------------------------------
 
@@ -1628,42 +1717,82 @@ class Store:
         and env_index, followed by ``columns`` (default: all other columns; run_id is left out).
         ``start <= global_step < stop`` when given. Nullable booleans come back as pandas 'boolean'
         (True/False/<NA>), floats with NULL as NaN."""
-        t = m.steps
+        from ebtl_core.store import blocks
         keys = ["global_step", "env_index"]
         if columns is None:
-            wanted = [c.name for c in t.columns if c.name not in ("run_id", *keys)]
+            wanted = [c for c in m.STEP_COLUMNS if c not in keys]
         else:
             wanted = [c for c in columns if c not in keys]
             unknown = sorted(set(wanted) - set(m.STEP_COLUMNS))
             if unknown:
                 raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}")
-        cols = [t.c[name] for name in [*keys, *dict.fromkeys(wanted)]]
-        absent = self._absent_columns.get(t.name, frozenset())  # an older schema (read-only): NULL
-        stmt = sa.select(*[sa.null().label(c.name) if c.name in absent else c for c in cols]).where(t.c.run_id == int(run_id))
+        names = [*keys, *dict.fromkeys(wanted)]
+        t = m.step_blocks
+        if t.name in self._absent_tables:  # a database older than 0006, opened read-only
+            return self._legacy_steps(int(run_id), names, start, stop)
+        stmt = sa.select(t.c.data).where(t.c.run_id == int(run_id))
         if start is not None:
-            stmt = stmt.where(t.c.global_step >= int(start))
+            stmt = stmt.where(t.c.stop_step > int(start))
         if stop is not None:
-            stmt = stmt.where(t.c.global_step < int(stop))
-        return self._select_frame(stmt.order_by(t.c.global_step, t.c.env_index), cols, raw=True)
+            stmt = stmt.where(t.c.start_step < int(stop))
+        with self._read() as conn:
+            data = conn.execute(stmt.order_by(t.c.start_step)).scalars().all()
+        parts = []
+        for blob in data:
+            part = blocks.decode(bytes(blob), names)
+            if start is not None or stop is not None:
+                g = part["global_step"][0]
+                keep = np.ones(len(g), bool)
+                if start is not None:
+                    keep &= g >= int(start)
+                if stop is not None:
+                    keep &= g < int(stop)
+                if not keep.all():
+                    part = blocks.select(part, keep)
+            parts.append(part)
+        return blocks.frame(parts, names)
+
+    def _legacy_steps(self, run_id: int, names: list[str], start: int | None, stop: int | None) -> pd.DataFrame:
+        """Step rows of a database still at revision 0001-0005 (a row per step in ``steps``), read-only:
+        the same frame as from blocks; columns its revision lacks read NULL."""
+        from ebtl_core.store import blocks
+        with self._read() as conn:
+            have = {c["name"] for c in sa.inspect(conn).get_columns("steps")}
+            t = sa.table("steps", *[sa.column(c) for c in ["run_id", *have]])
+            stmt = sa.select(*[t.c[c] for c in names if c in have]).where(t.c.run_id == run_id)
+            if start is not None:
+                stmt = stmt.where(t.c.global_step >= int(start))
+            if stop is not None:
+                stmt = stmt.where(t.c.global_step < int(stop))
+            rows = conn.execute(stmt.order_by(t.c.global_step, t.c.env_index)).all()
+        stored = [c for c in names if c in have]
+        part = {}
+        for i, name in enumerate(names):
+            values = np.array([r[stored.index(name)] for r in rows] if name in have else [None] * len(rows), dtype=object)
+            mask = np.equal(values, None)
+            filled = np.where(mask, 0, values).astype({"i": np.int64, "f": np.float64, "b": bool}[blocks.COLUMNS[name]])
+            part[name] = (filled, mask if mask.any() else None)
+        return blocks.frame([part], names)
 
     def guidance_counts(self, run_id: int) -> dict[str, int]:
         """A run's step counts for :func:`~ebtl_core.analysis.metrics.guidance_summary_of_counts`, counted
-        by the database (a quarter of the time of reading the rows on SQLite): ``steps``, ``recorded``
+        from the counts each step block keeps beside its bytes (a SUM, nothing decoded): ``steps``, ``recorded``
         (steps with a guided value), ``guided``, ``correct`` (guided in a familiar state), ``incorrect``
         (guided elsewhere), ``familiar``. A NULL guided / familiar counts as False."""
-        t = m.steps   # guided and familiar are in every schema revision (0001 on)
-
-        def count(cond):
-            return sa.func.coalesce(sa.func.sum(sa.case((cond, 1), else_=0)), 0)
-
-        guided, familiar = t.c.guided.is_(True), t.c.familiar.is_(True)
-        stmt = sa.select(
-            sa.func.count(), sa.func.count(t.c.guided), count(guided), count(sa.and_(guided, familiar)),
-            count(sa.and_(guided, sa.not_(familiar))), count(familiar),
-        ).where(t.c.run_id == int(run_id))
+        if m.step_blocks.name in self._absent_tables:  # older than 0006, read-only: count the rows
+            df = self.steps(run_id, ["guided", "familiar"])
+            guided, familiar = df["guided"].fillna(False).to_numpy(bool), df["familiar"].fillna(False).to_numpy(bool)
+            return {"steps": len(df), "recorded": int(df["guided"].notna().sum()), "guided": int(guided.sum()),
+                    "correct": int((guided & familiar).sum()), "incorrect": int((guided & ~familiar).sum()),
+                    "familiar": int(familiar.sum())}
+        t = m.step_blocks
+        names = ("steps", "recorded", "guided", "correct", "incorrect", "familiar")
+        stmt = sa.select(*[sa.func.coalesce(sa.func.sum(c), 0) for c in
+                           (t.c.rows, t.c.recorded, t.c.guided, t.c.correct, t.c.incorrect, t.c.familiar)]
+                         ).where(t.c.run_id == int(run_id))
         with self._read() as conn:
             row = conn.execute(stmt).one()
-        return dict(zip(("steps", "recorded", "guided", "correct", "incorrect", "familiar"), map(int, row)))
+        return dict(zip(names, map(int, row)))
 
     def energy_scores(self, run_id: int) -> np.ndarray:
         """The teacher's stored energy scores (float64, in idx order; empty if none)."""
