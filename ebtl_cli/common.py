@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import sys
 import warnings
+from pathlib import Path
 from typing import Iterator, Optional
 
 import typer
@@ -94,8 +95,16 @@ def read_store(db: Optional[str]):
 
 def db_location(store) -> str:
     """A database for people: a SQLite file's path, else its URL (password masked)."""
-    url = store.display_url
-    return url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else url
+    from ebtl_core.errors import database_location
+    return database_location(store)
+
+
+def sqlite_file(url: str) -> Optional[Path]:
+    """The file of a ``sqlite:///PATH`` URL (None for in-memory SQLite and other databases)."""
+    rest = url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else None
+    if not rest or rest.startswith(":memory:") or rest.startswith("file:"):
+        return None
+    return Path(rest.split("?", 1)[0])
 
 
 #: the run a training command is working on (named by the Ctrl-C message)

@@ -90,7 +90,8 @@ def select_runs(store, *, kind=None, status=None, recipe=None, method=None, env=
     ``axis:<key>`` columns. A one-line error when none match."""
     chosen = store.list_runs(kind=kind, status=status, recipe=recipe, method=method, env=env)
     if runs:
-        ids = [int(store.get_run(r)["id"]) for r in runs]  # an unknown run is a one-line error
+        from ebtl_core.errors import lookup_run
+        ids = [int(lookup_run(store, r)["id"]) for r in runs]  # an unknown run is a one-line error
         chosen = chosen[chosen["id"].isin(ids)]
     if study is not None:
         from ebtl_core.studies import load_study, study_runs

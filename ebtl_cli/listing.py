@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from ebtl_cli.common import DbOption, console, read_store, user_errors
+from ebtl_core.errors import lookup_run
 
 list_app = typer.Typer(help="List things in the results database.", no_args_is_help=True)
 show_app = typer.Typer(help="Show one thing from the results database in detail.", no_args_is_help=True)
@@ -98,7 +99,7 @@ def show_run(
     with user_errors():
         import numpy as np
         with read_store(db) as store:
-            info = store.get_run(run)
+            info = lookup_run(store, run)
             evals = store.evaluations(info["id"])
             ckpts = store.checkpoints(info["id"])
             scores = store.energy_scores(info["id"])

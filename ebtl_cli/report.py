@@ -10,6 +10,7 @@ import typer
 
 from ebtl_cli.common import DbOption, UserError, console, duration, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
+from ebtl_core.errors import lookup_run
 
 report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
 
@@ -139,7 +140,7 @@ def energy(
         import numpy as np
         from ebtl_core.analysis.plots import plot_energy
         with read_store(db) as store:
-            info = store.get_run(run)
+            info = lookup_run(store, run)
             if info["teacher_run_id"] is None:
                 raise UserError(f"run {info['id']} has no teacher, so no teacher energy scores to show")
             scores = store.energy_scores(info["teacher_run_id"])
@@ -187,7 +188,7 @@ def sensitivity(
                 tids = set(chosen.loc[chosen["kind"] == "teacher", "id"]) | set(chosen["teacher_run_id"].dropna().astype(int))
                 chosen = [store.get_run(int(i)) for i in sorted(tids)]
             else:
-                chosen = [store.get_run(r) for r in runs] if runs else \
+                chosen = [lookup_run(store, r) for r in runs] if runs else \
                     store.list_runs(kind="teacher", status="finished", recipe=recipe).to_dict("records")
             chosen = [r for r in chosen if flat_config(r["recipe_text"]).get("energy.regularize")]
             if not chosen:

@@ -10,9 +10,10 @@ from typing import Optional
 
 import typer
 
+from ebtl_core.errors import lookup_run
 from ebtl_cli.common import (DbOption, DeviceOption, NameOption, SeedOption, SetOption, StepsOption, TrainingBar,
                              UserError, check_device, console, current_run, db_location, err_console, notice, overrides,
-                             user_errors, whole_updates)
+                             sqlite_file, user_errors, whole_updates)
 
 teacher_app = typer.Typer(help="Train teachers (PPO on a source task, optionally energy-regularised).", no_args_is_help=True)
 
@@ -131,6 +132,7 @@ def teacher_train(
             extra.append(f"train.population={population}")
         recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
+        runs.check_kind(recipe, "teacher", str(recipe_path))   # before the database is made
         with Store.open(db) as store:
             make = partial(runs.new_population, kind="teacher") if recipe.train.population > 1 else runs.new_teacher
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device))
@@ -160,12 +162,14 @@ def transfer(
     with user_errors():
         from ebtl_core import runs
         from ebtl_core.methods import methods
+        from ebtl_core.errors import did_you_mean
         from ebtl_core.recipe import load_recipe
-        from ebtl_core.store import Store
+        from ebtl_core.store import Store, resolve_db_url
         extra = overrides(set_, steps, seed)
         if method is not None:
             if method not in methods():
-                raise UserError(f"--method {method!r} is not a method; choose one of: {', '.join(methods())}")
+                raise UserError(f"--method {method!r} is not a method{did_you_mean(method, methods())}; "
+                                f"choose one of: {', '.join(methods())}")
             extra.append(f"transfer.method={method}")
         if teacher is not None:
             extra.append(f"transfer.teacher={teacher}")
@@ -173,7 +177,14 @@ def transfer(
             extra.append(f"train.population={population}")
         recipe = load_recipe(recipe_path, extra)
         device = check_device(device)
-        with Store.open(db) as store:
+        runs.check_transfer(recipe, str(recipe_path))
+        url = resolve_db_url(db)
+        file = sqlite_file(url)
+        if recipe.transfer.teacher is not None and file is not None and not file.exists():
+            # no database, so no teacher in it: say so without creating the file
+            raise UserError(f"no teacher run '{recipe.transfer.teacher}': there is no database at {file} yet; "
+                            f"train a teacher there first (`ebtl teacher train RECIPE`) or pass --db")
+        with Store.open(url) as store:
             make = partial(runs.new_population, kind="transfer") if recipe.train.population > 1 else runs.new_transfer
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
                         device=device, allow_teacher_mismatch=allow_teacher_mismatch))
@@ -222,7 +233,7 @@ def reproduce(
         from ebtl_cli.listing import print_table
         device = check_device(device)
         with Store.open(db) as source, tempfile.TemporaryDirectory(prefix="ebtl-reproduce-") as scratch:
-            run_id = source.get_run(run)["id"]  # a bad reference fails before anything is made
+            run_id = lookup_run(source, run)["id"]  # a bad reference fails before anything is made
             expect = expectation(source, run_id, device)
             if expect.bit_identical:
                 notice("same platform as every stored segment: expecting bit-identical rows")

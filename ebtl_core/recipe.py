@@ -18,7 +18,7 @@ from pydantic import (BaseModel, ConfigDict, Field, PlainSerializer, PlainValida
                       model_serializer, model_validator)
 
 from ebtl_core import shipped
-from ebtl_core.errors import RecipeError  # noqa: F401  (raised here; its torch-free home serves the CLI)
+from ebtl_core.errors import RecipeError, did_you_mean  # noqa: F401  (raised here; its torch-free home serves the CLI)
 
 
 class _Nested(ValueError):
@@ -36,9 +36,10 @@ def _validate_section(model: type[BaseModel], data: Any, where: str) -> BaseMode
         return model.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors()
+        prefix = tuple(where.split("."))
         for e in errors:
-            e["loc"] = (*where.split("."), *e["loc"])
-        raise _Nested(_describe(errors[0])) from None
+            e["loc"] = (*prefix, *e["loc"])
+        raise _Nested(_describe(errors[0], model, len(prefix))) from None
 
 
 def _env_section(data: Any) -> BaseModel:
@@ -52,7 +53,7 @@ def _env_section(data: Any) -> BaseModel:
     if fam is None:
         raise _Nested(f"missing required key 'env.family' (one of: {', '.join(FAMILIES)})")
     if fam not in FAMILIES:
-        raise _Nested(f"'env.family': unknown family {fam!r}; accepted: {', '.join(FAMILIES)}")
+        raise _Nested(f"'env.family': unknown family {fam!r}{did_you_mean(fam, FAMILIES)}; accepted: {', '.join(FAMILIES)}")
     return _validate_section(FAMILIES[fam].config, data, "env")
 
 
@@ -229,12 +230,15 @@ class TransferConfig(_Section):
         registered = methods()
         method = data.get("method", "ebtl")
         if method not in registered:
-            raise _Nested(f"'transfer.method': unknown method {method!r}; accepted: {', '.join(registered)}")
+            raise _Nested(f"'transfer.method': unknown method {method!r}{did_you_mean(method, registered)}; "
+                          f"accepted: {', '.join(registered)}")
         common = {k: data[k] for k in ("method", "teacher", "teacher_step", "teacher_envs") if k in data}
         unknown = [k for k in data if k not in common and k not in registered]
         if unknown:
-            raise _Nested(f"unknown key 'transfer.{unknown[0]}' (a transfer section holds method, teacher, "
-                          f"teacher_step, teacher_envs and one section per method: {', '.join(registered)})")
+            hint = did_you_mean(unknown[0], [*cls.model_fields.keys() - {"options"}, *registered], n=1)
+            raise _Nested(f"unknown key 'transfer.{unknown[0]}'{hint.replace(chr(39), chr(39) + 'transfer.', 1)} "
+                          f"(a transfer section holds method, teacher, teacher_step, teacher_envs and one section "
+                          f"per method: {', '.join(registered)})")
         for name, cls_ in registered.items():
             if name in data:
                 section = _validate_section(cls_.Config, data[name], f"transfer.{name}")
@@ -366,7 +370,14 @@ def load_raw(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
         raise RecipeError(f"{path}: `extends` must be a path or a list of paths")
     merged: dict = {}
     for parent in parents:
-        merged = deep_merge(merged, load_raw(path.parent / parent, (*_seen, path)))
+        target = path.parent / parent
+        if not target.is_file():
+            near = {p.stem: p.name for p in target.parent.glob("*.yaml")} if target.parent.is_dir() else {}
+            hint = did_you_mean(Path(parent).stem, near, n=1)   # by stem: '.yaml' alone is no likeness
+            for stem, name in near.items():
+                hint = hint.replace(f"'{stem}'", f"'{name}'")
+            raise RecipeError(f"{path}: `extends: {parent}`: no such file {target}{hint}")
+        merged = deep_merge(merged, load_raw(target, (*_seen, path)))
     return deep_merge(merged, data)
 
 
@@ -401,14 +412,32 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     return data
 
 
-def _describe(error: dict) -> str:
+def _fields_at(model: type[BaseModel] | None, path: tuple) -> list[str]:
+    """The keys a recipe section accepts: the fields of the model reached from ``model`` along ``path``
+    (an Optional / union field: its model), or [] where that is not a model."""
+    import typing
+    for part in path:
+        info = model.model_fields.get(str(part)) if model is not None else None
+        if info is None:
+            return []
+        subs = [t for t in (info.annotation, *typing.get_args(info.annotation)) if isinstance(t, type) and issubclass(t, BaseModel)]
+        model = subs[0] if subs else None
+    return [n for n, f in model.model_fields.items() if not f.exclude] if model is not None else []
+
+
+def _describe(error: dict, model: type[BaseModel] | None = None, skip: int = 0) -> str:
+    """One line for a validation error; ``model``: the model validated (``skip``: the leading parts of
+    the key path above it), whose fields an unknown key is matched against (did you mean ...?)."""
     nested = (error.get("ctx") or {}).get("error")
     if isinstance(nested, _Nested):
         return str(nested)
     loc = ".".join(str(p) for p in error["loc"])
     kind, msg = error["type"], error["msg"]
     if kind == "extra_forbidden":
-        return f"unknown key '{loc}'"
+        parent = tuple(error["loc"][:-1])
+        hint = did_you_mean(error["loc"][-1], _fields_at(model, parent[skip:]), n=1)
+        prefix = ".".join(str(p) for p in parent)
+        return f"unknown key '{loc}'" + (hint.replace("'", f"'{prefix}.", 1) if hint and prefix else hint)
     if kind == "literal_error":
         return f"'{loc}': {msg.lower()}, got {error.get('input')!r}"
     if kind == "missing":
@@ -423,7 +452,7 @@ def validate(data: dict, source: str = "recipe") -> Recipe:
         return Recipe.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors()
-        first = _describe(errors[0])
+        first = _describe(errors[0], Recipe)
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise RecipeError(f"{source}: {first}{more}") from None
 

@@ -20,7 +20,7 @@ import torch
 from ebtl_core import checkpoints
 from ebtl_core.energy import score_states
 from ebtl_core.envs import env_label, make_env
-from ebtl_core.errors import RunError
+from ebtl_core.errors import RunError, lookup_run
 from ebtl_core.methods import Teacher, get
 from ebtl_core.nets import tanh_saturation
 from ebtl_core.provenance import git_dirty, git_revision
@@ -89,7 +89,7 @@ class TeacherCheckpoint(NamedTuple):
 
 def teacher_checkpoint(store, ref, step: int | None = None, device: torch.device | str = "cpu") -> TeacherCheckpoint:
     """The checkpoint of a finished teacher run (id or name) at ``step`` (None: the final one)."""
-    run = store.get_run(ref)
+    run = lookup_run(store, ref, "teacher")
     if run["kind"] != "teacher":
         raise RunError(f"run {run['id']} ({run['name']}) is a {run['kind']} run, not a teacher; see `ebtl list runs --kind teacher`")
     if run["status"] != "finished":
@@ -206,9 +206,7 @@ def new_population(store, recipe: Recipe, *, kind: str, name: str | None = None,
     """``train.population`` runs of a teacher (``kind="teacher"``) or transfer recipe, one per seed,
     each its own run row (named ``<name>-s<seed>`` with ``name``, else by default); a teacher is
     loaded once and shared. A recipe of the other kind is refused before any row is written."""
-    if recipe.kind != kind:
-        use = "`ebtl transfer`" if recipe.kind == "transfer" else "`ebtl teacher train`"
-        raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use {use} for it")
+    check_kind(recipe, kind, recipe_path)
     recipes = population_recipes(recipe)
     if name is not None:
         names = [run_name(name, None, r.seed) for r in recipes]
@@ -237,22 +235,34 @@ def new_population(store, recipe: Recipe, *, kind: str, name: str | None = None,
 
 def new_teacher(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
                 command: str | None = None, device: str = "cpu") -> Job:
-    if recipe.kind != "teacher":
-        raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use `ebtl transfer` for it")
+    check_kind(recipe, "teacher", recipe_path)
     run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, device=device)
     return Job(store, run_id, recipe, None, device)
+
+
+def check_kind(recipe: Recipe, kind: str, recipe_path: str | None = None) -> None:
+    """A recipe of the other kind is refused (before any database is touched)."""
+    if recipe.kind != kind:
+        use = "`ebtl transfer`" if recipe.kind == "transfer" else "`ebtl teacher train`"
+        raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use {use} for it")
+
+
+def check_transfer(recipe: Recipe, recipe_path: str | None = None) -> None:
+    """What a transfer recipe must be before any database is touched: a transfer, with a teacher if
+    its method needs one."""
+    check_kind(recipe, "transfer", recipe_path)
+    t = recipe.transfer
+    if t.teacher is None and get(t.method).needs_teacher:
+        raise RunError(f"method {t.method!r} needs a teacher: pass --teacher RUN (see `ebtl list runs --kind teacher`)")
 
 
 def new_transfer(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
                  command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False,
                  teacher: Teacher | None = None) -> Job:
     """A transfer run; ``teacher``: one already loaded for this recipe (a population's members share it)."""
-    if recipe.kind != "transfer":
-        raise RunError(f"{recipe_path or 'the recipe'} is a {recipe.kind} recipe; use `ebtl teacher train` for it")
+    check_transfer(recipe, recipe_path)
     t = recipe.transfer
     if teacher is None and (get(t.method).needs_teacher or t.teacher is not None):
-        if t.teacher is None:
-            raise RunError(f"method {t.method!r} needs a teacher: pass --teacher RUN (see `ebtl list runs --kind teacher`)")
         teacher = load_teacher(store, t.teacher, t.teacher_step, device)
         check_teacher_fits(teacher, recipe, allow_teacher_mismatch)
     run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, teacher=teacher, device=device)
@@ -261,7 +271,7 @@ def new_transfer(store, recipe: Recipe, *, name: str | None = None, recipe_path:
 
 def resume(store, ref, device: str = "cpu") -> Job:
     """An interrupted, failed or stale run, to continue from its newest intact checkpoint."""
-    info = store.get_run(ref)
+    info = lookup_run(store, ref)
     if info["status"] == "finished":
         raise RunError(f"run {info['id']} ({info['name']}) is already finished")
     # take the run over in one compare-and-swap before touching it: resuming a live run would delete
@@ -283,7 +293,7 @@ def resume_many(store, refs: list, device: str = "cpu") -> tuple[PopulationJob |
     their teacher and sit at the same checkpoint step; otherwise one by one. Returns (population or
     None, the run ids to ``resume`` one by one (each claimed only when its turn comes), a one-line
     note saying why not a population, or None)."""
-    infos = [store.get_run(ref) for ref in refs]
+    infos = [lookup_run(store, ref) for ref in refs]
     ids = [int(i["id"]) for i in infos]
     if len(set(ids)) != len(ids):
         raise RunError(f"run {next(i for i in ids if ids.count(i) > 1)} is named twice")

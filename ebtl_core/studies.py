@@ -23,6 +23,7 @@ under its unique name, so none is trained twice.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import time
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from ebtl_core import shipped
-from ebtl_core.errors import RecipeError, RunError
+from ebtl_core.errors import RecipeError, RunError, did_you_mean, lookup_run
 from ebtl_core.recipe import Recipe, load_recipe
 from ebtl_core.store import StoreError
 
@@ -174,15 +175,21 @@ def load_study(path: str | Path) -> Study:
         spec = StudyFile.model_validate(data or {})
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        raise RecipeError(f"{path}: '{loc}': {err['msg'].removeprefix('Value error, ')}") from None
+        parts = [str(p) for p in err["loc"] if p not in ("TeacherSpec", "str", "int")]   # union members' tags
+        loc = ".".join(parts)
+        hint = ""
+        if err["type"] == "extra_forbidden":
+            fields = StudyFile.model_fields if len(parts) == 1 else TeacherSpec.model_fields if parts[0] == "teacher" else {}
+            hint = did_you_mean(parts[-1], fields, n=1)
+        raise RecipeError(f"{path}: '{loc}': {err['msg'].removeprefix('Value error, ')}{hint}") from None
     base = path.parent
     recipe_path = (base / spec.recipe).resolve()
     common = dict(spec.set)
     teachers: dict[str, Item] = {}
     items: list[Item] = []
-    for grid in spec.grids:
+    for g, grid in enumerate(spec.grids, 1):
         for axes in _expand(grid):
+            cell = ", ".join(f"{k}={_fmt(v)}" for k, v in axes.items())
             flat = _flatten_axes(axes)
             teacher_over = {k.removeprefix("teacher."): v for k, v in flat.items() if k.startswith("teacher.")}
             run_over = {**common, **{k: v for k, v in flat.items() if not k.startswith("teacher.")}}
@@ -193,13 +200,15 @@ def load_study(path: str | Path) -> Study:
                 t_axes = {f"teacher.{k}": v for k, v in teacher_over.items()}
                 t_name = f"{spec.name}/teacher" + (f"-{_label(t_axes)}" if t_axes else "")
                 if t_name not in teachers:
-                    teachers[t_name] = _item(t_name, "teacher", (base / spec.teacher.recipe).resolve(), t_over, t_axes)
+                    with _in_study(path, f"teacher{' (' + cell + ')' if t_axes else ''}"):
+                        teachers[t_name] = _item(t_name, "teacher", (base / spec.teacher.recipe).resolve(), t_over, t_axes)
                 teacher = teachers[t_name]
             elif spec.teacher is not None:
                 if teacher_over:
                     raise RecipeError(f"{path}: teacher.* axes need a teacher recipe, not the run {spec.teacher!r}")
                 teacher = str(spec.teacher)
-            item = _item(f"{spec.name}/{_label(axes)}", None, recipe_path, run_over, axes, teacher)
+            with _in_study(path, f"grid {g}" + (f" ({cell})" if cell else "")):
+                item = _item(f"{spec.name}/{_label(axes)}", None, recipe_path, run_over, axes, teacher)
             items.append(item)
     names = [i.name for i in items]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -217,9 +226,22 @@ def load_study(path: str | Path) -> Study:
     return Study(spec.name, path, [*teachers.values(), *items], list(teachers.values()))
 
 
+@contextlib.contextmanager
+def _in_study(path: Path, where: str):
+    """A planned recipe that does not validate is the study file's mistake: say the file and the grid
+    cell (or the teacher) first, the recipe's own path only where the message is about that file."""
+    try:
+        yield
+    except RecipeError as exc:
+        raise RecipeError(f"{path}: {where}: {exc}") from None
+
+
 def _item(name, kind, recipe_path, overrides: dict, axes, teacher=None) -> Item:
     over = _overrides(overrides)
-    recipe = load_recipe(recipe_path, over)  # validates now: a study with a bad cell fails before training
+    try:
+        recipe = load_recipe(recipe_path, over)  # validates now: a study with a bad cell fails before training
+    except RecipeError as exc:   # "<recipe path>: <what>": the caller names the study and cell instead
+        raise RecipeError(str(exc).removeprefix(f"{recipe_path}: ")) from None
     if kind is not None and recipe.kind != kind:
         raise RecipeError(f"{recipe_path} is a {recipe.kind} recipe, but the study uses it as a {kind}")
     if recipe.kind == "transfer" and teacher is None and recipe.transfer.teacher is None and recipe.transfer.method != "none":
@@ -246,7 +268,7 @@ def teacher_run_id(item: Item, store, index: dict | None = None) -> int | None:
     if t is None:
         return None
     if isinstance(t, str):
-        run = store.get_run(t)
+        run = lookup_run(store, t, "teacher")
         return int(run["id"]) if run["status"] == "finished" else None
     found = find_run(t, store, index)
     return int(found["id"]) if found is not None and found["status"] == "finished" else None

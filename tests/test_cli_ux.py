@@ -180,3 +180,58 @@ def test_study_progress_counts_claimed_runs_in_flight_and_keeps_its_line_whole(t
     line = next(line for line in err.splitlines() if line.startswith("a-study-with-a-rather-long-name: "))
     assert "0/2 runs finished, 1 in flight" in line and line.endswith("a-study-with-a-rather-long-name/teacher 0"), err
     assert len(line) > 80
+
+
+@pytest.mark.parametrize("args, message", [
+    (["teacher", "train", TEACHER, "--set", "ppo.lrr=1"], "unknown key 'ppo.lrr' (did you mean 'ppo.lr'?)"),
+    (["teacher", "train", TEACHER, "--set", "trian.steps=1"], "unknown key 'trian' (did you mean 'train'?)"),
+    (["teacher", "train", TEACHER, "--set", "env.room_sise=5"], "unknown key 'env.room_sise' (did you mean 'env.room_size'?)"),
+    (["transfer", TRANSFER, "--set", "transfer.ebtl.qq=0.5", "--teacher", "1"], "(did you mean 'transfer.ebtl.q'?)"),
+    (["transfer", TRANSFER, "--set", "transfer.methd=ebtl", "--teacher", "1"], "(did you mean 'transfer.method'?)"),
+    (["transfer", TRANSFER, "--set", "transfer.method=EBTL", "--teacher", "1"], "unknown method 'EBTL' (did you mean 'ebtl'?)"),
+    (["transfer", TRANSFER, "--method", "EBTL", "--teacher", "1"], "not a method (did you mean 'ebtl'?)"),
+    (["transfer", TRANSFER, "--teacher", "ux-teacher"], "no run 'ux-teacher' in "),
+    (["transfer", TRANSFER, "--teacher", "ux-teacher"], "(did you mean 'ux-teacher-s0'?); see `ebtl list runs --kind teacher`"),
+    (["show", "run", "ux-teacher"], "(did you mean 'ux-teacher-s0'?)"),
+    (["resume", "ux-teacher"], "(did you mean 'ux-teacher-s0'?)"),
+])
+def test_mistakes_say_what_was_meant(db, args, message):
+    res = ebtl(*args, "--db", db)
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert message in res.output and len(res.output.strip().splitlines()) == 1, res.output
+    if "no run" in message:
+        assert db.removeprefix("sqlite:///") in res.output   # the database it searched
+
+
+def test_a_bad_extends_names_the_file_that_extends(tmp_path):
+    child = tmp_path / "child.yaml"
+    (tmp_path / "teacher.yaml").write_text(f"extends: {TEACHER}\n")
+    child.write_text("extends: teacher.yml\n")
+    res = ebtl("teacher", "train", child, "--db", tmp_path / "x.db")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert f"{child}: `extends: teacher.yml`: no such file {tmp_path / 'teacher.yml'} (did you mean 'teacher.yaml'?)" in res.output
+    assert not (tmp_path / "x.db").exists()
+
+
+def test_a_study_typo_is_the_study_files_and_names_the_grid_cell(tmp_path):
+    study = _study(tmp_path / "s.yaml", methods="[none]")
+    study.write_text(study.read_text() + "  - {transfer.methd: [ebtl], seed: [0]}\n")
+    res = ebtl("study", "run", study, "--dry-run", "--db", tmp_path / "x.db")
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    line = res.output.strip()
+    assert line.startswith(f"error: {study}: grid 2 (transfer.methd=ebtl, seed=0): unknown key 'transfer.methd' "
+                           f"(did you mean 'transfer.method'?)"), line
+    assert TRANSFER not in line   # not the recipe's mistake
+    study.write_text(study.read_text().replace("\nset: {", "\nsett: {"))
+    res = ebtl("study", "run", study, "--dry-run", "--db", tmp_path / "x.db")
+    assert res.exit_code == 1 and "'sett'" in res.output and "(did you mean 'set'?)" in res.output
+
+
+def test_a_transfer_that_cannot_start_creates_no_database(tmp_path):
+    for args in (["--teacher", "some-teacher"], ["--method", "ebtl"]):
+        res = ebtl("transfer", TRANSFER, *args, "--db", tmp_path / "new.db")
+        assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+        assert not (tmp_path / "new.db").exists(), args
+    assert "there is no database at" in ebtl("transfer", TRANSFER, "--teacher", "t", "--db", tmp_path / "new.db").output
+    res = ebtl("teacher", "train", TRANSFER, "--db", tmp_path / "new.db")
+    assert res.exit_code == 1 and "use `ebtl transfer`" in res.output and not (tmp_path / "new.db").exists()

@@ -15,7 +15,7 @@ import pandas as pd
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
 from ebtl_core.analysis.stats import summarize
-from ebtl_core.errors import EbtlWarning
+from ebtl_core.errors import EbtlWarning, lookup_run
 from ebtl_core.methods.registry import method_order
 from ebtl_core.recipe import marked_keys
 
@@ -85,10 +85,10 @@ def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs
     """The runs a report covers: ``runs`` by id or name, else every ``status`` run of ``kind`` (None:
     teachers too) that matches ``env``, ``recipe`` and (id or name of) ``teacher``."""
     if runs:
-        return pd.DataFrame([store.get_run(r) for r in runs])
+        return pd.DataFrame([lookup_run(store, r) for r in runs])
     chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe)
     if teacher is not None:
-        chosen = chosen[chosen["teacher_run_id"] == store.get_run(teacher)["id"]].reset_index(drop=True)
+        chosen = chosen[chosen["teacher_run_id"] == lookup_run(store, teacher, "teacher")["id"]].reset_index(drop=True)
     return chosen
 
 
