@@ -38,7 +38,7 @@ def _estimate_line(summary: dict) -> str | None:
         return None
     rates = ", ".join(f"{family} {kind} {rate:,.0f} ({'measured' if measured else 'assumed'})"
                       for (family, kind), (rate, measured) in sorted(summary["rates"].items()))
-    return (f"  estimate: {PROCESS_START_S:g} s to start + {RUN_START_S:g} s per run"
+    return (f"  estimate: {PROCESS_START_S:g} s of start-up + {RUN_START_S:g} s per run"
             + (", each teacher before its students" if summary["waits_for_teachers"] else "")
             + f"; env steps/s per job: {rates} (measured: from this database's finished runs; assumed: it has "
               f"none of that kind, docs/studies.md)")
