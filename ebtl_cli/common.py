@@ -43,7 +43,11 @@ console = LazyConsole(width=None if sys.stdout.isatty() else 200)
 
 DbOption = typer.Option(None, "--db", help="results database: SQLAlchemy URL or SQLite file path (env: EBTL_DB; default: ./ebtl.db)")
 SetOption = typer.Option(None, "--set", "-s", help="override a recipe value, e.g. --set ppo.lr=0.001 (repeatable)")
-StepsOption = typer.Option(None, "--steps", min=1, help="training budget in env steps (overrides train.steps)")
+#: ``--steps N`` alone keeps at least this many evaluations after the first one (``load_cli_recipe``)
+MIN_EVALUATIONS = 10
+StepsOption = typer.Option(None, "--steps", min=1, help=f"training budget in env steps (overrides train.steps); also caps "
+                           f"train.eval_every at N/{MIN_EVALUATIONS} (not below ppo.batch_size), so a short run "
+                           f"still has ~{MIN_EVALUATIONS} evaluations, unless --set train.eval_every=... is given")
 SeedOption = typer.Option(None, "--seed", min=0, help="seed (overrides the recipe's seed)")
 NameOption = typer.Option(None, "--name", help="run name (default: recipe name, method and seed, made unique)")
 DeviceOption = typer.Option("cpu", "--device", help="torch device: cpu, or cuda where a GPU exists")
@@ -128,6 +132,22 @@ def overrides(values: Optional[list[str]], steps: Optional[int], seed: Optional[
     if seed is not None:
         out.append(f"seed={seed}")
     return out
+
+
+def load_cli_recipe(recipe_path, set_: Optional[list[str]], steps: Optional[int], extra: list[str]):
+    """The recipe of a training command: ``extra`` (the --set, --steps, --seed ... overrides) applied,
+    and with ``--steps N`` but no ``--set train.eval_every``, ``train.eval_every`` capped at
+    ``max(ppo.batch_size, N // MIN_EVALUATIONS)`` (a recipe made for 200K steps evaluates every 10K:
+    at --steps 20000 that would be two points of a curve). The cap is an override like any other, so
+    it is part of the run's resolved recipe (its identity)."""
+    from ebtl_core.recipe import load_recipe
+    recipe = load_recipe(recipe_path, extra)
+    explicit = any(s.split("=", 1)[0].strip() == "train.eval_every" for s in set_ or [])
+    if steps is not None and not explicit:
+        cap = max(recipe.ppo.batch_size, steps // MIN_EVALUATIONS)
+        if recipe.train.eval_every > cap:
+            recipe = load_recipe(recipe_path, [*extra, f"train.eval_every={cap}"])
+    return recipe
 
 
 def check_device(device: str) -> str:

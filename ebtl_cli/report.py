@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from enum import Enum
 from typing import Optional
@@ -10,7 +11,7 @@ import typer
 
 from ebtl_cli.common import DbOption, UserError, console, duration, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
-from ebtl_core.errors import lookup_run
+from ebtl_core.errors import EbtlWarning, lookup_run
 
 report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
 
@@ -18,7 +19,10 @@ EnvFilter = typer.Option(None, "--env", help="env label of the target task, e.g.
 RecipeFilter = typer.Option(None, "--recipe", help="substring of the recipe path or run name, or a pattern such as 'alt-*'")
 RunsOption = typer.Option(None, "--run", help="explicit run ids or names (repeatable)")
 TeacherFilter = typer.Option(None, "--teacher", "-t", help="only students of this teacher run (id or name)")
-StudyFilter = typer.Option(None, "--study", help="a study file: its finished runs (`ebtl study run`); --env, --recipe, --run and --teacher narrow them")
+StudyFilter = typer.Option(None, "--study", help="a study file: its finished runs (`ebtl study run`); --env, --recipe, --run, --teacher and --method narrow them")
+MethodFilter = typer.Option(None, "--method", "-m", help="only runs of this transfer method (see `ebtl transfer --list-methods`)")
+#: fewer seeds than this in a row of `report compare`: its interval is said to be unreliable
+FEW_SEEDS = 5
 StudiesArg = typer.Argument(None, help="study files (YAML) whose finished runs the report covers")
 OutDir = typer.Option(Path("ebtl-report"), "--out", "-o", help="directory for the figures (PNG and PDF) and report files")
 ItemStudies = typer.Option(None, "--study", help="study file (repeatable): exactly its finished runs")
@@ -33,12 +37,18 @@ class TableFormat(str, Enum):
 
 
 
-def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer"):
+def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer", method=None):
     """The finished runs of ``kind`` (None: teachers and students) the filters pick, within a study's
     when one is given; a one-line error when none match."""
     from ebtl_core.analysis.tables import transfer_runs
     what = f"finished {kind} runs" if kind else "finished runs"
-    filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher))
+    if method is not None:
+        from ebtl_core.errors import did_you_mean
+        from ebtl_core.methods.registry import methods
+        if method not in methods():
+            raise UserError(f"--method {method!r} is not a method{did_you_mean(method, methods())}; "
+                            f"choose one of: {', '.join(methods())}")
+    filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher, method))
     if study is not None:
         from ebtl_core.studies import load_study, study_runs
         chosen = study_runs(load_study(study), store)
@@ -47,13 +57,13 @@ def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="tra
         if chosen.empty:
             raise UserError(f"study {study} has no {what} yet; `ebtl study status {study}` shows it")
         if filtered:   # --env / --recipe / --run / --teacher narrow the study's runs
-            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind)
+            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method)
             ids = set(picked["id"]) if not picked.empty else set()
             chosen = chosen[chosen["id"].isin(ids)].reset_index(drop=True)
             if chosen.empty:
-                raise UserError(f"none of study {study}'s {what} match --env / --recipe / --run / --teacher")
+                raise UserError(f"none of study {study}'s {what} match --env / --recipe / --run / --teacher / --method")
         return chosen
-    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind)
+    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method)
     if chosen.empty:
         raise UserError(f"no {what} match; see `ebtl list runs{' --kind ' + kind if kind else ''}`")
     return chosen
@@ -66,26 +76,33 @@ PoolTeacherSeeds = typer.Option(False, "--pool-teacher-seeds", help="students of
 @report_app.command("compare")
 def compare(
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
-    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter,
-    per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of mean/std over seeds"),
+    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter, method: Optional[str] = MethodFilter,
+    per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of the aggregates over seeds"),
     pool_teacher_seeds: bool = PoolTeacherSeeds,
     columns: Optional[str] = typer.Option(None, "--columns", help="table columns, comma-separated (default: method, the settings that vary, teacher if several, seeds, auc, final_return, correct_rate; e.g. add final_success, guided_fraction); json/csv have all"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
 ):
     """Compare transfer runs: area under the evaluation-return curve (mean return over training),
-    final return, guided fraction and correct-guidance rate, mean and std over seeds. One row per
-    configuration (everything but the seed): q, decay, teacher and budget are never pooled."""
+    final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95%
+    stratified-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
+    interval). One row per configuration (everything but the seed): q, decay, teacher and budget are
+    never pooled. A row of fewer than 5 seeds is warned about: its interval is too narrow to trust."""
     with user_errors():
         from ebtl_core.analysis.tables import GroupError, compare_methods, display_table, run_summaries
         with read_store(db) as store:
-            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study),
+            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study, method=method),
                                       pool_teacher_seeds=pool_teacher_seeds)
             names = {int(t): store.get_run(int(t))["name"] for t in summaries["teacher"].dropna().unique()}
         try:
             table = summaries if per_run else compare_methods(summaries)
         except GroupError as exc:
             raise UserError(str(exc)) from None
+        if not per_run and (table["seeds"] < FEW_SEEDS).any():
+            few = table["seeds"] < FEW_SEEDS
+            warnings.warn(f"{int(few.sum())} of {len(table)} rows rest on fewer than {FEW_SEEDS} seeds (fewest: "
+                          f"{int(table['seeds'].min())}): a bootstrap interval over so few seeds is narrower than the "
+                          f"truth; add seeds before reading differences from it", EbtlWarning)
         if fmt is Format.table and not per_run:
             try:
                 table = display_table(table, names, [c.strip() for c in columns.split(",")] if columns else None)
@@ -101,7 +118,7 @@ def compare(
 def plot(
     out: Path = typer.Option(Path("ebtl-curves.png"), "--out", "-o", help="PNG file to write"),
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
-    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter,
+    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter, method: Optional[str] = MethodFilter,
     db: Optional[str] = DbOption,
 ):
     """Training curves per configuration (mean over seeds, shaded +- 1 std), one column per env: evaluation
@@ -110,7 +127,8 @@ def plot(
     with user_errors():
         from ebtl_core.analysis.plots import curves_frame, plot_curves
         with read_store(db) as store:
-            curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study, kind=None))
+            curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study,
+                                                             kind=None if method is None else "transfer", method=method))
         console.print(f"wrote {plot_curves(curves, out)}")
 
 

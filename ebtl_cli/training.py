@@ -12,8 +12,8 @@ import typer
 
 from ebtl_core.errors import lookup_run
 from ebtl_cli.common import (DbOption, DeviceOption, NameOption, SeedOption, SetOption, StepsOption, TrainingBar,
-                             UserError, check_device, console, current_run, db_location, err_console, notice, overrides,
-                             sqlite_file, user_errors, whole_updates)
+                             UserError, check_device, console, current_run, db_location, err_console, load_cli_recipe,
+                             notice, overrides, sqlite_file, user_errors, whole_updates)
 
 teacher_app = typer.Typer(help="Train teachers (PPO on a source task, optionally energy-regularised).", no_args_is_help=True)
 
@@ -125,12 +125,11 @@ def teacher_train(
     """Train a PPO teacher on its source task and store the run, checkpoints and energy scores."""
     with user_errors():
         from ebtl_core import runs
-        from ebtl_core.recipe import load_recipe
         from ebtl_core.store import Store
         extra = overrides(set_, steps, seed)
         if population is not None:
             extra.append(f"train.population={population}")
-        recipe = load_recipe(recipe_path, extra)
+        recipe = load_cli_recipe(recipe_path, set_, steps, extra)
         device = check_device(device)
         runs.check_kind(recipe, "teacher", str(recipe_path))   # before the database is made
         with Store.open(db) as store:
@@ -163,7 +162,6 @@ def transfer(
         from ebtl_core import runs
         from ebtl_core.methods import methods
         from ebtl_core.errors import did_you_mean
-        from ebtl_core.recipe import load_recipe
         from ebtl_core.store import Store, resolve_db_url
         extra = overrides(set_, steps, seed)
         if method is not None:
@@ -175,7 +173,7 @@ def transfer(
             extra.append(f"transfer.teacher={teacher}")
         if population is not None:
             extra.append(f"train.population={population}")
-        recipe = load_recipe(recipe_path, extra)
+        recipe = load_cli_recipe(recipe_path, set_, steps, extra)
         device = check_device(device)
         runs.check_transfer(recipe, str(recipe_path))
         url = resolve_db_url(db)

@@ -140,7 +140,7 @@ def test_study_dry_run_lists_the_runs_and_counts_start_up_and_teachers_first(tmp
     assert lines[0] == "planned runs (in training order)"
     assert [line.split()[0] for line in lines[2:7]] == ["ux/teacher", "ux/none-s0", "ux/none-s1", "ux/none-s2", "ux/none-s3"]
     assert all(line.split()[-1] == "ux/teacher" for line in lines[3:7])   # each waits for the teacher
-    assert "s to start + " in res.stdout and "each teacher before its students" in res.stdout and "(assumed)" in res.stdout
+    assert "s of start-up + " in res.stdout and "each teacher before its students" in res.stdout and "(assumed)" in res.stdout
     assert not (tmp_path / "none.db").exists()
     with Store.open("sqlite://") as store:
         s = load_study(study)
@@ -235,3 +235,36 @@ def test_a_transfer_that_cannot_start_creates_no_database(tmp_path):
     assert "there is no database at" in ebtl("transfer", TRANSFER, "--teacher", "t", "--db", tmp_path / "new.db").output
     res = ebtl("teacher", "train", TRANSFER, "--db", tmp_path / "new.db")
     assert res.exit_code == 1 and "use `ebtl transfer`" in res.output and not (tmp_path / "new.db").exists()
+
+
+def test_steps_alone_keeps_about_ten_evaluations_and_an_explicit_eval_every_wins(db):
+    from ebtl_core.store import Store
+    res = ebtl("teacher", "train", TEACHER, "--steps", "2560", "--set", "train.eval_episodes=2", "--name", "ux-evals", "--db", db)
+    assert res.exit_code == 0, res.output
+    res = ebtl("teacher", "train", TEACHER, "--steps", "2560", "--set", "train.eval_episodes=2", "--set",
+               "train.eval_every=1280", "--name", "ux-evals-set", "--db", db)
+    assert res.exit_code == 0, res.output
+    with Store.open(db, readonly=True) as store:
+        capped = store.evaluations(store.get_run("ux-evals")["id"])["step"].tolist()
+        explicit = store.evaluations(store.get_run("ux-evals-set")["id"])["step"].tolist()
+        assert "eval_every: 256" in store.get_run("ux-evals")["recipe_text"]   # part of the run's recipe
+    assert capped == list(range(0, 2561, 256))   # the recipe's 10,000 capped at max(batch 256, 2560 // 10)
+    assert explicit == [0, 1280, 2560]
+    help_text = ebtl("transfer", "--help").output
+    assert "caps" in help_text and "train.eval_every" in help_text
+
+
+def test_report_compare_warns_of_few_seeds_filters_by_method_and_says_what_it_prints(db, student):
+    res = ebtl("report", "compare", "--env", "minigrid-alt_goal-target", "--format", "json", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert "warning: " in res.stderr and "fewer than 5 seeds" in res.stderr
+    assert len([line for line in res.stderr.splitlines() if line.startswith("warning:")]) == 1
+    res = ebtl("report", "compare", "--method", "none", "--db", db)
+    assert res.exit_code == 1 and "no finished transfer runs match" in res.output   # only ebtl students here
+    res = ebtl("report", "compare", "--method", "ebtl", "--per-run", "--format", "csv", "--db", db)
+    assert res.exit_code == 0 and "warning:" not in res.output   # per run: no intervals to warn about
+    assert {line.split(",")[3] for line in res.stdout.splitlines()[1:]} == {"ebtl"}
+    res = ebtl("report", "compare", "--method", "EBTL", "--db", db)
+    assert res.exit_code == 1 and "(did you mean 'ebtl'?)" in res.output
+    help_text = " ".join(ebtl("report", "compare", "--help").output.split())
+    assert "95%" in help_text and "mean and std" not in help_text and "--method" in help_text

@@ -81,12 +81,14 @@ def short_names(keys: list[str]) -> dict[str, str]:
 
 
 def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs: list[str] | None = None,
-                  status: str = "finished", teacher: str | None = None, kind: str | None = "transfer") -> pd.DataFrame:
+                  status: str = "finished", teacher: str | None = None, kind: str | None = "transfer",
+                  method: str | None = None) -> pd.DataFrame:
     """The runs a report covers: ``runs`` by id or name, else every ``status`` run of ``kind`` (None:
-    teachers too) that matches ``env``, ``recipe`` and (id or name of) ``teacher``."""
+    teachers too) that matches ``env``, ``recipe``, ``method`` and (id or name of) ``teacher``."""
     if runs:
-        return pd.DataFrame([lookup_run(store, r) for r in runs])
-    chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe)
+        chosen = pd.DataFrame([lookup_run(store, r) for r in runs])
+        return chosen[chosen["method"] == method].reset_index(drop=True) if method is not None else chosen
+    chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe, method=method)
     if teacher is not None:
         chosen = chosen[chosen["teacher_run_id"] == lookup_run(store, teacher, "teacher")["id"]].reset_index(drop=True)
     return chosen
