@@ -12,9 +12,10 @@ env_app = typer.Typer(help="Inspect the environments.", no_args_is_help=True)
 def list_envs():
     """Canonical task names: what `ebtl env show`, run labels, --env filters and the gymnasium ids
     (EBTL/<name>-v0) use."""
+    from ebtl_cli.listing import print_table
     from ebtl_core.envs import tasks
-    for name in tasks():
-        console.print(name, highlight=False)
+    print_table(["name", "what"], [(name, fam.describe(fields) if fam.describe else "")
+                                   for name, (fam, fields) in tasks().items()])
 
 
 @env_app.command("show")
@@ -29,7 +30,8 @@ def show(
         from ebtl_core.envs import make_task, tasks
         known = tasks()
         if name not in known:
-            raise UserError(f"unknown env {name!r}; choose one of: {', '.join(known)}")
+            from ebtl_core.errors import did_you_mean
+            raise UserError(f"unknown env {name!r}{did_you_mean(name, known, n=1)}; see `ebtl env list`")
         fam, _ = known[name]
         env = make_task(name)
         rng = np.random.default_rng(seed)
@@ -41,3 +43,5 @@ def show(
             if term or trunc:
                 break
         console.print(fam.render_text(env), highlight=False, markup=False)
+        if fam.legend:
+            console.print(f"legend: {fam.legend}", highlight=False, markup=False, soft_wrap=True)

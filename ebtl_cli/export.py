@@ -40,14 +40,18 @@ class FileFormat(str, Enum):
 
 #: global steps per query of the steps table: about this many rows (one batch of envs more at most) in memory at once
 STEP_WINDOW = 1 << 17
-PARQUET_HINT = "--format parquet needs pyarrow: pip install 'ebtl[parquet]'"
+PARQUET_HINT = ("--format parquet needs pyarrow: pip install 'ebtl[parquet]' (in a checkout: "
+                ".venv/bin/pip install -c constraints.txt -e '.[parquet]')")
+#: what an --out name says about its format when --format is not given
+SUFFIXES = {".csv": FileFormat.csv, ".parquet": FileFormat.parquet, ".pq": FileFormat.parquet}
 
 
 def export(
     table: Table = typer.Argument(..., help="runs | evaluations | episodes | steps | metrics"),
     out: Path = typer.Option(..., "--out", "-o", help="file to write (refused if it exists, unless --force)"),
     fmt: Optional[FileFormat] = typer.Option(None, "--format", "-f",
-                                             help="csv | parquet (default: from the --out suffix, .parquet/.pq, else csv)"),
+                                             help="csv | parquet (default: from the --out suffix: .csv, .parquet or .pq; "
+                                                  "another suffix is refused, none is csv)"),
     kind: Optional[str] = typer.Option(None, help="teacher | transfer"),
     status: Optional[str] = typer.Option(None, help="created | running | finished | failed | interrupted | stale"),
     recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
@@ -62,7 +66,12 @@ def export(
     record with run_id and run columns (the others). The filters select runs as `ebtl list runs` does
     and combine: every one given must match."""
     with user_errors():
-        fmt = fmt or (FileFormat.parquet if out.suffix.lower() in (".parquet", ".pq") else FileFormat.csv)
+        if fmt is None:
+            suffix = out.suffix.lower()
+            if suffix and suffix not in SUFFIXES:
+                raise UserError(f"--out {out}: ebtl export writes CSV or Parquet, not {suffix!r} files; name it "
+                                f"{out.with_suffix('.csv').name} or {out.with_suffix('.parquet').name}, or pass --format")
+            fmt = SUFFIXES.get(suffix, FileFormat.csv)
         if fmt is FileFormat.parquet:
             try:
                 import pyarrow  # noqa: F401

@@ -268,3 +268,27 @@ def test_report_compare_warns_of_few_seeds_filters_by_method_and_says_what_it_pr
     assert res.exit_code == 1 and "(did you mean 'ebtl'?)" in res.output
     help_text = " ".join(ebtl("report", "compare", "--help").output.split())
     assert "95%" in help_text and "mean and std" not in help_text and "--method" in help_text
+
+
+def test_export_refuses_a_file_type_it_does_not_write(db, tmp_path):
+    res = ebtl("export", "runs", "--out", tmp_path / "x.xlsx", "--db", db)
+    assert res.exit_code == 1 and "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+    assert "not '.xlsx' files; name it x.csv or x.parquet, or pass --format" in res.output
+    assert not list(tmp_path.iterdir())   # nothing written
+    res = ebtl("export", "runs", "--out", tmp_path / "x.xlsx", "--format", "csv", "--db", db)   # asked for: written
+    assert res.exit_code == 0 and (tmp_path / "x.xlsx").read_text().startswith("id,")
+    assert ebtl("export", "runs", "--out", tmp_path / "plain", "--db", db).exit_code == 0   # no suffix: CSV
+
+
+def test_env_list_describes_the_tasks_and_env_show_prints_a_legend():
+    res = ebtl("env", "list")
+    assert res.exit_code == 0, res.output
+    rows = {line.split()[0]: line for line in res.output.splitlines()[1:]}
+    assert "Alternating Goal, the student's task" in rows["minigrid-alt_goal-target"]
+    assert "a student's task, from a teacher of onion soup" in rows["overcooked-simple-OTF-fromO"]
+    res = ebtl("env", "show", "minigrid-locked_room-target")
+    assert res.exit_code == 0 and res.output.splitlines()[-1].startswith("legend: # wall") and "L locked door" in res.output
+    res = ebtl("env", "show", "overcooked-simple-OTF-fromO")
+    assert res.exit_code == 0 and "legend: # counter" in res.output and "P pot" in res.output
+    res = ebtl("env", "show", "minigrid-alt_goal-targt")
+    assert res.exit_code == 1 and "(did you mean 'minigrid-alt_goal-target'?)" in res.output

@@ -192,7 +192,8 @@ def test_parquet_round_trip(setup, tmp_path):
 def test_parquet_without_pyarrow_is_one_line(setup, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow -> ImportError
     res = ebtl("export", "runs", "--format", "parquet", "--out", tmp_path / "r.parquet", "--db", setup["db"])
-    assert res.exit_code == 1 and res.output.strip() == "error: --format parquet needs pyarrow: pip install 'ebtl[parquet]'"
+    assert res.exit_code == 1 and res.output.strip() == ("error: --format parquet needs pyarrow: pip install 'ebtl[parquet]' "
+                                                         "(in a checkout: .venv/bin/pip install -c constraints.txt -e '.[parquet]')")
     assert list(tmp_path.iterdir()) == []
 
 

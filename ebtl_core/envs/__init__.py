@@ -34,6 +34,8 @@ class EnvFamily:
     tasks: dict[str, dict] = field(default_factory=dict)  # canonical name -> config fields (env list, gymnasium)
     gym_entry_point: str | None = None          # "module:callable" taking config fields -> one gymnasium.Env
     render_text: Callable[[Any], str] | None = None       # a text picture of one gymnasium env
+    legend: str = ""                            # what render_text's characters mean (printed under it)
+    describe: Callable[[dict], str] | None = None  # a task's config fields -> one line for `ebtl env list`
     default_arch: str = "mlp"                   # what model.arch 'auto' builds for this family
     # (config, seed, device) -> N copies whose state, step and outputs are torch tensors on the device
     # (the same data as make_batched's), or None where the config's engine has no such form

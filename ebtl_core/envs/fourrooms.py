@@ -780,13 +780,28 @@ def render_text(env: FourRoomsEnv) -> str:
     return "\n".join(rows)
 
 
+LEGEND = "# wall  . floor  G goal  k key  L locked door  D closed door  / open door  > v < ^ the agent, facing right/down/left/up"
+
+_TASK_TEXT = {
+    ("alt_goal", "source"): "Alternating Goal, the teacher's task: the goal is in room 1 (upper left)",
+    ("alt_goal", "target"): "Alternating Goal, the student's task: the goal is in room 1 or room 3 (lower right), 1/2 each",
+    ("locked_room", "source"): "Locked Room, the teacher's task: from an upper room to the goal in a lower one, doorways open",
+    ("locked_room", "target"): "Locked Room, the student's task: the only way down is a locked door; fetch the key first",
+}
+
+
+def describe(fields: dict) -> str:
+    """One line of what a named task is (`ebtl env list`)."""
+    return _TASK_TEXT[(fields["task"], fields["variant"])]
+
+
 def _family():
     from ebtl_core.envs import EnvFamily
     return EnvFamily(
         name="minigrid", config=FourRoomsConfig, make_batched=make_batched, episode_limit_field="max_steps",
         label=label, tasks={name: {"task": t, "variant": v} for (t, v), name in TASK_NAMES.items()},
         gym_entry_point="ebtl_core.envs.fourrooms:FourRoomsEnv", render_text=render_text, default_arch="grid_conv",
-        make_on_device=make_on_device,
+        make_on_device=make_on_device, legend=LEGEND, describe=describe,
     )
 
 

@@ -52,8 +52,21 @@ def _tasks() -> dict[str, dict]:
     return out
 
 
+LEGEND = ("# counter  . floor  O/T/F onion/tomato/fish dispenser  P pot  D dish dispenser  S serving station  "
+          "d dish on a counter  ^ v < > the agent")
+
+
+def describe(fields: dict) -> str:
+    """One line of what a named task is (`ebtl env list`)."""
+    recipes, source = fields["recipes"], fields.get("source_recipes")
+    text = f"Overcooked, {fields['layout']} kitchen: {' / '.join(recipes)} soup"
+    if sorted(fields["ingredients"]) != sorted(_ALL):
+        text += f", only {' and '.join(fields['ingredients'])} dispensers"
+    return text + (f"; a student's task, from a teacher of {' / '.join(source)} soup" if source else "; a teacher's task")
+
+
 FAMILY = EnvFamily(
     name="overcooked", config=OvercookedConfig, make_batched=make_batched, episode_limit_field="episode_length",
     label=label, tasks=_tasks(), gym_entry_point="ebtl_core.envs.overcooked.family:gym_env",
-    render_text=render_text, default_arch="mlp",
+    render_text=render_text, default_arch="mlp", legend=LEGEND, describe=describe,
 )
