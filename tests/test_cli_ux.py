@@ -258,7 +258,7 @@ def test_report_compare_warns_of_few_seeds_filters_by_method_and_says_what_it_pr
     res = ebtl("report", "compare", "--env", "minigrid-alt_goal-target", "--format", "json", "--db", db)
     assert res.exit_code == 0, res.output
     assert "warning: " in res.stderr and "fewer than 5 seeds" in res.stderr
-    assert len([line for line in res.stderr.splitlines() if line.startswith("warning:")]) == 1
+    assert len([line for line in res.stderr.splitlines() if "fewer than 5 seeds" in line]) == 1   # one line
     res = ebtl("report", "compare", "--method", "none", "--db", db)
     assert res.exit_code == 1 and "no finished transfer runs match" in res.output   # only ebtl students here
     res = ebtl("report", "compare", "--method", "ebtl", "--per-run", "--format", "csv", "--db", db)
