@@ -203,6 +203,9 @@ def artifacts_env(path: Path):
 
 
 def count_rows(store, table: str, run_id: int) -> int:
+    """Rows a run recorded in ``table`` ("steps": its step rows, counted from their blocks)."""
+    if table == "steps":
+        return store.guidance_counts(run_id)["steps"]
     import sqlalchemy as sa
     with store.engine.connect() as conn:
         return int(conn.execute(sa.text(f"SELECT COUNT(*) FROM {table} WHERE run_id = :r"), {"r": run_id}).scalar())

@@ -149,7 +149,7 @@ class TrainConfig(_Section):
     eval_episodes: int = Field(32, ge=1, le=MAX_NUM_ENVS, description="episodes per evaluation (the policy acting alone)")
     checkpoint_every: int = Field(50_000, ge=1, description="env steps between checkpoints (the final step is always saved)")
     record_steps: bool = Field(True, description="write a row per env step (phi, guidance, action, reward, ...)")
-    record_flush: int = Field(8192, ge=1, description="buffered step rows per database write")
+    record_flush: int = Field(8192, ge=1, description="step rows per stored block (a run's per-rollout blocks are merged into blocks of this size)")
     score_states: int = Field(10_000, ge=1, le=1_000_000, description="recent training states kept to score the final teacher (tau)")
     threads: int = Field(1, ge=1, le=1024, description="torch CPU threads")
     eval_actions: Literal["sample", "greedy"] = Field("sample", json_schema_extra=ADDED_LATER, description="evaluation actions: sample from the masked policy, or greedy = argmax of the masked logits")

@@ -144,16 +144,18 @@ def _layout(global_step: np.ndarray, env_index: np.ndarray) -> tuple[int, int] |
     return n, stride
 
 
-def _int_type(values: np.ndarray, mask: np.ndarray | None):
-    pa = _pa()
+_INT_TYPES = ((np.int8, "int8"), (np.int16, "int16"), (np.int32, "int32"), (np.int64, "int64"))
+
+
+def _smallest_int(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """``values`` in the smallest integer type that holds the (non-NULL) ones."""
     v = values if mask is None else values[~mask]
-    if v.size == 0:
-        return pa.int8()
-    lo, hi = int(v.min()), int(v.max())
-    for t, (a, b) in ((pa.int8(), (-2**7, 2**7 - 1)), (pa.int16(), (-2**15, 2**15 - 1)), (pa.int32(), (-2**31, 2**31 - 1))):
-        if a <= lo and hi <= b:
-            return t
-    return pa.int64()
+    lo, hi = (int(v.min()), int(v.max())) if v.size else (0, 0)
+    for dtype, _ in _INT_TYPES:
+        info = np.iinfo(dtype)
+        if info.min <= lo and hi <= info.max:
+            return values.astype(dtype)
+    return values
 
 
 def _arrow(name: str, values: np.ndarray, mask: np.ndarray | None):
@@ -166,7 +168,7 @@ def _arrow(name: str, values: np.ndarray, mask: np.ndarray | None):
         return pa.array(f32 if lossless else values, mask=mask)
     if kind == "b":
         return pa.array(values, type=pa.bool_(), mask=mask)
-    return pa.array(values, type=_int_type(values, mask), mask=mask)
+    return pa.array(_smallest_int(values, mask), mask=mask)
 
 
 def sort_rows(cols: dict[str, tuple[np.ndarray, np.ndarray | None]]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
@@ -178,9 +180,11 @@ def sort_rows(cols: dict[str, tuple[np.ndarray, np.ndarray | None]]) -> dict[str
     return {k: (v[order], None if m is None else m[order]) for k, (v, m) in cols.items()}
 
 
-def encode(cols: dict[str, tuple[np.ndarray, np.ndarray | None]]) -> tuple[bytes, dict[str, int]]:
+def encode(cols: dict[str, tuple[np.ndarray, np.ndarray | None]], compress: bool = True) -> tuple[bytes, dict[str, int]]:
     """Sorted, checked columns -> (block bytes, block facts: start, stop, rows, envs, stride and the
-    guidance counts that ``guidance_counts`` sums without decoding)."""
+    guidance counts that ``guidance_counts`` sums without decoding). ``compress=False`` for the small
+    per-rollout blocks that are merged (and compressed) later: zstd's set-up per column buffer costs
+    more than it saves on a few hundred rows."""
     pa = _pa()
     g, e = cols["global_step"][0], cols["env_index"][0]
     rows = len(g)
@@ -198,7 +202,8 @@ def encode(cols: dict[str, tuple[np.ndarray, np.ndarray | None]]) -> tuple[bytes
         meta.update(envs=str(layout[0]), stride=str(layout[1]), start=str(int(g[0])), order="env")
     table = table.replace_schema_metadata(meta)
     sink = pa.BufferOutputStream()
-    with pa.ipc.new_stream(sink, table.schema, options=pa.ipc.IpcWriteOptions(compression="zstd")) as writer:
+    options = pa.ipc.IpcWriteOptions(compression="zstd" if compress else None)
+    with pa.ipc.new_stream(sink, table.schema, options=options) as writer:
         writer.write_table(table)
     guided = cols.get("guided")
     familiar = cols.get("familiar")
@@ -276,7 +281,8 @@ def frame(parts: list[dict[str, tuple[np.ndarray, np.ndarray | None]]], columns:
             data[name] = pd.arrays.IntegerArray(values, np.zeros(len(values), bool) if mask is None else mask)
         else:
             data[name] = values
-    return pd.DataFrame(data, index=pd.RangeIndex(len(next(iter(data.values()))) if data else 0))
+    # copy=False: the arrays are fresh already, and a frame of them need not be consolidated (a copy)
+    return pd.DataFrame(data, index=pd.RangeIndex(len(next(iter(data.values()))) if data else 0), copy=False)
 
 
 def select(part: dict[str, tuple[np.ndarray, np.ndarray | None]], keep: np.ndarray) -> dict:

@@ -59,6 +59,12 @@ DB_DIR = Path(__file__).resolve().parent / "migrations"
 BUSY_TIMEOUT_S = 30.0
 #: Step rows a step block holds once a run's small per-rollout blocks are merged (recipe train.record_flush).
 BLOCK_ROWS = 8192
+# add_steps' two statements, built once (it runs once per rollout)
+_NEAR_BLOCKS = sa.select(m.step_blocks.c.start_step, m.step_blocks.c.stop_step, m.step_blocks.c.rows).where(
+    m.step_blocks.c.run_id == sa.bindparam("run"),
+    sa.or_(m.step_blocks.c.rows < sa.bindparam("small"),
+           sa.and_(m.step_blocks.c.start_step < sa.bindparam("stop"), m.step_blocks.c.stop_step > sa.bindparam("start"))))
+_INSERT_BLOCK = m.step_blocks.insert()
 DEFAULT_DB_NAME = "ebtl.db"
 ARTIFACTS_DIR_NAME = "ebtl-artifacts"
 DEFAULT_STALE_S = 120.0
@@ -1206,39 +1212,39 @@ class Store:
         if n > 1 and bool(np.any((g[1:] == g[:-1]) & (e[1:] == e[:-1]))):
             raise StoreError(f"cannot add steps: a (global_step, env_index) repeats within the batch for run {run_id}; "
                              f"nothing was written")
-        data, facts = blocks.encode(cols)
-        t = m.step_blocks
+        data, facts = blocks.encode(cols, compress=n >= block_rows)
         with self._write(f"add steps of run {run_id}") as conn:
-            self._require_run(conn, run_id, "add steps")
-            overlap = conn.execute(sa.select(t.c.start_step).where(
-                t.c.run_id == run_id, t.c.start_step < facts["stop_step"], t.c.stop_step > facts["start_step"]).limit(1)).first()
-            if overlap is not None:
+            # one query for both: blocks the new one overlaps, and the run's small blocks (to merge)
+            near = conn.execute(_NEAR_BLOCKS, {"run": run_id, "start": facts["start_step"], "stop": facts["stop_step"],
+                                               "small": block_rows}).all()
+            if any(start < facts["stop_step"] and stop > facts["start_step"] for start, stop, _ in near):
                 raise StoreError(
                     f"cannot add steps: rows already recorded for run {run_id} in global steps "
                     f"[{facts['start_step']}, {facts['stop_step']}); nothing was written (on resume, call "
                     f"truncate_after(run_id, checkpoint_step) first)")
-            conn.execute(t.insert().values(run_id=run_id, data=data, **facts))
+            if not near:
+                self._require_run(conn, run_id, "add steps")  # the run's first block: is there a run?
+            conn.execute(_INSERT_BLOCK, {"run_id": run_id, "data": data, **facts})
+            small = [(int(start), int(rows)) for start, _, rows in near if rows < block_rows]
             if facts["rows"] < block_rows:
-                self._merge_small_blocks(conn, run_id, block_rows, at_least=block_rows)
+                small.append((facts["start_step"], facts["rows"]))
+                if len(small) >= 2 and sum(r for _, r in small) >= block_rows:
+                    self._merge_blocks(conn, run_id, [start for start, _ in small])
         return n
 
     def compact_steps(self, run_id: int, block_rows: int = BLOCK_ROWS) -> int:
-        """Merge a run's trailing blocks smaller than ``block_rows`` into one (what a run's last
-        rollouts leave); returns how many blocks were merged (0: nothing to do)."""
+        """Merge a run's trailing blocks smaller than ``block_rows`` (what its last rollouts leave,
+        stored uncompressed) into one compressed block; returns how many blocks it replaced."""
         run_id = int(run_id)
+        t = m.step_blocks
         with self._write(f"compact the step blocks of run {run_id}") as conn:
-            return self._merge_small_blocks(conn, run_id, block_rows, at_least=1)
+            small = conn.execute(sa.select(t.c.start_step).where(t.c.run_id == run_id, t.c.rows < block_rows)
+                                 .order_by(t.c.start_step)).scalars().all()
+            return self._merge_blocks(conn, run_id, [int(s) for s in small]) if small else 0
 
-    def _merge_small_blocks(self, conn: Connection, run_id: int, block_rows: int, at_least: int) -> int:
-        """Merge the run's blocks of fewer than ``block_rows`` rows, when there are two or more and they
-        hold ``at_least`` rows together, into one block (rows, NULLs and order unchanged)."""
+    def _merge_blocks(self, conn: Connection, run_id: int, starts: list[int]) -> int:
         from ebtl_core.store import blocks
         t = m.step_blocks
-        small = conn.execute(sa.select(t.c.start_step, t.c.rows).where(
-            t.c.run_id == run_id, t.c.rows < block_rows).order_by(t.c.start_step)).all()
-        if len(small) < 2 or sum(int(r) for _, r in small) < at_least:
-            return 0
-        starts = [int(s) for s, _ in small]
         data = conn.execute(sa.select(t.c.data).where(t.c.run_id == run_id, t.c.start_step.in_(starts))
                             .order_by(t.c.start_step)).scalars().all()
         parts = [blocks.decode(bytes(d), list(m.STEP_COLUMNS)) for d in data]
