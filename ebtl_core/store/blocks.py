@@ -237,8 +237,8 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
     for name in columns:
         if name in KEYS and envs is not None:
             stride, start = int(meta["stride"]), int(meta["start"])
-            idx = np.arange(rows, dtype=np.int64)
-            out[name] = ((start + stride * (idx // envs)) if name == "global_step" else idx % envs, None)
+            out[name] = (np.repeat(start + stride * np.arange(rows // envs, dtype=np.int64), envs) if name == "global_step"
+                         else np.tile(np.arange(envs, dtype=np.int64), rows // envs), None)
             continue
         if name not in present:
             out[name] = (np.zeros(rows, dtype={"i": np.int64, "f": np.float64, "b": bool}[COLUMNS[name]]), np.ones(rows, bool))
@@ -246,15 +246,17 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
         col = table.column(name).combine_chunks()
         mask = col.is_null().to_numpy(zero_copy_only=False) if col.null_count else None
         kind = COLUMNS[name]
-        if kind == "f":
-            values = col.to_numpy(zero_copy_only=False).astype(np.float64)  # nulls read NaN
-        elif kind == "b":
-            values = (col.fill_null(False) if mask is not None else col).to_numpy(zero_copy_only=False).astype(bool)
+        if kind != "f" and mask is not None:
+            col = col.fill_null(False if kind == "b" else 0)
+        raw = col.to_numpy(zero_copy_only=False)  # floats: nulls read NaN
+        dtype = {"i": np.int64, "f": np.float64, "b": bool}[kind]
+        if meta.get("order") == "env":  # back to the rollout's order, converting in the same pass:
+            values = np.empty(rows, dtype)   # stored row c * T + t is (t, c)
+            values.reshape(rows // envs, envs)[:] = raw.reshape(envs, rows // envs).T
+            if mask is not None:
+                mask = mask.reshape(envs, rows // envs).T.ravel()
         else:
-            values = (col.fill_null(0) if mask is not None else col).to_numpy(zero_copy_only=False).astype(np.int64)
-        if meta.get("order") == "env":  # back to the rollout's order: stored row c * T + t is (t, c)
-            values = values.reshape(envs, rows // envs).T.ravel()
-            mask = None if mask is None else mask.reshape(envs, rows // envs).T.ravel()
+            values = raw.astype(dtype, copy=False)
         out[name] = (values, mask)
     return out
 
