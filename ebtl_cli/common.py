@@ -163,7 +163,7 @@ def whole_updates(recipe) -> int:
     """The step a run of ``recipe`` ends at: its budget ``train.steps`` rounded up to whole updates of
     ``ppo.batch_size`` env steps (the loop updates until the budget is reached, never part of a batch)."""
     batch = recipe.ppo.batch_size
-    return -(-recipe.train.steps // batch) * batch
+    return -(-recipe.train.budget // batch) * batch
 
 
 class TrainingBar:

@@ -50,8 +50,8 @@ def _summary_line(store, summary: dict, recipe) -> None:
         if ev.get("success_rate") is not None:
             line += f", success {ev['success_rate']:.0%}"
     console.print(line, highlight=False, soft_wrap=True)
-    if steps > recipe.train.steps and steps == whole_updates(recipe):
-        console.print(f"  {steps:,}, not {recipe.train.steps:,}: the budget is rounded up to whole updates of "
+    if steps > recipe.train.budget and steps == whole_updates(recipe):
+        console.print(f"  {steps:,}, not {recipe.train.budget:,}: the budget is rounded up to whole updates of "
                       f"ppo.batch_size = {recipe.ppo.batch_size:,} env steps", highlight=False, soft_wrap=True)
 
 
@@ -191,16 +191,21 @@ def transfer(
 def resume(
     run: list[str] = typer.Argument(..., help="run id or name; several: resumed as one population when they are one "
                                                 "recipe but for the seed at the same checkpoint step, else one by one"),
+    stop_at: Optional[int] = typer.Option(None, "--stop-at", min=1, help="continue a finished prefix run "
+                                          "(train.stop_at) to this env step, at most its train.steps (the same run, its "
+                                          "schedules unchanged); or stop an unfinished one there"),
     db: Optional[str] = DbOption, device: str = DeviceOption,
 ):
-    """Continue an interrupted, failed or stale run from its newest intact checkpoint (rows after it are discarded)."""
+    """Continue an interrupted, failed or stale run from its newest intact checkpoint (rows after it are
+    discarded); with --stop-at, also a finished prefix run."""
     with user_errors():
         from ebtl_core import runs
         from ebtl_core.store import Store
         device = check_device(device)
         with Store.open(db) as store:
-            if len(run) == 1:
-                _train(runs.resume(store, run[0], device))
+            if len(run) == 1 or stop_at is not None:
+                for ref in run:
+                    _train(runs.resume(store, ref, device, stop_at=stop_at))
                 return
             population, one_by_one, why = runs.resume_many(store, run, device)
             if why is not None:

@@ -205,7 +205,7 @@ class Population:
     def _lockstep(self, rng_states: list[torch.Tensor]) -> list[dict]:
         members = self.members
         first = members[0]
-        total = first.recipe.train.steps
+        total = first.recipe.train.budget  # a stop_at run ends early; its schedules keep train.steps
         t0, s0 = time.perf_counter(), sum(m.step for m in members)
         try:
             stack = StackedNets(members)
@@ -250,7 +250,7 @@ class Population:
         members = self.members
         rate = (sum(m.step for m in members) - s0) / max(time.perf_counter() - t0, 1e-9)
         recent = [r for m in members for r in m.recent]
-        self.on_progress(Progress(min(m.step for m in members), members[0].recipe.train.steps, rate,
+        self.on_progress(Progress(min(m.step for m in members), members[0].recipe.train.budget, rate,
                                   float(np.mean(recent)) if recent else None, members[0].last_eval))
 
     def _collect(self, stack: StackedNets, collectors) -> list:

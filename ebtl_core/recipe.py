@@ -153,7 +153,17 @@ class TrainConfig(_Section):
     score_states: int = Field(10_000, ge=1, le=1_000_000, description="recent training states kept to score the final teacher (tau)")
     threads: int = Field(1, ge=1, le=1024, description="torch CPU threads")
     eval_actions: Literal["sample", "greedy"] = Field("sample", json_schema_extra=ADDED_LATER, description="evaluation actions: sample from the masked policy, or greedy = argmax of the masked logits")
+    stop_at: int | None = Field(None, ge=1, json_schema_extra=EXECUTION,
+                                description="stop training at this env step, before train.steps: the run is a prefix of the "
+                                            "full one (every schedule keeps train.steps as its horizon); not part of the run "
+                                            "identity, so `ebtl resume RUN --stop-at N` (or a study with a larger stop_at) "
+                                            "continues the same run")
     population: int = Field(1, ge=1, le=256, json_schema_extra=EXECUTION, description="seeds seed, seed+1, ... trained in one process in lockstep, their network work batched (each its own run; not part of the run identity)")
+
+    @property
+    def budget(self) -> int:
+        """The env steps this run trains: ``stop_at`` when set (a prefix), else ``steps``."""
+        return self.steps if self.stop_at is None else min(self.stop_at, self.steps)
 
 
 class EnergyConfig(_Section):
@@ -282,6 +292,9 @@ class Recipe(_Section):
             raise ValueError(f"ppo.minibatch_size ({self.ppo.minibatch_size}) must not exceed ppo.batch_size ({self.ppo.batch_size})")
         if self.kind == "transfer" and self.transfer is None:
             raise ValueError("a transfer recipe needs a `transfer:` section")
+        if self.train.stop_at is not None and self.train.stop_at > self.train.steps:
+            raise ValueError(f"train.stop_at ({self.train.stop_at:,}) is past train.steps ({self.train.steps:,}): "
+                             f"stop_at ends a run early; raise train.steps for a longer run")
         if self.energy.ood_env:
             try:
                 ood_env_config(self)

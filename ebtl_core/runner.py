@@ -268,7 +268,7 @@ class Runner:
         r = self.recipe
         try:
             self.first_evaluation()
-            while self.step < r.train.steps:
+            while self.step < r.train.budget:  # the schedules keep train.steps: a stop_at run is a prefix
                 batch = self.collector().run(self.net)
                 flat = self.update_batch(batch)
                 stats = ppo_update(self.loss, self.optimizer, self.net, flat, r.ppo, self.generator, self.terms, self.step)
@@ -324,17 +324,17 @@ class Runner:
         metrics["guided_fraction"] = float(batch.tensors["guided"].float().mean())
         metrics.update(self.method.metrics(self.step))
         self._write(batch, metrics)
-        if self.step >= self.next_eval or self.step >= r.train.steps:
+        if self.step >= self.next_eval or self.step >= r.train.budget:
             self.last_eval = self._evaluate()
             self.next_eval = self.step - self.step % r.train.eval_every + r.train.eval_every
-        if self.step >= self.next_ckpt and self.step < r.train.steps:
+        if self.step >= self.next_ckpt and self.step < r.train.budget:
             # advance the schedule first: the checkpoint must hold the state after this step
             self.next_ckpt = self.step - self.step % r.train.checkpoint_every + r.train.checkpoint_every
             self._checkpoint()
         self.store.heartbeat(self.run_id, self.step)
         if self.on_progress is not None:
             rate = (self.step - self.s0) / max(time.perf_counter() - self.t0, 1e-9)
-            self.on_progress(Progress(self.step, r.train.steps, rate,
+            self.on_progress(Progress(self.step, r.train.budget, rate,
                                       float(np.mean(self.recent)) if self.recent else None, self.last_eval))
 
     def finish(self) -> None:

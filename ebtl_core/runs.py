@@ -46,7 +46,7 @@ def create_run(store, recipe: Recipe, *, name: str | None, recipe_path: str | No
     """The run's row: its resolved recipe and hash, env label, seed, teacher and provenance."""
     method = recipe.transfer.method if recipe.kind == "transfer" else None
     fields = dict(kind=recipe.kind, env=env_label(recipe.env), seed=recipe.seed, recipe_text=recipe.to_yaml(),
-                  recipe_hash=recipe.hash(), total_steps=recipe.train.steps, method=method,
+                  recipe_hash=recipe.hash(), total_steps=recipe.train.budget, method=method,
                   teacher_run_id=teacher.run_id if teacher else None, recipe_path=recipe_path, command=command,
                   git_rev=git_revision(), git_dirty=git_dirty(), device=device)
     if name is not None:
@@ -269,17 +269,31 @@ def new_transfer(store, recipe: Recipe, *, name: str | None = None, recipe_path:
     return Job(store, run_id, recipe, teacher, device)
 
 
-def resume(store, ref, device: str = "cpu") -> Job:
-    """An interrupted, failed or stale run, to continue from its newest intact checkpoint."""
+def resume(store, ref, device: str = "cpu", stop_at: int | None = None) -> Job:
+    """An interrupted, failed or stale run, to continue from its newest intact checkpoint; with
+    ``stop_at``, also a finished prefix run (``train.stop_at``), continued to that step (at most its
+    train.steps: its schedules never change, so the continued run is the full run's first part)."""
     info = lookup_run(store, ref)
-    if info["status"] == "finished":
-        raise RunError(f"run {info['id']} ({info['name']}) is already finished")
+    recipe = stored_recipe(info)
+    if stop_at is not None:
+        if stop_at > recipe.train.steps:
+            raise RunError(f"--stop-at {stop_at:,} is past run {info['id']}'s train.steps ({recipe.train.steps:,}), the "
+                           f"horizon of its schedules; a longer run is another experiment (a new run with more train.steps)")
+        if stop_at <= int(info["current_step"]):
+            raise RunError(f"run {info['id']} ({info['name']}) is at step {int(info['current_step']):,} already; "
+                           f"--stop-at must be past it")
+    if info["status"] == "finished" and stop_at is None:
+        more = (f": it stopped at train.stop_at = {recipe.train.stop_at:,} of train.steps = {recipe.train.steps:,}; "
+                f"`ebtl resume {info['id']} --stop-at N` continues it" if recipe.train.budget < recipe.train.steps else "")
+        raise RunError(f"run {info['id']} ({info['name']}) is already finished{more}")
     # take the run over in one compare-and-swap before touching it: resuming a live run would delete
     # the rows it is writing, and two resumes of one run must not both go ahead
-    if not store.claim_run(info["id"]):
+    if not store.claim_run(info["id"], extend_to=stop_at):
         store.require_not_live(info)
         raise RunError(f"run {info['id']} ({info['name']}) was just taken over by another process; see `ebtl show run {info['id']}`")
-    recipe = stored_recipe(info)
+    if stop_at is not None:  # an execution key: the run keeps its identity (recipe_hash)
+        recipe = recipe.model_copy(update={"train": recipe.train.model_copy(update={"stop_at": stop_at})})
+        store.update_run(info["id"], recipe_text=recipe.to_yaml(), total_steps=recipe.train.budget)
     teacher = None
     if info["teacher_run_id"] is not None:
         teacher = load_teacher(store, info["teacher_run_id"], recipe.transfer.teacher_step, device)

@@ -246,7 +246,7 @@ def _item(name, kind, recipe_path, overrides: dict, axes, teacher=None) -> Item:
         raise RecipeError(f"{recipe_path} is a {recipe.kind} recipe, but the study uses it as a {kind}")
     if recipe.kind == "transfer" and teacher is None and recipe.transfer.teacher is None and recipe.transfer.method != "none":
         raise RecipeError(f"{name}: method {recipe.transfer.method!r} needs a teacher; give the study a `teacher:`")
-    return Item(name, recipe.kind, recipe_path, over, axes, teacher, recipe.train.steps, recipe.env.family)
+    return Item(name, recipe.kind, recipe_path, over, axes, teacher, recipe.train.budget, recipe.env.family)
 
 
 # ---------------------------------------------------------------- finding and claiming runs
@@ -322,7 +322,18 @@ def claim(item: Item, store, device: str = "cpu", index: dict | None = None, pop
         if index is None or attempt:
             index = _runs_by_hash(store)
         existing = [r for r in index.get(identity, []) if r["kind"] == item.kind]
-        if any(r["status"] == "finished" for r in existing):
+        done = [r for r in existing if r["status"] == "finished"]
+        budget = recipe.train.budget
+        if done and all(int(r["current_step"] or 0) < budget for r in done):
+            # a prefix run (train.stop_at) the study now wants further: continue the same run
+            run = max(done, key=lambda r: int(r["current_step"] or 0))
+            if store.claim_run(run["id"], extend_to=budget):
+                return Claim("train", f"continue run {run['id']} from step {int(run['current_step']):,} to {budget:,}",
+                             runs.resume(store, run["id"], device, stop_at=budget))
+            if attempt == 0:
+                continue
+            return Claim("wait", "another process is continuing it")
+        if done:
             return Claim("skip", "finished")
         for run in sorted(existing, key=lambda r: r["id"]):
             if store.claim_run(run["id"]):

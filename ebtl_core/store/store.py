@@ -1084,8 +1084,8 @@ class Store:
 
     _UPDATABLE = frozenset(
         {"method", "env", "recipe_path", "command", "git_rev", "total_steps", "current_step", "device", "error",
-         "quantile", "tau"}
-    )
+         "quantile", "tau", "recipe_text"}
+    )  # recipe_text: only with an execution key changed (train.stop_at on continuing): the hash stays
 
     def update_run(self, run_id: int, **fields: Any) -> None:
         """Change descriptive fields of a run (e.g. command, git_rev, device, total_steps on resume)."""
@@ -1523,20 +1523,24 @@ class Store:
             f"{stale_after_s():g} s after its last heartbeat)"
         )
 
-    def claim_run(self, run_id: int) -> bool:
+    def claim_run(self, run_id: int, extend_to: int | None = None) -> bool:
         """Take over an unfinished run nobody owns (interrupted, failed, or stale/dead): in one
         compare-and-swap UPDATE on the (status, heartbeat, pid, host) just read, make this process its
         owner. Exactly one of several processes claiming the same run wins; the others get False.
-        A run this process already owns counts as claimed."""
+        A run this process already owns counts as claimed. ``extend_to``: a finished run that stopped
+        before that step (a prefix, ``train.stop_at``) may be taken over too, to continue it."""
         run = self.get_run(run_id)
         stored = run.get("stored_status", run["status"])
         mine = _owner()
         if stored in _LIVE_STATUSES and run.get("pid") == mine["pid"] and run.get("host") == mine["host"]:
             return True
-        if stored == "finished" or (stored in _LIVE_STATUSES and run["status"] != "stale"):
+        extending = stored == "finished" and extend_to is not None and int(run["current_step"]) < int(extend_to)
+        if (stored == "finished" and not extending) or (stored in _LIVE_STATUSES and run["status"] != "stale"):
             return False
         r = m.runs.c
         same = [r.id == int(run_id), r.status == stored]
+        if extending:
+            same.append(r.current_step == int(run["current_step"]))
         for col, value in (("heartbeat_at", run.get("heartbeat_at")), ("pid", run.get("pid")), ("host", run.get("host"))):
             same.append(r[col].is_(None) if _is_missing(value) else r[col] == value)
         with self._write(f"claim run {run_id}") as conn:
