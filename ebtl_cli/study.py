@@ -24,6 +24,20 @@ study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", 
 StudyArg = typer.Argument(..., help="study file (YAML), e.g. studies/alt_goal_main.yaml")
 
 
+def _load(study_path):
+    """The study, read with a progress line on stderr every few seconds while a big grid is validated."""
+    from ebtl_core.studies import load_study
+    t0 = last = time.monotonic()
+
+    def progress(done: int, total: int) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if now - last >= 2.0 or (done == total and now - t0 >= 2.0):
+            last = now
+            err_console.print(f"planning: {done:,}/{total:,} runs validated", highlight=False)
+    return load_study(study_path, on_progress=progress)
+
+
 def _plan_line(summary: dict, jobs: int) -> str:
     teachers = f"{summary['teachers']} teacher{'s' if summary['teachers'] != 1 else ''}"
     return (f"{summary['runs']} runs ({teachers}), {summary['env_steps']:,} env steps; "
@@ -107,8 +121,8 @@ def run(
     ones resumed, changed configurations get new runs. Safe to run in several processes at once."""
     with user_errors():
         from ebtl_core.store import Store, StoreError, resolve_db_url
-        from ebtl_core.studies import load_study, plan_summary, work
-        study = load_study(study_path)
+        from ebtl_core.studies import plan_summary, work
+        study = _load(study_path)
         if executor not in ("local", "ray"):
             raise UserError(f"--executor {executor!r}: choose local or ray")
         if executor == "ray" and population > 1:
@@ -296,8 +310,8 @@ def status_cmd(
     """Planned / finished / running / stale / failed counts of a study, and its runs in each."""
     with user_errors():
         import pandas as pd
-        from ebtl_core.studies import load_study, status
-        study = load_study(study_path)
+        from ebtl_core.studies import status
+        study = _load(study_path)
         with read_store(db) as store:
             rows = pd.DataFrame(status(study, store))
         counts = rows["status"].value_counts().to_dict()

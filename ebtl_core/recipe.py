@@ -119,6 +119,10 @@ def identity_dump(model: BaseModel) -> Any:
 #: sizes past these are refused before anything is allocated (a typo, not an experiment)
 MAX_NUM_ENVS = 65_536
 MAX_BATCH_SIZE = 4_000_000
+#: seeds are below 2**32 (numpy's and the envs' seeding take 32-bit seeds)
+SEED_LIMIT = 1 << 32
+#: a budget, stored as a 64-bit step counter, rounded up to whole updates
+MAX_STEPS = 1 << 62
 
 
 class ModelConfig(_Section):
@@ -144,7 +148,7 @@ class PPOConfig(_Section):
 
 
 class TrainConfig(_Section):
-    steps: int = Field(200_000, ge=1, description="training budget in env steps")
+    steps: int = Field(200_000, ge=1, le=MAX_STEPS, description="training budget in env steps (at most 2**62)")
     eval_every: int = Field(10_000, ge=1, description="env steps between evaluations")
     eval_episodes: int = Field(32, ge=1, le=MAX_NUM_ENVS, description="episodes per evaluation (the policy acting alone)")
     checkpoint_every: int = Field(50_000, ge=1, description="env steps between checkpoints (the final step is always saved)")
@@ -273,7 +277,7 @@ class TransferConfig(_Section):
 class Recipe(_Section):
     kind: Literal["teacher", "transfer"] = Field(description="teacher: PPO on a source task; transfer: a student on a target task")
     name: str | None = Field(None, json_schema_extra=LABEL, description="base name of runs made from this recipe (not part of their identity)")
-    seed: int = Field(0, ge=0, description="seed of everything (envs, networks, guidance draws)")
+    seed: int = Field(0, ge=0, lt=SEED_LIMIT, description="seed of everything (envs, networks, guidance draws); below 2**32")
     env: EnvConfig
     model: ModelConfig = ModelConfig()
     ppo: PPOConfig = PPOConfig()
@@ -353,21 +357,142 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
+#: input limits (docs/database.md, "Input limits"): a recipe or study file larger than this is refused
+#: unread, and one whose values, aliases (``*name``) expanded, hold more than MAX_YAML_NODES nodes is
+#: refused before anything copies, validates or prints it (a 1 KB alias bomb expands to gigabytes)
+MAX_YAML_BYTES = 1 << 20
+MAX_YAML_NODES = 100_000
+#: a value quoted in an error message is cut to about this many characters
+MAX_SHOWN = 80
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (PyYAML keeps the last one
+    silently); merge keys (``<<: *base``) still override as YAML says."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    if key in seen:
+                        raise _DuplicateKey(key, seen[key], line)
+                    seen[key] = line
+                except TypeError:   # an unhashable key: construct_mapping itself refuses it
+                    continue
+        return super().construct_mapping(node, deep)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, first: int, again: int):
+        super().__init__(key)
+        self.key, self.first, self.again = key, first, again
+
+
+def shown(value: Any, limit: int = MAX_SHOWN) -> str:
+    """``repr(value)`` for an error message, bounded: nested containers and long strings are cut
+    (``reprlib``, which never expands more than it prints), and the result is at most ~``limit``
+    characters."""
+    import reprlib
+    r = reprlib.Repr()
+    r.maxlevel, r.maxdict, r.maxlist, r.maxtuple, r.maxset = 3, 4, 6, 6, 6
+    r.maxstring, r.maxother, r.maxlong = limit, limit, 40
+    text = r.repr(value)
+    return text if len(text) <= limit + 3 else text[:limit] + "..."
+
+
+def _expanded_nodes(value: Any, limit: int) -> int:
+    """How many nodes ``value`` has with every shared object (a YAML alias) counted each time it is
+    used, as copying, validating or printing it would meet them; counting stops past ``limit``."""
+    sizes: dict[int, int] = {}
+
+    def size(v: Any) -> int:
+        if not isinstance(v, (dict, list)):
+            return 1
+        known = sizes.get(id(v))
+        if known is not None:
+            return known
+        sizes[id(v)] = limit + 1   # a cycle (a recursive alias) is as big as it gets
+        children = list(v.items()) if isinstance(v, dict) else [(None, x) for x in v]
+        total = 1
+        for k, x in children:
+            total += size(x) + (1 if k is not None else 0)
+            if total > limit:
+                break
+        sizes[id(v)] = total
+        return total
+    return size(value)
+
+
+def load_yaml_text(text: str, where: str) -> Any:
+    """YAML text (a file's, an override's value) as Python values, within the input limits: a key
+    given twice, more than MAX_YAML_NODES expanded nodes or malformed YAML is one RecipeError line
+    naming ``where``."""
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as exc:
+        raise RecipeError(f"{where}: key {shown(exc.key)} is given twice (lines {exc.first} and {exc.again}); "
+                          f"keep one") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise RecipeError(f"malformed YAML in {where}{at}: {problem}") from None
+    except RecursionError:
+        raise RecipeError(f"{where}: nested too deeply to read") from None
+    if _expanded_nodes(data, MAX_YAML_NODES) > MAX_YAML_NODES:
+        raise RecipeError(f"{where}: holds more than {MAX_YAML_NODES:,} values once its aliases (*name) are "
+                          f"expanded; a recipe or study is far smaller (an alias bomb?)")
+    return data
+
+
+def read_yaml_file(path: Path, what: str = "recipe") -> Any:
+    """A recipe or study file read within the input limits: at most MAX_YAML_BYTES, UTF-8 text, then
+    ``load_yaml_text``; every way of failing is one RecipeError line."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise RecipeError(f"{path}: {size:,} bytes is too large for a {what} file (the limit is "
+                              f"{MAX_YAML_BYTES:,} bytes)")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)
+    except OSError as exc:
+        raise RecipeError(f"cannot read {what} file {path}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_YAML_BYTES:   # grew while it was read, or not a regular file
+        raise RecipeError(f"{path}: more than {MAX_YAML_BYTES:,} bytes is too large for a {what} file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise RecipeError(f"{path} is not UTF-8 text (byte 0x{raw[exc.start]:02x} at line {line}); save it "
+                          f"as UTF-8") from None
+    return load_yaml_text(text, str(path))
+
+
+#: recipe files already read, by (path, mtime, size): a study validates every grid cell from the same
+#: few files, and parsing them again per cell was most of its planning time
+_READ: dict[tuple, dict] = {}
+
+
 def _read_yaml(path: Path) -> dict:
     if not path.is_file():
         raise RecipeError(f"recipe file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise RecipeError(f"malformed YAML in {path}{where}: {problem}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise RecipeError(f"{path}: a recipe must be a mapping of sections, got {type(data).__name__}")
-    return data
+    st = path.stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _READ:
+        data = read_yaml_file(path, "recipe")
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise RecipeError(f"{path}: a recipe must be a mapping of sections, got {type(data).__name__}")
+        if len(_READ) > 256:
+            _READ.clear()
+        _READ[key] = data
+    return copy.deepcopy(_READ[key])
 
 
 def load_raw(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
@@ -403,9 +528,11 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if not all(parts):
         raise RecipeError(f"override {text!r} has an empty key segment")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
-        value = raw
+        value = load_yaml_text(raw, f"override {key.strip()}") if raw.strip() else None
+    except RecipeError as exc:
+        if "malformed YAML" not in str(exc):
+            raise
+        value = raw   # not YAML: the text itself
     return parts, value
 
 
@@ -452,12 +579,12 @@ def _describe(error: dict, model: type[BaseModel] | None = None, skip: int = 0) 
         prefix = ".".join(str(p) for p in parent)
         return f"unknown key '{loc}'" + (hint.replace("'", f"'{prefix}.", 1) if hint and prefix else hint)
     if kind == "literal_error":
-        return f"'{loc}': {msg.lower()}, got {error.get('input')!r}"
+        return f"'{loc}': {msg.lower()}, got {shown(error.get('input'))}"
     if kind == "missing":
         return f"missing required key '{loc}'"
     if kind == "union_tag_invalid":
         return f"'{loc}.family': {msg.split(':', 1)[-1].strip()}"
-    return f"'{loc}': {msg.removeprefix('Value error, ')}, got {error.get('input')!r}" if loc else msg.removeprefix("Value error, ")
+    return f"'{loc}': {msg.removeprefix('Value error, ')}, got {shown(error.get('input'))}" if loc else msg.removeprefix("Value error, ")
 
 
 def validate(data: dict, source: str = "recipe") -> Recipe:

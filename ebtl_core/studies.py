@@ -23,8 +23,10 @@ under its unique name, so none is trained twice.
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ebtl_core import shipped
 from ebtl_core.errors import RecipeError, RunError, did_you_mean, lookup_run
-from ebtl_core.recipe import Recipe, load_recipe
+from ebtl_core.recipe import SEED_LIMIT, Recipe, load_recipe, read_yaml_file
 from ebtl_core.store import StoreError
 
 #: short names of common axes in run names (others: the key's last segment)
@@ -49,12 +51,26 @@ FALLBACK_STEPS_PER_S = {"minigrid": 3500.0, "overcooked": 1500.0}
 #: a teacher's energy scoring), which do not shrink with its budget
 PROCESS_START_S = 8.0
 RUN_START_S = 1.5
+#: the most runs one study file may plan (docs/studies.md, "Limits"); env EBTL_MAX_STUDY_RUNS raises it.
+#: Each planned run is validated as the study is read (~1 ms each) and listed by --dry-run
+MAX_STUDY_RUNS = 2_000
+
+
+def max_study_runs() -> int:
+    """``EBTL_MAX_STUDY_RUNS`` (a positive integer), else MAX_STUDY_RUNS."""
+    import os
+    text = os.environ.get("EBTL_MAX_STUDY_RUNS", "").strip()
+    if not text:
+        return MAX_STUDY_RUNS
+    if not text.isdigit() or int(text) < 1:
+        raise RecipeError(f"EBTL_MAX_STUDY_RUNS={text!r} is not a positive whole number (default {MAX_STUDY_RUNS:,})")
+    return int(text)
 
 
 class TeacherSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     recipe: str = Field(description="teacher recipe, relative to the study file")
-    seed: int | None = Field(None, ge=0, description="the teacher's seed (default: the recipe's)")
+    seed: int | None = Field(None, ge=0, lt=SEED_LIMIT, description="the teacher's seed (default: the recipe's)")
     set: dict[str, Any] = Field(default_factory=dict, description="overrides of the teacher recipe")
 
 
@@ -76,6 +92,9 @@ class StudyFile(BaseModel):
     @field_validator("grids")
     @classmethod
     def _grids(cls, v):
+        if not v:
+            raise ValueError("is empty, so the study plans no runs; give at least one grid, or leave grids out "
+                             "for one run of the recipe")
         for i, grid in enumerate(v):
             for key, values in grid.items():
                 if not values:
@@ -161,16 +180,15 @@ def _flatten_axes(axes: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_study(path: str | Path) -> Study:
+def load_study(path: str | Path, on_progress: Callable[[int, int], None] | None = None) -> Study:
     """Read, validate and expand a study file (or a shipped study by name, ``alt_goal_main``;
-    ``ebtl_core.shipped``); every planned recipe is validated now (one line on error)."""
+    ``ebtl_core.shipped``); every planned recipe is validated now (one line on error). A study that
+    would plan more than ``max_study_runs()`` runs is refused before any is expanded.
+    ``on_progress(done, total)`` is told after each planned run is validated."""
     path = shipped.resolve(path, "study")
     if not path.is_file():
         raise RecipeError(f"study file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise RecipeError(f"malformed YAML in {path}: {str(exc).splitlines()[0]}") from None
+    data = read_yaml_file(path, "study")
     try:
         spec = StudyFile.model_validate(data or {})
     except ValidationError as exc:
@@ -182,6 +200,14 @@ def load_study(path: str | Path) -> Study:
             fields = StudyFile.model_fields if len(parts) == 1 else TeacherSpec.model_fields if parts[0] == "teacher" else {}
             hint = did_you_mean(parts[-1], fields, n=1)
         raise RecipeError(f"{path}: '{loc}': {err['msg'].removeprefix('Value error, ')}{hint}") from None
+    cells = [math.prod(len(values) for values in grid.values()) for grid in spec.grids]
+    limit = max_study_runs()
+    if sum(cells) > limit:
+        sizes = " + ".join(f"{c:,}" for c in cells[:6]) + (" + ..." if len(cells) > 6 else "")
+        sizes = f" ({sizes})" if len(cells) > 1 else ""
+        raise RecipeError(f"{path}: the grids plan {sum(cells):,} runs{sizes}, more than the limit of {limit:,}; "
+                          f"split the study into smaller ones, or raise the limit with EBTL_MAX_STUDY_RUNS")
+    total = sum(cells)
     base = path.parent
     recipe_path = (base / spec.recipe).resolve()
     common = dict(spec.set)
@@ -210,8 +236,10 @@ def load_study(path: str | Path) -> Study:
             with _in_study(path, f"grid {g}" + (f" ({cell})" if cell else "")):
                 item = _item(f"{spec.name}/{_label(axes)}", None, recipe_path, run_over, axes, teacher)
             items.append(item)
-    names = [i.name for i in items]
-    dup = sorted({n for n in names if names.count(n) > 1})
+            if on_progress is not None:
+                on_progress(len(items), total)
+    counts = collections.Counter(i.name for i in items)
+    dup = sorted(n for n, c in counts.items() if c > 1)
     if dup:
         raise RecipeError(f"{path}: the grids plan {dup[0]} more than once; grids must not overlap")
     # a grid without teacher.* axes plans `teacher`, another `teacher-ts0`: one run when they resolve alike
@@ -246,7 +274,9 @@ def _item(name, kind, recipe_path, overrides: dict, axes, teacher=None) -> Item:
         raise RecipeError(f"{recipe_path} is a {recipe.kind} recipe, but the study uses it as a {kind}")
     if recipe.kind == "transfer" and teacher is None and recipe.transfer.teacher is None and recipe.transfer.method != "none":
         raise RecipeError(f"{name}: method {recipe.transfer.method!r} needs a teacher; give the study a `teacher:`")
-    return Item(name, recipe.kind, recipe_path, over, axes, teacher, recipe.train.budget, recipe.env.family)
+    item = Item(name, recipe.kind, recipe_path, over, axes, teacher, recipe.train.budget, recipe.env.family)
+    item._resolved[None] = recipe   # what resolve() would load again
+    return item
 
 
 # ---------------------------------------------------------------- finding and claiming runs

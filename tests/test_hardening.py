@@ -1,0 +1,150 @@
+"""Bad input and hostile files get one line, never a traceback, a hang or a destroyed file: regression
+tests for the defects found by trying to break ebtl (outputs that are not regular files, copied
+databases sharing artifacts, unbounded YAML and study grids, reproduce after a stop, reports that are
+not atomic, integers past 64 bits, and smaller ones)."""
+import errno
+import os
+import shutil
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import sqlalchemy as sa
+from typer.testing import CliRunner
+
+from ebtl_cli.main import app
+from ebtl_core.store import Store
+
+ROOT = Path(__file__).resolve().parents[1]
+MG = ROOT / "recipes/minigrid/alt_goal"
+TEACHER = str(MG / "teacher.yaml")
+TRANSFER = str(MG / "transfer.yaml")
+TINY = ["--steps", "512", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
+        "--set", "train.checkpoint_every=256"]
+runner = CliRunner()
+
+
+def ebtl(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def one_line_error(res, *words):
+    """A refusal: exit 1, `error: ...` naming ``words``, no traceback."""
+    assert res.exit_code == 1, res.output
+    assert "Traceback" not in res.output and res.exception is None or isinstance(res.exception, SystemExit), res.output
+    assert "error:" in res.output, res.output
+    for w in words:
+        assert w in res.output, (w, res.output)
+
+
+STUDY = """name: <i>hard
+recipe: {teacher}
+set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256, train.checkpoint_every: 256,
+       energy.ood_episodes: 4}}
+"""
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A database with one finished tiny teacher, trained by a study whose name holds HTML."""
+    d = tmp_path_factory.mktemp("hard")
+    study = d / "hard.yaml"
+    study.write_text(STUDY.format(teacher=TEACHER))
+    url = f"sqlite:///{d / 'h.db'}"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("EBTL_ARTIFACTS", str(d / "art"))
+        res = ebtl("study", "run", study, "--db", url)
+        assert res.exit_code == 0, res.output
+        yield d, url, study
+
+
+# ---------------------------------------------------------------- 3. unbounded inputs
+
+def _alias_bomb(path: Path, extends: str) -> Path:
+    lines = ["kind: teacher", f"extends: {extends}", 'a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for i in range(1, 9):
+        lines.append(f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 9) + "]")
+    lines.append("train: {steps: *a8}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_yaml_alias_bomb_is_refused_at_once(tmp_path):
+    bomb = _alias_bomb(tmp_path / "bomb.yaml", TEACHER)
+    assert bomb.stat().st_size < 1024
+    t0 = time.monotonic()
+    res = ebtl("teacher", "train", bomb, "--db", tmp_path / "x.db")
+    one_line_error(res, "aliases", "100,000")
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "x.db").exists()   # (the defect: minutes, 2.2 GB)
+
+
+def test_a_validation_error_prints_a_bounded_value(tmp_path):
+    big = "[" + ",".join(["1"] * 20000) + "]"
+    res = ebtl("teacher", "train", TEACHER, "--set", f"train.steps={big}", "--db", tmp_path / "x.db")
+    one_line_error(res, "train.steps")
+    assert len(res.output) < 600, res.output
+
+
+def test_a_recipe_file_past_the_size_limit_is_refused(tmp_path):
+    from ebtl_core.recipe import MAX_YAML_BYTES
+    huge = tmp_path / "huge.yaml"
+    huge.write_text("kind: teacher\n" + "# padding\n" * (MAX_YAML_BYTES // 10 + 1))
+    one_line_error(ebtl("teacher", "train", huge, "--db", tmp_path / "x.db"), "too large", f"{MAX_YAML_BYTES:,}")
+
+
+def test_a_study_past_the_run_limit_is_refused_before_it_is_expanded(tmp_path, monkeypatch):
+    seeds = ", ".join(map(str, range(10_000)))
+    study = tmp_path / "huge.yaml"
+    study.write_text(f"name: huge\nrecipe: {TRANSFER}\ngrids:\n  - {{transfer.method: [none], seed: [{seeds}], "
+                     f"train.eval_every: [{', '.join(str(1000 * i) for i in range(1, 1001))}]}}\n")
+    t0 = time.monotonic()
+    res = ebtl("study", "run", study, "--dry-run", "--db", tmp_path / "x.db")
+    one_line_error(res, "10,000,000 runs", "2,000", "EBTL_MAX_STUDY_RUNS")
+    assert time.monotonic() - t0 < 30
+    monkeypatch.setenv("EBTL_MAX_STUDY_RUNS", "ten")
+    one_line_error(ebtl("study", "run", study, "--dry-run"), "EBTL_MAX_STUDY_RUNS='ten'")
+
+
+def test_a_study_of_a_few_thousand_runs_plans_in_seconds_with_progress(tmp_path, monkeypatch):
+    import ebtl_cli.study as study_cli
+    study = tmp_path / "wide.yaml"
+    study.write_text(f"name: wide\nrecipe: {TRANSFER}\ngrids:\n  - {{transfer.method: [none], seed: [{', '.join(map(str, range(20)))}], "
+                     f"train.eval_every: [{', '.join(str(1000 * i) for i in range(1, 51))}]}}\n")
+    clock = iter(range(0, 10 ** 6, 3))    # every look at the clock is 3 s later: a progress line each time
+    monkeypatch.setattr(study_cli.time, "monotonic", lambda: float(next(clock)))
+    t0 = time.perf_counter()
+    res = ebtl("study", "run", study, "--dry-run", "--db", tmp_path / "x.db")
+    assert res.exit_code == 0, res.output
+    assert "planning: 1,000/1,000 runs validated" in res.output and "study wide: 1000 runs" in res.output
+    assert time.perf_counter() - t0 < 60
+
+
+# ---------------------------------------------------------------- 6. tracebacks instead of one line
+
+def test_files_that_are_not_utf8_are_one_line(tmp_path):
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes("kind: teacher\nname: caf\xe9\n".encode("latin-1"))
+    one_line_error(ebtl("teacher", "train", bad, "--db", tmp_path / "x.db"), "not UTF-8", "line 2")
+    one_line_error(ebtl("study", "run", bad, "--dry-run", "--db", tmp_path / "x.db"), "not UTF-8")
+
+
+# ---------------------------------------------------------------- 7. smaller ones
+
+def test_an_empty_grids_list_is_refused(tmp_path):
+    study = tmp_path / "empty.yaml"
+    study.write_text(f"name: empty\nrecipe: {TRANSFER}\ngrids: []\n")
+    one_line_error(ebtl("study", "run", study, "--dry-run", "--db", tmp_path / "x.db"), "grids", "no runs")
+
+
+def test_a_key_given_twice_is_refused_naming_it_and_its_lines(tmp_path):
+    recipe = tmp_path / "twice.yaml"
+    recipe.write_text(f"extends: {TEACHER}\ntrain:\n  steps: 512\n  eval_every: 256\n  steps: 1024\n")
+    one_line_error(ebtl("teacher", "train", recipe, "--db", tmp_path / "x.db"), "'steps'", "given twice", "lines 3 and 5")
+    study = tmp_path / "twice_study.yaml"
+    study.write_text(f"name: a\nrecipe: {TRANSFER}\nname: b\n")
+    one_line_error(ebtl("study", "status", study, "--db", tmp_path / "x.db"), "'name'", "lines 1 and 3")
+    merged = tmp_path / "merge.yaml"   # a merge key still overrides, as YAML says
+    merged.write_text(f"extends: {TEACHER}\nbase: &b {{steps: 512, eval_every: 256}}\ntrain:\n  <<: *b\n  steps: 256\n")
+    from ebtl_core.recipe import load_raw
+    assert load_raw(merged)["train"]["steps"] == 256
