@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Iterator, Optional
 import typer
 
 from ebtl_cli.common import DbOption, UserError, console, read_store, user_errors
+from ebtl_cli.tags import TagFilterOption, tag_pairs
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -59,6 +60,12 @@ def export(
     env: Optional[str] = typer.Option(None, help="env label (substring or pattern), e.g. minigrid-alt_goal-target"),
     runs: Optional[list[str]] = typer.Option(None, "--run", help="only these runs, by id or name (repeatable)"),
     study: Optional[Path] = typer.Option(None, "--study", help="only a study file's finished runs (`ebtl study run`)"),
+    tags: Optional[list[str]] = TagFilterOption,
+    columns: Optional[str] = typer.Option(None, "--columns", "-c", help="runs only: exactly these columns, comma-separated, "
+                                          "as `ebtl list runs --columns` names them (run fields, tags, tag:KEY, auc, "
+                                          "final_return, final_success, guided_fraction, correct_rate, dotted recipe keys)"),
+    recipe_columns: bool = typer.Option(False, "--recipe-columns", help="runs only: every run field, then tags and every key "
+                                        "of the runs' resolved recipes as a column of its own (ppo.lr, transfer.ebtl.q, ...)"),
     force: bool = typer.Option(False, "--force", help="overwrite an existing --out"),
     db: Optional[str] = DbOption,
 ):
@@ -80,10 +87,17 @@ def export(
                 # echoed, not through rich: its markup would eat the "[parquet]"
                 typer.echo(f"error: {PARQUET_HINT}", err=True)
                 raise typer.Exit(1) from None
+        if (columns is not None or recipe_columns) and table is not Table.runs:
+            raise UserError(f"--columns and --recipe-columns are for `ebtl export runs`, not {table.value}")
+        if columns is not None and recipe_columns:
+            raise UserError("give --columns or --recipe-columns, not both")
+        tag_filter = tag_pairs(tags, bare=True)
         _check_out(out, force)
         with read_store(db) as store:
             chosen = select_runs(store, kind=kind, status=status, recipe=recipe, method=method, env=env,
-                                 runs=runs, study=study)
+                                 runs=runs, study=study, tags=tag_filter)
+            if columns is not None or recipe_columns:
+                chosen = _run_columns(store, chosen, columns)
             try:
                 rows = _write_atomic(_frames(store, table, chosen), out, fmt, force)
             except KeyboardInterrupt:  # not user_errors' message, which is about training runs
@@ -93,11 +107,12 @@ def export(
                       highlight=False)
 
 
-def select_runs(store, *, kind=None, status=None, recipe=None, method=None, env=None, runs=None, study=None) -> "pd.DataFrame":
-    """The runs the filters pick (oldest first, every run column): ``list_runs`` filters, then only
-    ``runs`` (ids or names) and only a study's finished runs, with the study's ``item`` and
-    ``axis:<key>`` columns. A one-line error when none match."""
-    chosen = store.list_runs(kind=kind, status=status, recipe=recipe, method=method, env=env)
+def select_runs(store, *, kind=None, status=None, recipe=None, method=None, env=None, runs=None, study=None,
+                tags=None) -> "pd.DataFrame":
+    """The runs the filters pick (oldest first, every run column): ``list_runs`` filters (``tags``:
+    {key: value or None}), then only ``runs`` (ids or names) and only a study's finished runs, with the
+    study's ``item`` and ``axis:<key>`` columns. A one-line error when none match."""
+    chosen = store.list_runs(kind=kind, status=status, recipe=recipe, method=method, env=env, tags=tags or None)
     if runs:
         from ebtl_core.errors import lookup_run
         ids = [int(lookup_run(store, r)["id"]) for r in runs]  # an unknown run is a one-line error
@@ -112,6 +127,30 @@ def select_runs(store, *, kind=None, status=None, recipe=None, method=None, env=
     if chosen.empty:
         raise UserError("no runs match; see `ebtl list runs`")
     return chosen.reset_index(drop=True)
+
+
+def _run_columns(store, chosen: "pd.DataFrame", columns: Optional[str]) -> "pd.DataFrame":
+    """The runs file's columns: ``columns`` (``ebtl_core.analysis.columns``), or (None: --recipe-columns)
+    every run field, ``tags`` and every recipe key; a study's item and axis columns stay at the end."""
+    from ebtl_core.analysis import columns as cols
+    records = chosen.to_dict("records")
+    study = [c for c in chosen.columns if c == "item" or str(c).startswith("axis:")]
+    try:
+        if columns is None:
+            names = [c for c in chosen.columns if c not in study] + [cols.TAGS]
+            names += [k for k in cols.recipe_keys(cols.configs_of(records)) if k not in names]
+        else:
+            names = cols.parse(columns)
+        extra = cols.values(store, records, names)
+    except cols.ColumnError as exc:
+        raise UserError(f"--columns: {exc}") from None
+    missing = [n for n in names if n not in extra and n not in chosen.columns]
+    if missing:   # a stored run field list_runs did not read: cannot happen, every one is read
+        raise UserError(f"--columns: no column {missing[0]!r}")
+    out = chosen[[n for n in names if n not in extra]].copy()
+    for name, cells in extra.items():
+        out[name] = cells
+    return out[[*names, *(c for c in study if c not in names)]]
 
 
 def _frames(store, table: Table, chosen: "pd.DataFrame") -> Iterator["pd.DataFrame"]:

@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, console, read_store, user_errors
+from ebtl_cli.common import DbOption, UserError, console, read_store, user_errors
+from ebtl_cli.tags import TagFilterOption, tag_pairs, tags_text
 from ebtl_core.errors import lookup_run
 
 list_app = typer.Typer(help="List things in the results database.", no_args_is_help=True)
@@ -72,12 +73,22 @@ def list_runs(
     recipe: Optional[str] = typer.Option(None, help="substring of the recipe path or run name, or a pattern such as 'alt-*'"),
     method: Optional[str] = typer.Option(None, help="transfer method"),
     env: Optional[str] = typer.Option(None, help="env label, e.g. minigrid-alt_goal-target (substring or pattern such as 'minigrid-*')"),
+    tags: Optional[list[str]] = TagFilterOption,
+    columns: Optional[str] = typer.Option(None, "--columns", "-c", help="the columns, comma-separated: run fields (id, name, "
+                                          "method, seed, status, note, ...), tags or tag:KEY, results (auc, final_return, "
+                                          "final_success, guided_fraction, correct_rate) and any dotted recipe key "
+                                          "(ppo.lr, transfer.ebtl.q, ...); e.g. name,method,seed,ppo.lr,auc"),
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
 ):
     """List runs, newest last."""
     with user_errors():
-        filters = dict(kind=kind, status=status, recipe=recipe, method=method, env=env, columns=RUN_COLUMNS)
+        tag_filter = tag_pairs(tags, bare=True)
+        if columns is not None:
+            return _list_columns(columns, fmt, db, dict(kind=kind, status=status, recipe=recipe, method=method, env=env,
+                                                        tags=tag_filter))
+        filters = dict(kind=kind, status=status, recipe=recipe, method=method, env=env, columns=RUN_COLUMNS,
+                       tags=tag_filter or None)
         with read_store(db) as store:
             if fmt is Format.table:  # plain records: a table needs no pandas (~0.2 s to import)
                 records = store.run_records(**filters)
@@ -87,6 +98,31 @@ def list_runs(
             print_table(RUN_COLUMNS, [[rec[c] for c in RUN_COLUMNS] for rec in records], title="runs")
         else:
             print_frame(df, fmt, title="runs")
+
+
+def _list_columns(text: str, fmt: Format, db: Optional[str], filters: dict) -> None:
+    """``list runs --columns``: the chosen run fields, tags, recipe keys and results (ebtl_core.analysis.columns)."""
+    from ebtl_core.analysis import columns as cols
+    try:
+        names = cols.parse(text)
+        read = cols.stored_columns(names)
+        with read_store(db) as store:
+            filters = {**filters, "tags": filters["tags"] or None, "columns": read}
+            if fmt is Format.table:
+                records = store.run_records(**filters)
+            else:
+                frame = store.list_runs(**filters)
+                records = frame.to_dict("records")
+            extra = cols.values(store, records, names)
+    except cols.ColumnError as exc:
+        raise UserError(f"--columns: {exc}") from None
+    if fmt is Format.table:
+        print_table(names, [[extra[c][i] if c in extra else rec[c] for c in names] for i, rec in enumerate(records)],
+                    title="runs")
+        return
+    for name, cells in extra.items():
+        frame[name] = cells
+    print_frame(frame[names], fmt, title="runs")
 
 
 @show_app.command("run")
@@ -104,6 +140,7 @@ def show_run(
             ckpts = store.checkpoints(info["id"])
             scores = store.energy_scores(info["id"])
             segments = store.segments(info["id"])
+            tags = store.tags(info["id"])
         energy = None
         if len(scores):
             qs = np.quantile(scores, [0.0, 0.1, 0.2, 0.5, 0.8, 0.9, 1.0])
@@ -115,6 +152,7 @@ def show_run(
                        str(v) if isinstance(v, float) and not np.isfinite(v) else v) for k, v in info.items()}
             out["evaluations"] = json.loads(evals.to_json(orient="records"))
             out["checkpoints"] = json.loads(ckpts.to_json(orient="records", date_format="iso"))
+            out["tags"] = tags
             out["energy_scores"] = energy
             out["segments"] = [{**seg, "started_at": seg["started_at"].isoformat()} for seg in segments]
             typer.echo(json.dumps(out, indent=2, default=str))
@@ -122,13 +160,17 @@ def show_run(
         fields = ["id", "name", "kind", "method", "env", "seed", "status", "stored_status", "current_step", "total_steps",
                   "teacher_run_id", "quantile", "tau", "recipe_path", "recipe_hash", "git_rev", "git_dirty", "device", "pid",
                   "host", "created_at", "started_at", "finished_at", "heartbeat_at", "error"]
+        fields.insert(fields.index("stored_status") + 1, "note")
         from rich.table import Table
+        from rich.text import Text
         table = Table(show_header=False, title=f"run {info['id']}")
         for f in fields:
             if f == "stored_status" and info.get(f) == info.get("status"):
                 continue  # shown only when the run reads as stale
             if info.get(f) is not None:
-                table.add_row(f, str(info[f]))
+                table.add_row(f, Text(str(info[f])))   # Text: a name, tag or note is not rich markup
+            if f == "note" and tags:
+                table.add_row("tags", Text(tags_text(tags)))
         console.print(table)
         if segments:
             from ebtl_core.provenance import platform_summary

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import typer
 
-from ebtl_cli import envs, export, listing, recipes, report, study, training
+from ebtl_cli import envs, export, listing, recipes, report, study, tags, training
 
 app = typer.Typer(
     name="ebtl",
@@ -37,6 +37,8 @@ app.add_typer(report.report_app, name="report")
 app.add_typer(envs.env_app, name="env")
 app.add_typer(recipes.recipes_app, name="recipes")
 app.command("export")(export.export)
+app.command("tag")(tags.tag)
+app.command("note")(tags.note)
 
 
 def main() -> None:

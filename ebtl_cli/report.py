@@ -11,6 +11,7 @@ import typer
 
 from ebtl_cli.common import DbOption, UserError, console, duration, err_console, read_store, user_errors
 from ebtl_cli.listing import Format, print_frame
+from ebtl_cli.tags import TagFilterOption, tag_pairs
 from ebtl_core.errors import EbtlWarning, lookup_run
 
 report_app = typer.Typer(help="Rebuild tables, figures and the paper report from the results database.", no_args_is_help=True)
@@ -37,9 +38,10 @@ class TableFormat(str, Enum):
 
 
 
-def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer", method=None):
+def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer", method=None, tags=None):
     """The finished runs of ``kind`` (None: teachers and students) the filters pick, within a study's
-    when one is given; a one-line error when none match."""
+    when one is given; a one-line error when none match. ``tags``: --tag texts (key=value or key)."""
+    tags = tag_pairs(tags, bare=True) or None
     from ebtl_core.analysis.tables import transfer_runs
     what = f"finished {kind} runs" if kind else "finished runs"
     if method is not None:
@@ -48,7 +50,7 @@ def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="tra
         if method not in methods():
             raise UserError(f"--method {method!r} is not a method{did_you_mean(method, methods())}; "
                             f"choose one of: {', '.join(methods())}")
-    filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher, method))
+    filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher, method, tags))
     if study is not None:
         from ebtl_core.studies import load_study, study_runs
         chosen = study_runs(load_study(study), store)
@@ -57,13 +59,14 @@ def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="tra
         if chosen.empty:
             raise UserError(f"study {study} has no {what} yet; `ebtl study status {study}` shows it")
         if filtered:   # --env / --recipe / --run / --teacher narrow the study's runs
-            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method)
+            picked = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method,
+                                   tags=tags)
             ids = set(picked["id"]) if not picked.empty else set()
             chosen = chosen[chosen["id"].isin(ids)].reset_index(drop=True)
             if chosen.empty:
-                raise UserError(f"none of study {study}'s {what} match --env / --recipe / --run / --teacher / --method")
+                raise UserError(f"none of study {study}'s {what} match --env / --recipe / --run / --teacher / --method / --tag")
         return chosen
-    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method)
+    chosen = transfer_runs(store, env=env, recipe=recipe, runs=runs, teacher=teacher, kind=kind, method=method, tags=tags)
     if chosen.empty:
         raise UserError(f"no {what} match; see `ebtl list runs{' --kind ' + kind if kind else ''}`")
     return chosen
@@ -77,6 +80,7 @@ PoolTeacherSeeds = typer.Option(False, "--pool-teacher-seeds", help="students of
 def compare(
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
     teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter, method: Optional[str] = MethodFilter,
+    tags: Optional[list[str]] = TagFilterOption,
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of the aggregates over seeds"),
     pool_teacher_seeds: bool = PoolTeacherSeeds,
     columns: Optional[str] = typer.Option(None, "--columns", help="table columns, comma-separated (default: method, the settings that vary, teacher if several, seeds, auc, final_return, correct_rate; e.g. add final_success, guided_fraction); json/csv have all"),
@@ -91,7 +95,8 @@ def compare(
     with user_errors():
         from ebtl_core.analysis.tables import GroupError, compare_methods, display_table, run_summaries
         with read_store(db) as store:
-            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study, method=method),
+            summaries = run_summaries(store, _transfer_selection(store, env, recipe, runs, teacher, study, method=method,
+                                                                 tags=tags),
                                       pool_teacher_seeds=pool_teacher_seeds)
             names = {int(t): store.get_run(int(t))["name"] for t in summaries["teacher"].dropna().unique()}
         try:

@@ -15,6 +15,8 @@ from ebtl_cli.common import (DbOption, DeviceOption, NameOption, SeedOption, Set
                              UserError, check_device, console, current_run, db_location, err_console, load_cli_recipe,
                              notice, overrides, sqlite_file, user_errors, whole_updates)
 
+from ebtl_cli.tags import NoteStartOption, TagStartOption, checked_note, tag_pairs
+
 teacher_app = typer.Typer(help="Train teachers (PPO on a source task, optionally energy-regularised).", no_args_is_help=True)
 
 
@@ -121,11 +123,13 @@ def teacher_train(
     set_: Optional[list[str]] = SetOption, steps: Optional[int] = StepsOption, seed: Optional[int] = SeedOption,
     name: Optional[str] = NameOption, db: Optional[str] = DbOption, device: str = DeviceOption,
     population: Optional[int] = PopulationOption,
+    note: Optional[str] = NoteStartOption, tags: Optional[list[str]] = TagStartOption,
 ):
     """Train a PPO teacher on its source task and store the run, checkpoints and energy scores."""
     with user_errors():
         from ebtl_core import runs
         from ebtl_core.store import Store
+        meta = dict(note=checked_note(note), tags=tag_pairs(tags))   # checked before any database is made
         extra = overrides(set_, steps, seed)
         if population is not None:
             extra.append(f"train.population={population}")
@@ -134,7 +138,8 @@ def teacher_train(
         runs.check_kind(recipe, "teacher", str(recipe_path))   # before the database is made
         with Store.open(db) as store:
             make = partial(runs.new_population, kind="teacher") if recipe.train.population > 1 else runs.new_teacher
-            _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device))
+            _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv), device=device,
+                        **meta))
 
 
 def _list_methods(value: bool) -> None:
@@ -156,6 +161,7 @@ def transfer(
     list_methods: bool = typer.Option(False, "--list-methods", callback=_list_methods, is_eager=True,
                                       help="list the transfer methods and exit (no RECIPE needed)"),
     population: Optional[int] = PopulationOption,
+    note: Optional[str] = NoteStartOption, tags: Optional[list[str]] = TagStartOption,
 ):
     """Train a student on the target task with a transfer method guided by a frozen teacher."""
     with user_errors():
@@ -163,6 +169,7 @@ def transfer(
         from ebtl_core.methods import methods
         from ebtl_core.errors import did_you_mean
         from ebtl_core.store import Store, resolve_db_url
+        meta = dict(note=checked_note(note), tags=tag_pairs(tags))   # checked before any database is made
         extra = overrides(set_, steps, seed)
         if method is not None:
             if method not in methods():
@@ -185,7 +192,7 @@ def transfer(
         with Store.open(url) as store:
             make = partial(runs.new_population, kind="transfer") if recipe.train.population > 1 else runs.new_transfer
             _start(make(store, recipe, name=name, recipe_path=str(recipe_path), command=shlex.join(sys.argv),
-                        device=device, allow_teacher_mismatch=allow_teacher_mismatch))
+                        device=device, allow_teacher_mismatch=allow_teacher_mismatch, **meta))
 
 
 def resume(

@@ -42,13 +42,15 @@ def default_name(recipe: Recipe, recipe_path: str | None = None) -> str:
 
 
 def create_run(store, recipe: Recipe, *, name: str | None, recipe_path: str | None, command: str | None,
-               teacher: Teacher | None = None, device: str = "cpu") -> int:
-    """The run's row: its resolved recipe and hash, env label, seed, teacher and provenance."""
+               teacher: Teacher | None = None, device: str = "cpu", note: str | None = None,
+               tags: dict[str, str] | None = None) -> int:
+    """The run's row: its resolved recipe and hash, env label, seed, teacher and provenance; ``note``
+    and ``tags`` are metadata (not its identity), written with it."""
     method = recipe.transfer.method if recipe.kind == "transfer" else None
     fields = dict(kind=recipe.kind, env=env_label(recipe.env), seed=recipe.seed, recipe_text=recipe.to_yaml(),
                   recipe_hash=recipe.hash(), total_steps=recipe.train.budget, method=method,
                   teacher_run_id=teacher.run_id if teacher else None, recipe_path=recipe_path, command=command,
-                  git_rev=git_revision(), git_dirty=git_dirty(), device=device)
+                  git_rev=git_revision(), git_dirty=git_dirty(), device=device, note=note, tags=tags)
     if name is not None:
         return store.create_run(name=name, **fields)
     return store.create_run(name=default_name(recipe, recipe_path), unique=True, **fields)
@@ -202,7 +204,8 @@ def population_recipes(recipe: Recipe) -> list[Recipe]:
 
 
 def new_population(store, recipe: Recipe, *, kind: str, name: str | None = None, recipe_path: str | None = None,
-                   command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False) -> PopulationJob:
+                   command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False,
+                   note: str | None = None, tags: dict[str, str] | None = None) -> PopulationJob:
     """``train.population`` runs of a teacher (``kind="teacher"``) or transfer recipe, one per seed,
     each its own run row (named ``<name>-s<seed>`` with ``name``, else by default); a teacher is
     loaded once and shared. A recipe of the other kind is refused before any row is written."""
@@ -225,18 +228,21 @@ def new_population(store, recipe: Recipe, *, kind: str, name: str | None = None,
     teacher = None
     for r, n in zip(recipes, names):
         if recipe.kind == "teacher":
-            jobs.append(new_teacher(store, r, name=n, recipe_path=recipe_path, command=command, device=device))
+            jobs.append(new_teacher(store, r, name=n, recipe_path=recipe_path, command=command, device=device,
+                                    note=note, tags=tags))
         else:
             jobs.append(new_transfer(store, r, name=n, recipe_path=recipe_path, command=command, device=device,
-                                     allow_teacher_mismatch=allow_teacher_mismatch, teacher=teacher))
+                                     allow_teacher_mismatch=allow_teacher_mismatch, teacher=teacher, note=note, tags=tags))
             teacher = jobs[-1].teacher  # one frozen teacher for all members: one forward per step
     return PopulationJob(store, jobs)
 
 
 def new_teacher(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
-                command: str | None = None, device: str = "cpu") -> Job:
+                command: str | None = None, device: str = "cpu", note: str | None = None,
+                tags: dict[str, str] | None = None) -> Job:
     check_kind(recipe, "teacher", recipe_path)
-    run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, device=device)
+    run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, device=device, note=note,
+                        tags=tags)
     return Job(store, run_id, recipe, None, device)
 
 
@@ -258,14 +264,15 @@ def check_transfer(recipe: Recipe, recipe_path: str | None = None) -> None:
 
 def new_transfer(store, recipe: Recipe, *, name: str | None = None, recipe_path: str | None = None,
                  command: str | None = None, device: str = "cpu", allow_teacher_mismatch: bool = False,
-                 teacher: Teacher | None = None) -> Job:
+                 teacher: Teacher | None = None, note: str | None = None, tags: dict[str, str] | None = None) -> Job:
     """A transfer run; ``teacher``: one already loaded for this recipe (a population's members share it)."""
     check_transfer(recipe, recipe_path)
     t = recipe.transfer
     if teacher is None and (get(t.method).needs_teacher or t.teacher is not None):
         teacher = load_teacher(store, t.teacher, t.teacher_step, device)
         check_teacher_fits(teacher, recipe, allow_teacher_mismatch)
-    run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, teacher=teacher, device=device)
+    run_id = create_run(store, recipe, name=name, recipe_path=recipe_path, command=command, teacher=teacher, device=device,
+                        note=note, tags=tags)
     return Job(store, run_id, recipe, teacher, device)
 
 

@@ -82,13 +82,17 @@ def short_names(keys: list[str]) -> dict[str, str]:
 
 def transfer_runs(store, env: str | None = None, recipe: str | None = None, runs: list[str] | None = None,
                   status: str = "finished", teacher: str | None = None, kind: str | None = "transfer",
-                  method: str | None = None) -> pd.DataFrame:
+                  method: str | None = None, tags: dict | None = None) -> pd.DataFrame:
     """The runs a report covers: ``runs`` by id or name, else every ``status`` run of ``kind`` (None:
-    teachers too) that matches ``env``, ``recipe``, ``method`` and (id or name of) ``teacher``."""
+    teachers too) that matches ``env``, ``recipe``, ``method`` and (id or name of) ``teacher``; either
+    way only those with every tag of ``tags`` ({key: value, or None for any value})."""
     if runs:
         chosen = pd.DataFrame([lookup_run(store, r) for r in runs])
+        if tags:
+            tagged = set(store.list_runs(tags=tags, columns=["id"])["id"])
+            chosen = chosen[chosen["id"].isin(tagged)].reset_index(drop=True)
         return chosen[chosen["method"] == method].reset_index(drop=True) if method is not None else chosen
-    chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe, method=method)
+    chosen = store.list_runs(kind=kind, status=status, env=env, recipe=recipe, method=method, tags=tags)
     if teacher is not None:
         chosen = chosen[chosen["teacher_run_id"] == lookup_run(store, teacher, "teacher")["id"]].reset_index(drop=True)
     return chosen

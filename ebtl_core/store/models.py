@@ -39,6 +39,11 @@ DERIVED_STATUSES = ("stale",)
 LISTABLE_STATUSES = RUN_STATUSES + DERIVED_STATUSES
 #: Run names: at most this many characters on every backend (the column is wider, String(255)).
 NAME_MAX_LENGTH = 200
+#: Tags and notes (0007): at most this many characters (the key column is String(64); values and notes
+#: are Text, the limits are ebtl's)
+TAG_KEY_MAX_LENGTH = 64
+TAG_VALUE_MAX_LENGTH = 256
+NOTE_MAX_LENGTH = 4000
 
 # Deterministic constraint names, so later migrations (including SQLite batch mode) can refer to them.
 NAMING_CONVENTION = {
@@ -115,6 +120,8 @@ runs = Table(
     Column("tau", Float, nullable=True),
     # 0005: the checkout had uncommitted changes when the run was created (NULL: unknown)
     Column("git_dirty", Boolean, nullable=True),
+    # 0007: a note about the run (--note at start, `ebtl note`); metadata, not identity
+    Column("note", Text, nullable=True),
     UniqueConstraint("name"),
     Index(None, "kind", "status"),
     Index(None, "teacher_run_id"),
@@ -225,6 +232,15 @@ run_segments = Table(
     Column("git_rev", String(64), nullable=True),
     Column("git_dirty", Boolean, nullable=True),
     Column("platform", Text, nullable=False),
+)
+
+# 0007: a run's tags (`ebtl tag RUN key=value`), one value per key; metadata, never part of its identity
+run_tags = Table(
+    "run_tags",
+    metadata,
+    Column("run_id", Integer, _run_fk(), primary_key=True, autoincrement=False),
+    Column("key", String(TAG_KEY_MAX_LENGTH), primary_key=True),
+    Column("value", Text, nullable=False),
 )
 
 # 0002: facts about the database itself; key 'database_id' holds a UUID made by the migration that

@@ -248,6 +248,66 @@ def _check_name(name: Any) -> str:
     return name
 
 
+def _control_chars(text: str, allowed: str = "") -> bool:
+    return any((ord(c) < 32 or ord(c) == 127) and c not in allowed for c in text)
+
+
+def check_tag(key: Any, value: Any = None) -> tuple[str, str | None]:
+    """A tag's key (and value, unless None), checked against the tag rules; returns them unchanged.
+
+    A key is 1-64 characters with no control characters, no leading/trailing whitespace, and no ``=``
+    (``key=value`` on the command line) or ``,`` (``--columns tag:KEY,...``); a value is 1-256
+    characters with no control characters and no leading/trailing whitespace. Tags are metadata: they
+    are not part of a run's identity (its resolved recipe)."""
+    if not isinstance(key, str) or not key.strip():
+        raise StoreError("a tag needs a non-empty key, as in key=value")
+    if key != key.strip():
+        raise StoreError(f"tag key {key!r} starts or ends with whitespace; remove it")
+    if len(key) > m.TAG_KEY_MAX_LENGTH:
+        raise StoreError(f"tag key '{key[:20]}...' is {len(key)} characters long; the limit is {m.TAG_KEY_MAX_LENGTH}")
+    if _control_chars(key):
+        raise StoreError(f"tag key {key!r} contains control characters (newline, tab, ...); remove them")
+    if "=" in key or "," in key:
+        raise StoreError(f"tag key {key!r} contains '{'=' if '=' in key else ','}', which a tag key may not hold")
+    if value is None:
+        return key, None
+    if not isinstance(value, str) or not value.strip():
+        raise StoreError(f"tag '{key}' needs a non-empty value, as in {key}=value (remove a tag with --remove {key})")
+    if value != value.strip():
+        raise StoreError(f"the value of tag '{key}' ({value!r}) starts or ends with whitespace; remove it")
+    if len(value) > m.TAG_VALUE_MAX_LENGTH:
+        raise StoreError(f"the value of tag '{key}' is {len(value)} characters long; the limit is {m.TAG_VALUE_MAX_LENGTH}")
+    if _control_chars(value):
+        raise StoreError(f"the value of tag '{key}' ({value!r}) contains control characters (newline, tab, ...); remove them")
+    return key, value
+
+
+def parse_tag(text: str, *, bare: bool = False) -> tuple[str, str | None]:
+    """``key=value`` (the first ``=`` splits) as a checked (key, value); with ``bare``, a lone ``key``
+    is (key, None): a filter for the key with any value."""
+    text = str(text)
+    if "=" not in text:
+        if bare:
+            return check_tag(text)
+        raise StoreError(f"tag {text!r} is not key=value")
+    key, value = text.split("=", 1)
+    return check_tag(key, value)
+
+
+def check_note(note: Any) -> str | None:
+    """A run's note, checked: None (no note), or 1-4000 characters of text (newlines and tabs allowed,
+    other control characters not) that are not all whitespace. Returns it unchanged."""
+    if note is None:
+        return None
+    if not isinstance(note, str) or not note.strip():
+        raise StoreError("a note needs some text (an empty note is none: clear it instead)")
+    if len(note) > m.NOTE_MAX_LENGTH:
+        raise StoreError(f"the note is {len(note)} characters long; the limit is {m.NOTE_MAX_LENGTH}")
+    if _control_chars(note, allowed="\n\t"):
+        raise StoreError("the note contains control characters other than newlines and tabs; remove them")
+    return note
+
+
 def _shown(url: str) -> str:
     """``url`` for messages: as given, with any password masked."""
     try:
@@ -946,6 +1006,8 @@ class Store:
         git_dirty: bool | None = None,
         device: str = "cpu",
         unique: bool = False,
+        note: str | None = None,
+        tags: Mapping[str, str] | None = None,
     ) -> int:
         """Insert a run with status 'created' (owned by this process: pid, host); return its id.
 
@@ -953,10 +1015,13 @@ class Store:
         characters, at most 200 characters, not all digits). A taken name raises StoreError, unless
         ``unique``: then ``name`` is a base and the run gets the first free of ``name``, ``name-2``, ...,
         chosen and inserted in one transaction (retried if another process takes it meanwhile), so
-        concurrent creators never collide. Read the name back with ``get_run(id)["name"]``."""
+        concurrent creators never collide. Read the name back with ``get_run(id)["name"]``. ``note`` and
+        ``tags`` (:func:`check_note`, :func:`check_tag`) are written in the same transaction."""
         if kind not in m.RUN_KINDS:
             raise StoreError(f"unknown run kind '{kind}'; expected one of {', '.join(m.RUN_KINDS)}")
         _check_name(name)
+        check_note(note)
+        tags = {k: v for k, v in (check_tag(k, v) for k, v in (tags or {}).items())}
         values = dict(
             kind=kind,
             name=name,
@@ -971,6 +1036,7 @@ class Store:
             command=command,
             git_rev=git_rev,
             git_dirty=git_dirty,
+            note=note,
             total_steps=int(total_steps),
             current_step=0,
             device=str(device),
@@ -979,7 +1045,7 @@ class Store:
         attempts = 50 if unique else 1
         for attempt in range(attempts):
             try:
-                return self._insert_run(values, name, unique)
+                return self._insert_run(values, name, unique, tags)
             except _NameTaken as taken:
                 if attempt + 1 >= attempts:
                     raise StoreError(
@@ -991,7 +1057,7 @@ class Store:
                 time.sleep(random.uniform(0.005, 0.05) * (1 + attempt % 5))
         raise AssertionError("unreachable")
 
-    def _insert_run(self, values: dict[str, Any], name: str, unique: bool) -> int:
+    def _insert_run(self, values: dict[str, Any], name: str, unique: bool, tags: Mapping[str, str] | None = None) -> int:
         with self._write(f"create run '{name}'") as conn:
             chosen = name
             taken = conn.execute(sa.select(m.runs.c.id).where(m.runs.c.name == name)).first()
@@ -1018,7 +1084,10 @@ class Store:
                 if _is_unique_violation(err):
                     raise _NameTaken(chosen, self._unique_name(conn, chosen)) from None
                 raise
-            return int(result.inserted_primary_key[0])
+            run_id = int(result.inserted_primary_key[0])
+            if tags:
+                conn.execute(sa.insert(m.run_tags), [{"run_id": run_id, "key": k, "value": v} for k, v in tags.items()])
+            return run_id
 
     @staticmethod
     def _unique_name(conn: Connection, base: str) -> str:
@@ -1120,10 +1189,81 @@ class Store:
                 )
             conn.execute(sa.update(m.runs).where(m.runs.c.teacher_run_id == run_id).values(teacher_run_id=None))
             for table in (m.step_blocks, m.episodes, m.evaluations, m.metrics, m.checkpoints, m.energy_scores,
-                          m.ood_scores, m.run_segments):
+                          m.ood_scores, m.run_segments, m.run_tags):
                 conn.execute(sa.delete(table).where(table.c.run_id == run_id))
             conn.execute(sa.delete(m.runs).where(m.runs.c.id == run_id))
         return run_id
+
+    # -- tags and notes (metadata: never part of a run's identity) -----------------------------------
+
+    def set_tags(self, ref: int | str, tags: Mapping[str, str]) -> dict[str, str]:
+        """Set tags of run ``ref`` (id or name): each key gets its value, replacing the one it had; the
+        run's other tags stay. Returns the run's tags after the change (:meth:`update_tags`)."""
+        return self.update_tags(ref, set=tags)
+
+    def remove_tags(self, ref: int | str, keys: Sequence[str]) -> dict[str, str]:
+        """Remove tags ``keys`` of run ``ref``; a key the run has no tag of is refused (one line naming
+        the closest keys it has) and nothing is removed. Returns the run's tags after the change."""
+        return self.update_tags(ref, remove=keys)
+
+    def update_tags(self, ref: int | str, set: Mapping[str, str] | None = None,
+                    remove: Sequence[str] | None = None) -> dict[str, str]:
+        """Remove the tags ``remove`` of run ``ref``, then set ``set`` ({key: value}), in one
+        transaction: every key and value is checked (:func:`check_tag`) and every key to remove must be
+        one the run has (else StoreError, did you mean, and nothing changes). Returns the run's tags."""
+        from ebtl_core.errors import did_you_mean
+        checked = dict(check_tag(k, v) for k, v in dict(set or {}).items())
+        keys = [check_tag(k)[0] for k in ([remove] if isinstance(remove, str) else list(remove or []))]
+        both = sorted(k for k in keys if k in checked)
+        if both:
+            raise StoreError(f"tag '{both[0]}' is both set and removed; do one")
+        run_id = self.resolve_run(ref)
+        t = m.run_tags
+        with self._write(f"tag run {ref}") as conn:
+            self._require_run(conn, run_id, "tag run")
+            if keys:
+                have = {str(k) for k in conn.execute(sa.select(t.c.key).where(t.c.run_id == run_id)).scalars()}
+                missing = [k for k in keys if k not in have]
+                if missing:
+                    has = f"its tags: {', '.join(sorted(have))}" if have else "it has no tags"
+                    raise StoreError(f"run {ref} has no tag '{missing[0]}'{did_you_mean(missing[0], sorted(have))}; {has}")
+            gone = sorted({*keys, *checked})
+            if gone:
+                conn.execute(sa.delete(t).where(t.c.run_id == run_id, t.c.key.in_(gone)))
+            if checked:
+                conn.execute(sa.insert(t), [{"run_id": run_id, "key": k, "value": v} for k, v in checked.items()])
+        return self.tags(run_id)
+
+    def tags(self, ref: int | str) -> dict[str, str]:
+        """Run ``ref``'s tags, by key (sorted); {} when it has none."""
+        run_id = ref if isinstance(ref, int) and not isinstance(ref, bool) else self.resolve_run(ref)
+        return self.tags_of([run_id]).get(int(run_id), {})
+
+    def tags_of(self, run_ids: Sequence[int] | None = None) -> dict[int, dict[str, str]]:
+        """The tags of ``run_ids`` (None: every run) in one query: {run id: {key: value}} (runs without
+        tags left out; keys sorted)."""
+        if "run_tags" in self._absent_tables:
+            return {}
+        t = m.run_tags
+        stmt = sa.select(t.c.run_id, t.c.key, t.c.value).order_by(t.c.run_id, t.c.key)
+        ids = None if run_ids is None else sorted({int(i) for i in run_ids})
+        if ids is not None and len(ids) <= 500:
+            stmt = stmt.where(t.c.run_id.in_(ids))
+        out: dict[int, dict[str, str]] = {}
+        with self._read() as conn:
+            for run_id, key, value in conn.execute(stmt):
+                out.setdefault(int(run_id), {})[key] = value
+        if ids is not None and len(ids) > 500:
+            wanted = set(ids)
+            out = {k: v for k, v in out.items() if k in wanted}
+        return out
+
+    def set_note(self, ref: int | str, note: str | None) -> None:
+        """Set (replace) run ``ref``'s note, or clear it with None (:func:`check_note`)."""
+        check_note(note)
+        run_id = self.resolve_run(ref)
+        with self._write(f"set the note of run {ref}") as conn:
+            conn.execute(sa.update(m.runs).where(m.runs.c.id == run_id).values(note=note))
 
     # -- per-run records ---------------------------------------------------------------------------
 
@@ -1560,6 +1700,7 @@ class Store:
         env: str | None = None,
         *,
         columns: Sequence[str] | None = None,
+        tags: Mapping[str, str | None] | None = None,
     ) -> pd.DataFrame:
         """Runs, oldest first: all columns (plus ``stored_status`` after ``status``), or only
         ``columns`` in the order given (any run column or ``stored_status``; an unknown name is refused
@@ -1571,10 +1712,11 @@ class Store:
         label ('alt_goal' matches 'minigrid-alt_goal-target') or, with ``*``, ``?`` or ``[``, the whole
         label as a pattern; ``status`` may be one status or several, including the derived ``stale`` (a
         created/running run whose heartbeat is older than :func:`stale_after_s`; the frame's ``status``
-        column holds the derived status and ``stored_status`` the one in the database). Unknown kinds or
-        statuses are refused with a StoreError naming the accepted ones. :meth:`run_records` gives the
-        same rows as plain dicts, without pandas."""
-        names, rows = self._run_rows(kind, status, recipe, method, env, columns)
+        column holds the derived status and ``stored_status`` the one in the database); ``tags``
+        ({key: value}) keeps the runs that have every one of these tags (a value of None: the key with
+        any value). Unknown kinds or statuses are refused with a StoreError naming the accepted ones.
+        :meth:`run_records` gives the same rows as plain dicts, without pandas."""
+        names, rows = self._run_rows(kind, status, recipe, method, env, columns, tags)
         import pandas as pd
 
         data = list(zip(*rows)) if rows else [() for _ in names]
@@ -1594,14 +1736,26 @@ class Store:
         env: str | None = None,
         *,
         columns: Sequence[str] | None = None,
+        tags: Mapping[str, str | None] | None = None,
     ) -> list[dict[str, Any]]:
         """:meth:`list_runs` as a list of dicts (one per run, oldest first; plain Python values:
         timestamps as timezone-aware datetimes, NULL as None), built without pandas: for callers that
         only print or count, such as ``ebtl list runs``."""
-        names, rows = self._run_rows(kind, status, recipe, method, env, columns)
+        names, rows = self._run_rows(kind, status, recipe, method, env, columns, tags)
         return [dict(zip(names, row)) for row in rows]
 
-    def _run_rows(self, kind, status, recipe, method, env, columns) -> tuple[list[str], list[tuple]]:
+    def _tag_filters(self, tags: Mapping[str, str | None]) -> list:
+        """WHERE clauses: the run has each tag (key = value, or the key with any value for None)."""
+        t = m.run_tags
+        checked = [check_tag(k, v) for k, v in dict(tags).items()]
+        if not checked:
+            return []
+        if "run_tags" in self._absent_tables:   # an older schema: no run has tags
+            return [sa.false()]
+        return [sa.exists().where(t.c.run_id == m.runs.c.id, t.c.key == k, *([] if v is None else [t.c.value == v]))
+                for k, v in checked]
+
+    def _run_rows(self, kind, status, recipe, method, env, columns, tags=None) -> tuple[list[str], list[tuple]]:
         """(column names, rows as tuples) for :meth:`list_runs` / :meth:`run_records`: one query of
         only the columns needed, the derived status, and the pattern filters."""
         r = m.runs.c
@@ -1635,6 +1789,8 @@ class Store:
             filters.append(r.status.in_(sorted(stored)))
         if method is not None:
             filters.append(r.method == method)
+        if tags:
+            filters.extend(self._tag_filters(tags))
         env_glob = env is not None and any(c in env for c in "*?[")
         if env is not None and not env_glob:
             # a substring of the canonical label: 'alt_goal' matches minigrid-alt_goal-target
