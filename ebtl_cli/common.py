@@ -81,6 +81,26 @@ def user_errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+def check_method_filter(method: Optional[str], db: Optional[str]) -> None:
+    """A ``--method`` filter of a listing: a registered method (the built-ins, plugins imported), or one
+    that runs in the database used (a plugin not imported here); anything else is one line with the
+    closest names, as --kind and --status are. Imports no torch."""
+    if method is None:
+        return
+    from ebtl_core.methods.registry import _REGISTRY, BUILTIN
+    known = [*BUILTIN, *(n for n in _REGISTRY if n not in BUILTIN)]
+    if method in known:
+        return
+    from ebtl_core.errors import did_you_mean
+    from ebtl_core.store import Store
+    with Store.open(db, readonly=True) as store:
+        used = [str(m) for m in store.list_runs(kind="transfer", columns=["method"])["method"].dropna().unique()]
+    if method in used:
+        return
+    known += [m for m in used if m not in known]
+    raise UserError(f"--method {method!r} is not a method{did_you_mean(method, known)}; choose one of: {', '.join(known)}")
+
+
 def duration(seconds: float) -> str:
     """``1h05m`` / ``4m09s``: for plans and progress lines."""
     seconds = int(seconds)
@@ -109,6 +129,112 @@ def sqlite_file(url: str) -> Optional[Path]:
     if not rest or rest.startswith(":memory:") or rest.startswith("file:"):
         return None
     return Path(rest.split("?", 1)[0])
+
+
+def _file_kind(mode: int) -> str:
+    import stat
+    for test, name in ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def check_out_file(out: Path, option: str = "--out") -> None:
+    """An output file a command will write or replace: fine when it does not exist or is a regular file;
+    anything else (a directory, a FIFO, a device, a socket, a symbolic link) is refused in one line, so
+    no write ever replaces or feeds what is not a plain file."""
+    import os
+    import stat
+    try:
+        mode = os.lstat(out).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise UserError(f"{option} {out}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode):
+        raise UserError(f"{option} {out} is a directory; give a file name")
+    if not stat.S_ISREG(mode):
+        raise UserError(f"{option} {out} is {_file_kind(mode)}, not a regular file; ebtl writes or replaces regular "
+                        f"files only: give another file name")
+
+
+#: what `report paper` writes into its --out directory; a directory holding anything else is not replaced
+REPORT_MARKER = ".ebtl-report"
+REPORT_ENTRIES = {"index.html", "report.md", "figures", REPORT_MARKER}
+
+
+def check_out_dir(out: Path, option: str = "--out", replace: bool = False) -> None:
+    """An output directory: refused when it exists and is not a directory (a file, a FIFO, ...). With
+    ``replace`` (the whole directory is swapped for a new one) it must also be empty or hold only what a
+    report writes (index.html, report.md, figures/), so that nothing else in it can be lost."""
+    import os
+    import stat
+    try:
+        mode = os.lstat(out).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise UserError(f"{option} {out}: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(mode):
+        raise UserError(f"{option} {out} is {'a file' if stat.S_ISREG(mode) else _file_kind(mode)}, not a directory; "
+                        f"give a directory name (it is made if missing)")
+    if replace:
+        others = sorted(set(os.listdir(out)) - REPORT_ENTRIES)
+        if others:
+            raise UserError(f"{option} {out} holds files a report does not write (e.g. {others[0]!r}), and the report "
+                            f"replaces the whole directory; give a new or empty directory")
+
+
+def no_space(exc: BaseException) -> bool:
+    import errno
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+@contextlib.contextmanager
+def replaced_dir(out: Path) -> Iterator[Path]:
+    """Build a directory in a temporary one next to ``out`` (yielded), then swap it in for ``out``:
+    readers see the old directory or the new one, never a mix. On any failure (Ctrl-C, a full disk)
+    the temporary directory is removed and ``out`` is left as it was; a full disk is one UserError line.
+    The old directory is renamed aside and removed after the new one is in place (a kill between the
+    two renames leaves it as ``.NAME.old-*`` beside ``out``)."""
+    import os
+    import shutil
+    import tempfile
+    out = Path(out)
+    check_out_dir(out, replace=True)
+    parent = out.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name}.new-"))
+    except OSError as exc:
+        raise UserError(f"cannot write {out}: {exc.strerror or exc}") from None
+    try:
+        yield tmp
+        (tmp / REPORT_MARKER).write_text("written by `ebtl report paper`; the directory is replaced as a whole\n")
+        os.chmod(tmp, 0o777 & ~_umask())   # mkdtemp makes it 0700
+        check_out_dir(out, replace=True)   # someone may have put files there meanwhile
+        old = None
+        if out.exists():
+            old = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name}.old-"))
+            os.replace(out, old / out.name)
+        os.replace(tmp, out)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if no_space(exc):
+            raise UserError(f"no space left on the device while writing {out}: {out} is unchanged; free some "
+                            f"space and run it again") from None
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _umask() -> int:
+    import os
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 #: the run a training command is working on (named by the Ctrl-C message)

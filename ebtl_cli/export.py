@@ -5,7 +5,10 @@ values), or a per-run table (``evaluations``, ``episodes``, ``steps``, ``metrics
 run, each row carrying ``run_id`` and ``run`` (the name) so the runs concatenate in one frame and join
 with the ``runs`` file on ``id``. Runs are read one at a time (the steps table in windows of
 global steps), appended to the file as they come, so memory stays bounded however many steps there
-are. The file appears whole or not at all: it is written to a temporary file next to it and renamed.
+are. The file appears whole or not at all: it is written to a temporary file next to it and renamed;
+an existing ``--out`` is replaced (with ``--force``) only when it is a regular file. In CSV a text
+cell that a spreadsheet would run as a formula (``=``, ``+``, ``-``, ``@`` first) starts with a
+single quote (``neutralised``); Parquet keeps every value as it is.
 
 Read-only (``common.read_store``) and torch-free; pandas is imported when the command runs,
 not when the CLI starts."""
@@ -19,7 +22,7 @@ from typing import TYPE_CHECKING, Iterator, Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, read_store, user_errors
+from ebtl_cli.common import DbOption, UserError, check_method_filter, check_out_file, console, no_space, read_store, user_errors
 from ebtl_cli.tags import TagFilterOption, tag_pairs
 
 if TYPE_CHECKING:
@@ -93,6 +96,7 @@ def export(
             raise UserError("give --columns or --recipe-columns, not both")
         tag_filter = tag_pairs(tags, bare=True)
         _check_out(out, force)
+        check_method_filter(method, db)
         with read_store(db) as store:
             chosen = select_runs(store, kind=kind, status=status, recipe=recipe, method=method, env=env,
                                  runs=runs, study=study, tags=tag_filter)
@@ -103,6 +107,10 @@ def export(
             except KeyboardInterrupt:  # not user_errors' message, which is about training runs
                 typer.echo(f"interrupted: {out} was not written", err=True)
                 raise typer.Exit(130) from None
+            except OSError as exc:
+                if no_space(exc):
+                    raise UserError(f"no space left on the device while writing {out}; nothing was written") from None
+                raise UserError(f"cannot write {out}: {exc.strerror or exc}") from None
         console.print(f"wrote {out}: {rows:,} rows of {table.value} from {len(chosen)} run{'s' * (len(chosen) != 1)}",
                       highlight=False)
 
@@ -218,8 +226,9 @@ def _objects(values: list):
 
 
 def _check_out(out: Path, force: bool) -> None:
-    if out.is_dir():
-        raise UserError(f"--out {out} is a directory; give a file name")
+    """--out is new, or a regular file and --force: a directory, FIFO, device, socket or symbolic link
+    is never replaced (``check_out_file``), with or without --force."""
+    check_out_file(out)
     if out.exists() and not force:
         raise UserError(f"{out} exists; pass --force to overwrite it")
 
@@ -244,13 +253,34 @@ def _write_atomic(frames: Iterator["pd.DataFrame"], out: Path, fmt: FileFormat, 
     return rows
 
 
+#: a text cell starting with one of these is read as a formula by spreadsheets (CSV injection)
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def neutralised(frame: "pd.DataFrame") -> "pd.DataFrame":
+    """The frame with every text cell that starts like a spreadsheet formula (``=``, ``+``, ``-``,
+    ``@``, a tab or a carriage return) prefixed with a single quote, as OWASP advises, so a run named
+    ``=HYPERLINK(...)`` opens as text. Numbers are left alone (a negative number is a number); a
+    reader that wants the original text strips the one leading quote of such cells."""
+    text = [c for c, dtype in frame.dtypes.items() if dtype == object]
+    if not text:
+        return frame
+    frame = frame.copy()
+    for col in text:
+        values = frame[col].tolist()
+        if any(isinstance(v, str) and v.startswith(FORMULA_STARTS) for v in values):
+            frame[col] = _objects(["'" + v if isinstance(v, str) and v.startswith(FORMULA_STARTS) else v for v in values])
+    return frame
+
+
 def _write_csv(frames: Iterator["pd.DataFrame"], path: str) -> int:
     rows, columns = 0, None
     with open(path, "w", newline="", encoding="utf-8") as f:
         for frame in frames:
             if columns is None:
                 columns = list(frame.columns)
-            frame.reindex(columns=columns).to_csv(f, index=False, header=rows == 0 and f.tell() == 0)
+            frame = neutralised(frame.reindex(columns=columns))
+            frame.to_csv(f, index=False, header=rows == 0 and f.tell() == 0)
             rows += len(frame)
     return rows
 

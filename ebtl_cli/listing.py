@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, read_store, user_errors
+from ebtl_cli.common import DbOption, UserError, check_method_filter, console, read_store, user_errors
 from ebtl_cli.tags import TagFilterOption, tag_pairs, tags_text
 from ebtl_core.errors import lookup_run
 
@@ -83,6 +83,7 @@ def list_runs(
 ):
     """List runs, newest last."""
     with user_errors():
+        check_method_filter(method, db)
         tag_filter = tag_pairs(tags, bare=True)
         if columns is not None:
             return _list_columns(columns, fmt, db, dict(kind=kind, status=status, recipe=recipe, method=method, env=env,

@@ -9,7 +9,8 @@ from typing import Optional
 
 import typer
 
-from ebtl_cli.common import DbOption, UserError, console, duration, err_console, read_store, user_errors
+from ebtl_cli.common import (DbOption, UserError, check_out_dir, check_out_file, console, duration, err_console, no_space,
+                             read_store, replaced_dir, user_errors)
 from ebtl_cli.listing import Format, print_frame
 from ebtl_cli.tags import TagFilterOption, tag_pairs
 from ebtl_core.errors import EbtlWarning, lookup_run
@@ -131,10 +132,34 @@ def plot(
     Teachers plot too (their source task is a column of its own); --teacher keeps to its students."""
     with user_errors():
         from ebtl_core.analysis.plots import curves_frame, plot_curves
+        check_figure_out(out)
         with read_store(db) as store:
             curves = curves_frame(store, _transfer_selection(store, env, recipe, runs, teacher, study,
                                                              kind=None if method is None else "transfer", method=method))
-        console.print(f"wrote {plot_curves(curves, out)}")
+        console.print(f"wrote {saving(lambda: plot_curves(curves, out), out)}")
+
+
+def check_figure_out(out: Path) -> None:
+    """A figure file to write: a regular file or none (``check_out_file``) whose suffix is a format
+    matplotlib writes (png, pdf, svg, ...)."""
+    check_out_file(out)
+    from ebtl_core.analysis.plots import figure_formats
+    formats = figure_formats()
+    suffix = out.suffix.lower().lstrip(".")
+    if suffix not in formats:
+        what = f"'.{suffix}' files" if suffix else "files without a suffix"
+        raise UserError(f"--out {out}: a figure cannot be written as {what}; name it {out.stem or 'curves'}.png "
+                        f"(or one of: {', '.join(sorted(formats))})")
+
+
+def saving(write, out: Path):
+    """``write()`` (a figure saved atomically), a full disk or another OS error as one line."""
+    try:
+        return write()
+    except OSError as exc:
+        if no_space(exc):
+            raise UserError(f"no space left on the device to write {out}; nothing was written") from None
+        raise UserError(f"cannot write {out}: {exc.strerror or exc}") from None
 
 
 ENERGY_PNG = Path("ebtl-energy.png")
@@ -160,6 +185,7 @@ def energy(
     with user_errors():
         if run is None:
             raise UserError("name a transfer run, or pass --study STUDY.yaml")
+        check_figure_out(out)
         import numpy as np
         from ebtl_core.analysis.plots import plot_energy
         with read_store(db) as store:
@@ -185,7 +211,7 @@ def energy(
             console.print(f"tau = {tau:.3f}: in-distribution for {ind[fam].mean():.1%} of familiar and "
                           f"{ind[~fam].mean():.1%} of unfamiliar target states; familiar share of in-distribution "
                           f"states {fam[ind].mean():.1%} (base rate {fam.mean():.1%})", highlight=False)
-        console.print(f"wrote {plot_energy(scores, steps, tau, out, title=info['name'])}")
+        console.print(f"wrote {saving(lambda: plot_energy(scores, steps, tau, out, title=info['name']), out)}")
 
 
 @report_app.command("sensitivity")
@@ -260,6 +286,7 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
         from ebtl_core.analysis.paper import build_report, write_report
         if not studies:
             raise UserError("name one or more study files, e.g. `ebtl report paper studies/alt_goal_main.yaml`")
+        check_out_dir(out, replace=True)
         with read_store(db) as store:
             runs = _paper_runs(store, [str(s) for s in studies])
             t0 = time.monotonic()
@@ -267,9 +294,13 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
             def progress(message: str) -> None:   # one line per step on stderr: a big report takes minutes
                 err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
                                   soft_wrap=True)
-            sections = build_report(store, runs, out, [str(s) for s in studies], pool_teacher_seeds, on_progress=progress)
-        title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
-        index, md = write_report(sections, out, title, PAPER_DEFINITIONS)
+            title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
+            # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report
+            with replaced_dir(out) as building:
+                sections = build_report(store, runs, building, [str(s) for s in studies], pool_teacher_seeds,
+                                        on_progress=progress)
+                write_report(sections, building, title, PAPER_DEFINITIONS)
+        index, md = out / "index.html", out / "report.md"
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
         console.print(f"wrote {index} and {md}: {filled} of {len(sections)} items filled", highlight=False)
         for s in sections:
@@ -287,6 +318,7 @@ def _item(name: str):
             from ebtl_core.analysis.paper import build_report
             if not study:
                 raise UserError(f"pass --study STUDY.yaml (repeatable) to choose the runs of `report {name}`")
+            check_out_dir(out)
             with read_store(db) as store:
                 runs = _paper_runs(store, [str(s) for s in study])
                 sections = [s for s in build_report(store, runs, out, [str(s) for s in study], pool_teacher_seeds) if s.key == name]

@@ -59,6 +59,46 @@ def trained(tmp_path_factory):
         yield d, url, study
 
 
+# ---------------------------------------------------------------- 1. outputs that are not regular files
+
+def test_export_force_never_replaces_a_fifo(trained, tmp_path):
+    _, db, _ = trained
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    res = ebtl("export", "runs", "--out", fifo, "--force", "--db", db)
+    one_line_error(res, "FIFO", "not a regular file")
+    assert fifo.is_fifo()
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe.csv"]   # no temporary file left either
+
+
+def test_report_plot_refuses_a_fifo_a_directory_and_an_unknown_suffix(trained, tmp_path):
+    _, db, _ = trained
+    fifo = tmp_path / "curves.png"
+    os.mkfifo(fifo)
+    one_line_error(ebtl("report", "plot", "--out", fifo, "--db", db), "FIFO")
+    assert fifo.is_fifo()
+    one_line_error(ebtl("report", "plot", "--out", tmp_path, "--db", db), "is a directory")
+    one_line_error(ebtl("report", "plot", "--out", tmp_path / "curves.xyz", "--db", db), "'.xyz'", "curves.png")
+    res = ebtl("report", "plot", "--out", tmp_path / "curves.svg", "--db", db)   # another format matplotlib writes
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "curves.svg").read_text().lstrip().startswith("<?xml")
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_report_paper_out_an_existing_file_or_a_foreign_directory_is_one_line(trained, tmp_path):
+    _, db, study = trained
+    file = tmp_path / "notes.txt"
+    file.write_text("mine")
+    one_line_error(ebtl("report", "paper", study, "--out", file, "--db", db), "not a directory")
+    assert file.read_text() == "mine"
+    mine = tmp_path / "work"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("mine")
+    one_line_error(ebtl("report", "paper", study, "--out", mine, "--db", db), "thesis.tex", "new or empty directory")
+    assert (mine / "thesis.tex").read_text() == "mine"
+    one_line_error(ebtl("report", "teachers", "--study", study, "--out", file, "--db", db), "not a directory")
+
+
 # ---------------------------------------------------------------- 3. unbounded inputs
 
 def _alias_bomb(path: Path, extends: str) -> Path:
@@ -120,6 +160,42 @@ def test_a_study_of_a_few_thousand_runs_plans_in_seconds_with_progress(tmp_path,
     assert time.perf_counter() - t0 < 60
 
 
+# ---------------------------------------------------------------- 5. report paper is atomic
+
+def test_report_paper_swaps_its_directory_whole_and_says_one_line_on_a_full_disk(trained, tmp_path, monkeypatch):
+    import ebtl_core.analysis.paper as paper
+    _, db, study = trained
+    out = tmp_path / "report"
+    res = ebtl("report", "paper", study, "--out", out, "--db", db)
+    assert res.exit_code == 0, res.output
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert Path("index.html") in before and Path("report.md") in before
+    md = (out / "report.md").read_text()
+    assert "<i>hard" not in md and "&lt;i&gt;hard" in md           # names are text, not HTML, in report.md too
+    real = paper.write_report
+
+    def full_disk(sections, where, *a, **k):
+        real(sections, where, *a, **k)
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(paper, "write_report", full_disk)
+    res = ebtl("report", "paper", study, "--out", out, "--db", db)
+    one_line_error(res, "no space left", "unchanged")
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+    def killed(sections, where, *a, **k):
+        (Path(where) / "index.html").write_text("half")
+        raise KeyboardInterrupt
+    monkeypatch.setattr(paper, "write_report", killed)
+    res = ebtl("report", "paper", study, "--out", out, "--db", db)
+    assert res.exit_code != 0
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]       # no half-built directory beside it
+    monkeypatch.setattr(paper, "write_report", real)
+    res = ebtl("report", "paper", study, "--out", out, "--db", db)       # a report over a report: replaced
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
 # ---------------------------------------------------------------- 6. tracebacks instead of one line
 
 def test_files_that_are_not_utf8_are_one_line(tmp_path):
@@ -148,3 +224,28 @@ def test_a_key_given_twice_is_refused_naming_it_and_its_lines(tmp_path):
     merged.write_text(f"extends: {TEACHER}\nbase: &b {{steps: 512, eval_every: 256}}\ntrain:\n  <<: *b\n  steps: 256\n")
     from ebtl_core.recipe import load_raw
     assert load_raw(merged)["train"]["steps"] == 256
+
+
+def test_list_runs_method_is_validated(trained):
+    _, db, _ = trained
+    one_line_error(ebtl("list", "runs", "--method", "ebtll", "--db", db), "'ebtll' is not a method", "did you mean 'ebtl'")
+    assert ebtl("list", "runs", "--method", "ebtl", "--db", db).exit_code == 0
+    one_line_error(ebtl("export", "runs", "--method", "bogus", "--out", "x.csv", "--db", db), "'bogus' is not a method")
+
+
+def test_csv_export_neutralises_formula_cells(trained, tmp_path):
+    import csv
+    _, db, _ = trained
+    with Store.open(db) as store:
+        store.create_run(kind="teacher", name="=HYPERLINK(\"http://x\")", env="-e", seed=0, recipe_text="x",
+                         recipe_hash="h", total_steps=1)
+    out = tmp_path / "runs.csv"
+    res = ebtl("export", "runs", "--out", out, "--db", db)
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader(out.open()))
+    row = next(r for r in rows if "HYPERLINK" in r["name"])
+    assert row["name"] == "'=HYPERLINK(\"http://x\")" and row["env"] == "'-e"
+    assert all(not r["name"].startswith(("=", "+", "-", "@")) for r in rows)
+    assert next(r for r in rows if r["name"] == "<i>hard/run")["seed"] == "0"     # numbers untouched
+    with Store.open(db) as store:
+        store.delete_run("=HYPERLINK(\"http://x\")", force=True)

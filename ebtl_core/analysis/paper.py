@@ -743,32 +743,34 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
 def write_report(sections: list[Section], out: Path, title: str, definitions: str) -> tuple[Path, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    md = [f"# {title}\n", definitions, ""]
+    def text(value: str) -> str:   # names come from the database: no raw HTML in the markdown either
+        return html.escape(value, quote=False)
+    md = [f"# {text(title)}\n", definitions, ""]
     parts = [f"<h1>{html.escape(title)}</h1>", f"<div class='defs'>{_md_to_html(definitions)}</div>"]
     for s in sections:
-        md.append(f"## {s.title}\n\n*Paper: {s.paper}. Rebuilt by `{s.command}`.*\n")
+        md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
         parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
                      f"<code>{html.escape(s.command)}</code>.</em></p>")
         if s.missing and not s.figures:
-            md.append(f"> Not filled by these studies: {s.missing}\n")
+            md.append(f"> Not filled by these studies: {text(s.missing)}\n")
             parts.append(f"<p class='missing'>Not filled by these studies: {html.escape(s.missing)}</p>")
             continue
         for fig in s.figures:
             rel = fig.relative_to(out)
-            md.append(f"![{s.title}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
+            md.append(f"![{text(s.title)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
             data = base64.b64encode(fig.read_bytes()).decode()
             parts.append(f"<img alt='{html.escape(s.title)}' src='data:image/png;base64,{data}'>")
         if s.body:
-            md.append(s.body)
+            md.append(text(s.body))
             parts.append(_md_to_html(s.body))
         if s.runs:
-            md.append(f"<details><summary>{len(s.runs)} runs</summary>\n\n{', '.join(s.runs)}\n\n</details>\n")
+            md.append(f"<details><summary>{len(s.runs)} runs</summary>\n\n{text(', '.join(s.runs))}\n\n</details>\n")
             parts.append(f"<details><summary>{len(s.runs)} runs</summary><p>{html.escape(', '.join(s.runs))}</p></details>")
-    (out / "report.md").write_text("\n".join(md))
+    (out / "report.md").write_text("\n".join(md), encoding="utf-8")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}img{max-width:100%}"
              "table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:2px 6px}"
              ".missing{color:#a40}code{background:#f4f4f4}")
-    (out / "index.html").write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+    (out / "index.html").write_text(encoding="utf-8", data=f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
                                     f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
     return out / "index.html", out / "report.md"
 

@@ -16,12 +16,34 @@ def _pyplot():
     return plt
 
 
+def figure_formats() -> set[str]:
+    """The file suffixes (without the dot) a figure can be saved as: matplotlib's Agg canvas's."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    return set(FigureCanvasAgg.get_supported_filetypes())
+
+
 def _save(plt, fig, out: Path) -> Path:
+    """Save ``fig`` as ``out`` (the format its suffix names) through a temporary file in the same
+    directory renamed over it: the file is whole or not there, and a failure leaves nothing behind."""
+    import os
+    import tempfile
     fig.tight_layout()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            fig.savefig(tmp, dpi=120, format=out.suffix.lstrip(".").lower() or "png")
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)   # as a plain open() would make it (mkstemp makes it 0600)
+            os.replace(tmp, out)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    finally:
+        plt.close(fig)
     return out
 
 
