@@ -41,14 +41,18 @@ class LazyConsole:
 err_console = LazyConsole(stderr=True)
 console = LazyConsole(width=None if sys.stdout.isatty() else 200)
 
+#: the largest --steps and --seed (kept in step with ebtl_core.recipe.MAX_STEPS and SEED_LIMIT, not imported:
+#: the CLI starts without pydantic)
+MAX_STEPS_OPTION = 1 << 62
+MAX_SEED_OPTION = (1 << 32) - 1
 DbOption = typer.Option(None, "--db", help="results database: SQLAlchemy URL or SQLite file path (env: EBTL_DB; default: ./ebtl.db)")
 SetOption = typer.Option(None, "--set", "-s", help="override a recipe value, e.g. --set ppo.lr=0.001 (repeatable)")
 #: ``--steps N`` alone keeps at least this many evaluations after the first one (``load_cli_recipe``)
 MIN_EVALUATIONS = 10
-StepsOption = typer.Option(None, "--steps", min=1, help=f"training budget in env steps (overrides train.steps); also caps "
+StepsOption = typer.Option(None, "--steps", min=1, max=MAX_STEPS_OPTION, help=f"training budget in env steps (overrides train.steps); also caps "
                            f"train.eval_every at N/{MIN_EVALUATIONS} (not below ppo.batch_size), so a short run "
                            f"still has ~{MIN_EVALUATIONS} evaluations, unless --set train.eval_every=... is given")
-SeedOption = typer.Option(None, "--seed", min=0, help="seed (overrides the recipe's seed)")
+SeedOption = typer.Option(None, "--seed", min=0, max=MAX_SEED_OPTION, help="seed (overrides the recipe's seed), below 2**32")
 NameOption = typer.Option(None, "--name", help="run name (default: recipe name, method and seed, made unique)")
 DeviceOption = typer.Option("cpu", "--device", help="torch device: cpu, or cuda where a GPU exists")
 

@@ -99,6 +99,35 @@ def test_report_paper_out_an_existing_file_or_a_foreign_directory_is_one_line(tr
     one_line_error(ebtl("report", "teachers", "--study", study, "--out", file, "--db", db), "not a directory")
 
 
+# ---------------------------------------------------------------- 2. a copied database
+
+def test_a_copied_database_gets_its_own_id_and_artifacts_and_neither_damages_the_other(tmp_path, monkeypatch):
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    a, b = tmp_path / "a.db", tmp_path / "b.db"
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "T", "--db", a)
+    assert res.exit_code == 0, res.output
+    shutil.copy(a, b)    # `cp a.db b.db`: the same database id inside
+    # both train a run 2 with checkpoints at the same steps: one folder would hold both runs' files
+    res = ebtl("transfer", TRANSFER, "--method", "none", *TINY, "--seed", "1", "--name", "S", "--db", b)
+    assert res.exit_code == 0, res.output
+    assert "is a copy of" in res.output and "an id of its own" in res.output and res.output.count("\n") < 40
+    res = ebtl("transfer", TRANSFER, "--method", "none", *TINY, "--seed", "2", "--name", "S", "--db", a)
+    assert res.exit_code == 0, res.output and "is a copy of" not in res.output
+    ids = []
+    for db in (a, b):
+        with Store.open(f"sqlite:///{db}") as store:
+            ids.append(store.database_id)
+            for run in ("T", "S"):
+                rows = store.checkpoints(store.get_run(run)["id"])
+                assert len(rows)
+                for row in rows.to_dict("records"):
+                    path = store.verify_checkpoint(row)      # every file there and as recorded
+                    assert str(store.artifacts_dir) in str(path)
+    assert ids[0] != ids[1]
+    res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "T", *TINY, "--db", b)   # the linked teacher loads
+    assert res.exit_code == 0, res.output and "is a copy of" not in res.output
+
+
 # ---------------------------------------------------------------- 3. unbounded inputs
 
 def _alias_bomb(path: Path, extends: str) -> Path:
@@ -205,6 +234,22 @@ def test_files_that_are_not_utf8_are_one_line(tmp_path):
     one_line_error(ebtl("study", "run", bad, "--dry-run", "--db", tmp_path / "x.db"), "not UTF-8")
 
 
+def test_integers_past_64_bits_and_seeds_past_32_bits_are_one_line(trained, tmp_path):
+    _, db, _ = trained
+    huge = str(2 ** 64)
+    one_line_error(ebtl("show", "run", huge, "--db", db), "no run")
+    one_line_error(ebtl("resume", huge, "--db", db), "no run")
+    one_line_error(ebtl("transfer", TRANSFER, "--teacher", huge, *TINY, "--db", db), "no run")
+    for option in ("--steps", "--seed"):
+        res = ebtl("teacher", "train", TEACHER, option, huge, "--db", tmp_path / "new.db")
+        assert res.exit_code == 2 and "Traceback" not in res.output and option in res.output, res.output
+    fresh = tmp_path / "fresh.db"
+    res = ebtl("teacher", "train", TEACHER, "--seed", str(2 ** 32), "--db", fresh)
+    assert res.exit_code == 2 and "--seed" in res.output, res.output
+    one_line_error(ebtl("teacher", "train", TEACHER, "--set", f"seed={2 ** 32}", "--db", fresh), "seed")
+    assert not fresh.exists()      # refused before any database is made: no failed run row
+
+
 # ---------------------------------------------------------------- 7. smaller ones
 
 def test_an_empty_grids_list_is_refused(tmp_path):
@@ -233,6 +278,15 @@ def test_list_runs_method_is_validated(trained):
     one_line_error(ebtl("export", "runs", "--method", "bogus", "--out", "x.csv", "--db", db), "'bogus' is not a method")
 
 
+def test_bidirectional_controls_in_run_names_are_refused(tmp_path):
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "teacher\u202egpj.exe", "--db", tmp_path / "x.db")
+    one_line_error(res, "bidirectional", "U+202E")
+    with Store.open("sqlite://") as store:
+        with pytest.raises(Exception, match="bidirectional"):
+            store.create_run(kind="teacher", name="a\u2066b", env="e", seed=0, recipe_text="x", recipe_hash="h",
+                             total_steps=1)
+
+
 def test_csv_export_neutralises_formula_cells(trained, tmp_path):
     import csv
     _, db, _ = trained
@@ -249,3 +303,19 @@ def test_csv_export_neutralises_formula_cells(trained, tmp_path):
     assert next(r for r in rows if r["name"] == "<i>hard/run")["seed"] == "0"     # numbers untouched
     with Store.open(db) as store:
         store.delete_run("=HYPERLINK(\"http://x\")", force=True)
+
+
+def test_a_write_command_on_a_read_only_database_says_read_only(trained, tmp_path, monkeypatch):
+    _, db, _ = trained
+    folder = Path(db.removeprefix("sqlite:///")).parent
+    real = os.access
+
+    def no_write(path, mode, *a, **k):   # as a user without write permission sees it (root sees none)
+        if mode & os.W_OK and Path(path) in (folder, folder / "h.db"):
+            return False
+        return real(path, mode, *a, **k)
+    monkeypatch.setattr(os, "access", no_write)
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--db", db)
+    one_line_error(res, "read-only")
+    assert "unable to open database file" not in res.output
+    assert ebtl("list", "runs", "--db", db).exit_code == 0      # reading still works

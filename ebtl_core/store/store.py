@@ -231,6 +231,13 @@ def _pid_alive(pid: int) -> bool:
         return True
 
 
+#: Unicode's bidirectional controls (embeddings, overrides, isolates, marks): a name holding one can
+#: display as another name (U+202E reverses what follows)
+_BIDI_CONTROLS = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+#: the largest id a run can have (SQLite's and PostgreSQL's 64-bit integers)
+_MAX_ID = (1 << 63) - 1
+
+
 def _check_name(name: Any) -> str:
     """A run name, checked against the name rules (docs/database.md); returns it unchanged."""
     if not isinstance(name, str) or not name.strip():
@@ -241,8 +248,12 @@ def _check_name(name: Any) -> str:
         raise StoreError(
             f"run name '{name[:40]}...' is {len(name)} characters long; the limit is {m.NAME_MAX_LENGTH}"
         )
-    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+    if any(ord(c) < 32 or 127 <= ord(c) < 160 for c in name):
         raise StoreError(f"run name {name!r} contains control characters (newline, tab, ...); remove them")
+    bidi = [c for c in name if c in _BIDI_CONTROLS]
+    if bidi:
+        raise StoreError(f"run name {name.encode('ascii', 'backslashreplace').decode()!r} contains a bidirectional "
+                         f"text control (U+{ord(bidi[0]):04X}), which makes a name display as another; remove it")
     if name.isdigit():
         raise StoreError(f"run name '{name}' is all digits, which would read as a run id; add a letter")
     return name
@@ -306,6 +317,18 @@ def check_note(note: Any) -> str | None:
     if _control_chars(note, allowed="\n\t"):
         raise StoreError("the note contains control characters other than newlines and tabs; remove them")
     return note
+
+
+def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
+    """Whether ``recorded`` (the file a database id was minted for) still exists, unchanged, as a file
+    other than ``here``: then the database at ``here`` is a copy of it."""
+    if (recorded.get("device"), recorded.get("inode")) == (here["device"], here["inode"]):
+        return False
+    try:
+        st = os.stat(str(recorded.get("path")))
+    except (OSError, ValueError):
+        return False   # the original is gone: this file was moved (or restored), not copied
+    return (int(st.st_dev), int(st.st_ino)) == (recorded.get("device"), recorded.get("inode"))
 
 
 def _shown(url: str) -> str:
@@ -389,6 +412,20 @@ def _sqlite_readonly_connect(path: Path):
     return connect
 
 
+def _check_writable(path: Path, shown: str) -> None:
+    """A SQLite file a writing command opens: it and its directory (where SQLite keeps the -wal and
+    -shm files) must be writable, else one line saying the database is read-only (SQLite itself would
+    say "unable to open database file")."""
+    if path.exists() and not os.access(path, os.W_OK):
+        raise StoreError(f"database '{shown}' is read-only (no write permission on {path}); writing commands (train, "
+                         f"transfer, resume, study run) need it writable; list, show and report commands read it as it is")
+    if not os.access(path.parent, os.W_OK):
+        what = "is read-only" if path.exists() else "cannot be created"
+        raise StoreError(f"database '{shown}' {what}: its directory {path.parent} is not writable (SQLite keeps its "
+                         f"-wal and -shm files beside the database); make it writable, or use a copy elsewhere; list, "
+                         f"show and report commands read it as it is")
+
+
 def make_engine(url: str, *, readonly: bool = False) -> Engine:
     """A SQLAlchemy engine for ``url`` with ebtl's connection settings; raises :class:`StoreError`.
 
@@ -419,6 +456,8 @@ def make_engine(url: str, *, readonly: bool = False) -> Engine:
                 )
             if readonly and not path.exists():
                 raise StoreError(f"no database at {path}; train a run first or pass --db")
+            if not readonly:
+                _check_writable(path, shown)
         elif readonly:
             raise StoreError(f"cannot open database '{shown}' read-only: an in-memory database is always empty; {_FIX_HINT}")
         kwargs["connect_args"] = {"timeout": BUSY_TIMEOUT_S}
@@ -826,6 +865,7 @@ class Store:
                 store._check_schema_readonly(shown)
             else:
                 _migrate(engine, shown)
+                store._check_file_identity()
         except StoreError:
             engine.dispose()
             raise
@@ -944,6 +984,92 @@ class Store:
                     sa.select(t.c.value).where(t.c.key == "database_id")
                 ).scalar_one_or_none()
         return self._database_id
+
+    # -- the file the database id belongs to ---------------------------------------------------------
+
+    #: meta key of the SQLite file the database id was minted for (or last seen in): path, device, inode
+    FILE_KEY = "database_file"
+
+    def _file_identity(self) -> dict[str, Any] | None:
+        """This SQLite file's identity (path, device, inode); None for other databases."""
+        try:
+            path = _sqlite_file(make_url(self.url))
+        except sa_exc.ArgumentError:
+            return None
+        if path is None or not path.exists():
+            return None
+        st = path.stat()
+        return {"path": str(path), "device": int(st.st_dev), "inode": int(st.st_ino)}
+
+    def _check_file_identity(self) -> None:
+        """On a writing open of a SQLite file: is this file the one its database id was minted for?
+
+        A database copied with ``cp`` (or restored beside its original) keeps the original's
+        ``database_id``, so both would keep their checkpoints in one ``<base>/<id>/`` folder and
+        overwrite each other's. The id's file (path, device, inode) is recorded in ``meta``; when this
+        file is another one and the recorded file still exists as it was, this database is a copy: it
+        is re-keyed (:meth:`_rekey`: a new id, its own artifact folder, the checkpoint files it
+        references linked or copied there), with one warning. A file that was moved or restored over
+        its original (the recorded file gone or replaced) keeps its id; the record follows the file."""
+        here = self._file_identity()
+        if here is None or self.database_id is None:
+            return
+        t = m.meta
+        with self._read() as conn:
+            text = conn.execute(sa.select(t.c.value).where(t.c.key == self.FILE_KEY)).scalar_one_or_none()
+        recorded = _from_json(text) if text else None
+        if isinstance(recorded, dict) and (recorded.get("device"), recorded.get("inode")) == (here["device"], here["inode"]):
+            if recorded.get("path") == here["path"]:
+                return   # the common case: one small query
+        with self._write("record the database's file") as conn:
+            text = conn.execute(sa.select(t.c.value).where(t.c.key == self.FILE_KEY)).scalar_one_or_none()
+            recorded = _from_json(text) if text else None
+            if isinstance(recorded, dict) and _is_other_file(recorded, here):
+                self._rekey(conn, recorded, here)
+            stored = {"key": self.FILE_KEY, "value": _to_json(here)}
+            if text is None:
+                conn.execute(t.insert().values(**stored))
+            else:
+                conn.execute(t.update().where(t.c.key == self.FILE_KEY).values(value=stored["value"]))
+
+    def _rekey(self, conn: Connection, original: dict[str, Any], here: dict[str, Any]) -> None:
+        """Give this database (a copy of ``original``) an id of its own, in the caller's transaction.
+        Every checkpoint row whose file lies in the old id's folder is pointed at the same relative
+        path in the new folder, where the file is hard-linked (or copied, across file systems):
+        checkpoint files are only ever replaced by a rename, never written in place, so neither
+        database's later writes can change the other's files. Rows whose file is missing keep
+        their path (their sha256 still guards every load)."""
+        import shutil
+        import uuid
+        import warnings
+
+        from ebtl_core.errors import EbtlWarning
+        old_id = str(self.database_id)
+        new_id = str(uuid.uuid4())
+        new_dir = artifacts_base_dir(self.url) / new_id
+        ck = m.checkpoints
+        moved = 0
+        for row_id, path_text in conn.execute(sa.select(ck.c.id, ck.c.path)).all():
+            path = Path(str(path_text))
+            if old_id not in path.parts or not path.is_file():
+                continue
+            parts = path.parts
+            at = len(parts) - 1 - parts[::-1].index(old_id)
+            target = new_dir.joinpath(*parts[at + 1:])
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.unlink(missing_ok=True)   # a leftover of an attempt that rolled back
+            try:
+                os.link(path, target)
+            except OSError:
+                shutil.copy2(path, target)
+            conn.execute(ck.update().where(ck.c.id == row_id).values(path=str(target)))
+            moved += 1
+        conn.execute(m.meta.update().where(m.meta.c.key == "database_id").values(value=new_id))
+        self._database_id = new_id
+        warnings.warn(
+            f"{here['path']} is a copy of {original['path']} (it had that database's id {old_id}); it now has an id "
+            f"of its own, {new_id}, and keeps its checkpoints in {new_dir} ({moved} checkpoint file(s) of the original "
+            f"linked there), so neither can overwrite the other's", EbtlWarning, stacklevel=2)
 
     # -- transactions ------------------------------------------------------------------------------
 
@@ -1590,10 +1716,16 @@ class Store:
         if isinstance(ref, bool):
             raise StoreError(f"no run '{ref}'; see `ebtl list runs`")
         if isinstance(ref, (int, np.integer)):
+            if not 0 <= int(ref) <= _MAX_ID:   # no run has it (and the driver cannot even send it)
+                raise StoreError(f"no run '{ref}'; see `ebtl list runs`")
             cond = m.runs.c.id == int(ref)
         else:
             text = str(ref).strip()
-            cond = m.runs.c.id == int(text) if text.isdigit() else m.runs.c.name == text
+            digits = text.isascii() and text.isdigit()
+            if digits and int(text) > _MAX_ID:
+                raise StoreError(f"no run '{text[:40]}{'...' if len(text) > 40 else ''}' (an id is below 2**63); "
+                                 f"see `ebtl list runs`")
+            cond = m.runs.c.id == int(text) if digits else m.runs.c.name == text
         with self._read() as conn:
             row = conn.execute(sa.select(*self._columns(m.runs)).where(cond)).first()
         if row is None:
