@@ -145,9 +145,10 @@ def teacher_train(
 def _list_methods(value: bool) -> None:
     """``--list-methods``: eager, so it needs no RECIPE (as `--help` needs none)."""
     if value:
-        from ebtl_core.methods import methods
-        for n, c in methods().items():
-            console.print(f"{n:10s} {c.help}", highlight=False)
+        with user_errors():  # a plugin that cannot be imported (EBTL_PLUGINS) is one line
+            from ebtl_core.methods import methods
+            for n, c in methods().items():
+                console.print(f"{n:10s} {c.help}", highlight=False)
         raise typer.Exit()
 
 

@@ -114,6 +114,9 @@ class Collector:
         # per-step record columns the rollout buffers above do not already hold
         self.rec: dict[str, list] = {k: [] for k in ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution",
                                                      "agent_cell", "agent_dir")}
+        self.extra_fields = tuple(method.step_fields)  # a method's own per-step record fields
+        for k in self.extra_fields:
+            self.rec[k] = []
         self.episodes: list[dict] = []
         self.run_teacher = teacher is not None and (record or method.teacher_in_use(global_step))
         self.own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
@@ -188,6 +191,9 @@ class Collector:
             if "tau" in fields:
                 rec["tau"].append(fields["tau"]); rec["delta"].append(fields["delta"])
                 rec["in_distribution"].append(fields["in_distribution"])
+            for k in self.extra_fields:
+                if k in fields:
+                    rec[k].append(fields[k])
         if done.any():
             ep = {k: _host(v) for k, v in info["episode"].items()}
             for i in np.flatnonzero(_host(done)):
@@ -246,6 +252,9 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
                      energy_cfg).run(student)
 
 
+_STANDARD = frozenset(("episode_step", "familiar", "phi", "tau", "delta", "in_distribution", "agent_cell", "agent_dir"))
+
+
 def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_step: int, n: int,
                  has_teacher: bool) -> dict[str, np.ndarray]:
     """The per-step rows of one rollout, time-major (step t, copy i at row t * n + i). Columns a run
@@ -273,6 +282,12 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
         out["tau"] = np.repeat(np.asarray(rec["tau"], dtype=np.float64), n)
         out["delta"] = np.repeat(np.asarray(rec["delta"], dtype=np.float64), n)
         out["in_distribution"] = np.concatenate(rec["in_distribution"])
+    for k, parts in rec.items():  # a method's own fields (Method.step_fields): a value per copy per step
+        if k not in _STANDARD and parts:
+            if len(parts) != horizon:
+                raise RuntimeError(f"the method's step field {k!r} came on {len(parts)} of {horizon} steps of a "
+                                   f"recorded rollout: teacher_acts must return its step_fields on every step")
+            out[k] = np.concatenate([np.broadcast_to(np.asarray(p), (n,)) for p in parts])
     cells = rec.get("agent_cell", [])
     if any(c is not None for c in cells):
         xy = _int_rows(cells, n, 2)

@@ -197,7 +197,7 @@ class Runner:
 
     def _write(self, batch, update_metrics: dict) -> None:
         if batch.records:
-            self.store.add_steps(self.run_id, batch.records, self.recipe.train.record_flush)
+            self.store.add_steps(self.run_id, batch.records, self.recipe.train.record_flush, self.method.step_fields)
         if batch.episodes:
             cols = {k: np.array([e.get(k, np.nan) for e in batch.episodes]) for k in ("global_step", "env_index")}
             cols["ret"] = np.array([e["return"] for e in batch.episodes])

@@ -98,3 +98,62 @@ def test_read_only_commands_import_no_torch(tmp_path):
             "print('torch' in sys.modules, r.exit_code, r2.exit_code)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.split() == ["False", "1", "0"], out.stdout + out.stderr
+
+
+PLUGIN = '''
+"""A transfer method from outside the package, one file: the teacher acts where a coin says so,
+and the coin's draw is recorded in every step row (its own step field)."""
+import torch
+from pydantic import Field
+
+from ebtl_core.methods import Method, MethodConfig
+
+
+class CoinConfig(MethodConfig):
+    p: float = Field(0.5, ge=0, le=1, description="probability that the teacher acts")
+
+
+class OutsideCoin(Method):
+    name = "outside_coin"
+    help = "plugin: the teacher acts where a uniform draw is below p"
+    order = 50
+    needs_teacher = True
+    Config = CoinConfig
+    step_fields = {"coin_draw": "f"}
+
+    def teacher_acts(self, ctx):
+        u = torch.rand(ctx.episode_step.shape[0], generator=ctx.generator)
+        return u < self.config.p, {"coin_draw": u}
+'''
+
+
+def test_a_method_from_outside_the_package_is_found_trained_recorded_and_reported(tmp_path):
+    """EBTL_PLUGINS names a module on PYTHONPATH: the CLI finds its method, trains with it, stores its
+    own step field as a column, and reports it; the store reads the field back without the plugin."""
+    import os
+    import subprocess
+    import sys
+    (tmp_path / "coin_plugin.py").write_text(PLUGIN)
+    env = {**os.environ, "EBTL_PLUGINS": "coin_plugin", "PYTHONPATH": str(tmp_path), "EBTL_ARTIFACTS": str(tmp_path / "art")}
+    db = f"sqlite:///{tmp_path / 'o.db'}"
+
+    def ebtl(*args, code=0, environ=env):
+        res = subprocess.run([sys.executable, "-m", "ebtl_cli.main", *map(str, args)], capture_output=True, text=True,
+                             env=environ, cwd=tmp_path)
+        assert res.returncode == code, res.stdout + res.stderr
+        return res.stdout + res.stderr
+
+    assert "outside_coin" in ebtl("transfer", "--list-methods")
+    ebtl("teacher", "train", ROOT / "recipes/minigrid/alt_goal/teacher.yaml", *TINY, "--name", "t", "--db", db)
+    ebtl("transfer", ROOT / "recipes/minigrid/alt_goal/transfer.yaml", "--method", "outside_coin", "--teacher", "t",
+         *TINY, "--set", "transfer.outside_coin.p=0.3", "--name", "coin", "--db", db)
+    from ebtl_core.store import Store
+    with Store.open(db, readonly=True) as store:
+        steps = store.steps(store.resolve_run("coin"), ["coin_draw", "guided"])
+        assert "coin_draw" in store.steps(store.resolve_run("coin")).columns   # among all the run's columns
+    assert len(steps) > 0 and steps["coin_draw"].between(0, 1).all()
+    assert ((steps["coin_draw"] < 0.3) == steps["guided"].astype(bool)).all()  # the field is the rule's own draw
+    out = ebtl("report", "compare", "--run", "coin", "--db", db)
+    assert "outside_coin" in out
+    bad = ebtl("transfer", "--list-methods", code=1, environ={**env, "EBTL_PLUGINS": "no_such_plugin"})
+    assert "EBTL_PLUGINS names 'no_such_plugin'" in bad and "Traceback" not in bad

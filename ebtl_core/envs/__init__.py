@@ -62,6 +62,21 @@ def _discover() -> None:
         fam = getattr(module, "FAMILY", None)
         if isinstance(fam, EnvFamily) and fam.name not in FAMILIES:
             register_family(fam)
+    # families from outside the package: entry points of the group ``ebtl.envs`` and EBTL_PLUGINS
+    # modules, each defining a ``FAMILY`` (or calling register_family itself)
+    from importlib.metadata import entry_points
+
+    from ebtl_core.methods.registry import PluginError, plugin_modules
+    outside = [(f"the ebtl.envs entry point {ep.name!r}", ep.value.split(":")[0]) for ep in entry_points(group="ebtl.envs")]
+    outside += [(f"EBTL_PLUGINS' {name!r}", name) for name in plugin_modules()]
+    for what, name in outside:
+        try:
+            module = importlib.import_module(name)
+        except ImportError as exc:
+            raise PluginError(f"{what} cannot be imported ({exc}); put it on PYTHONPATH or fix the name") from None
+        fam = getattr(module, "FAMILY", None)
+        if isinstance(fam, EnvFamily) and fam.name not in FAMILIES:
+            register_family(fam)
 
 
 def _register_gym(family: EnvFamily) -> None:

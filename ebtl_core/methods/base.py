@@ -89,12 +89,23 @@ class Method(LossTerm):
 
     name: ClassVar[str] = "none"
     help: ClassVar[str] = "no transfer: plain PPO on the target task"
-    order: ClassVar[int] = 100          # place in tables and legends (built-ins 0-5, plugins after)
+    order: ClassVar[int] = 0            # place in tables and legends: built-ins 0-5; a method that sets no
+                                        # order of its own goes after them (the registry reads a class's own)
+    #: per-step record fields this method returns from ``teacher_acts`` besides tau / delta /
+    #: in_distribution, by name and kind ("f" float, "i" integer, "b" flag): each becomes a column of
+    #: its runs' step records (``store.steps(run, [name])``); names must not be the standard columns'
+    step_fields: ClassVar[dict[str, str]] = {}
     needs_teacher: ClassVar[bool] = False
     Config: ClassVar[type[MethodConfig]] = MethodConfig
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        from ebtl_core.store.models import STEP_COLUMNS
+        bad = sorted(k for k, kind in cls.step_fields.items() if k in STEP_COLUMNS or kind not in ("f", "i", "b")
+                     or not k.isidentifier())
+        if bad:
+            raise TypeError(f"method {cls.__name__}: step_fields {bad}: a field needs an identifier name that is not a "
+                            f"standard step column, and a kind 'f', 'i' or 'b'")
         if "name" in cls.__dict__:  # a subclass that names itself is a method of its own
             registry.register(cls)
 

@@ -1,21 +1,35 @@
 """The transfer-method registry: a method registers itself by being defined (``Method`` subclasses
-with a ``name``), with its config section, its one-line help and its place in tables.
+with a ``name``), with its config section, its one-line help and its place in tables (``order``).
+
+Methods are discovered, not listed: on first use every module of ``ebtl_core/methods/`` is imported
+(a new method is a new file there), then every entry point of the group ``ebtl.methods`` (a method in
+another installed package: ``[project.entry-points."ebtl.methods"] mine = "my_pkg.my_method"``), then
+every module named in ``EBTL_PLUGINS`` (comma-separated module names, for code that is not installed:
+``EBTL_PLUGINS=my_method ebtl transfer ... --method mine``). ``EBTL_PLUGINS`` names env-family
+modules too (ebtl_core/envs registers what they define).
 
 This module imports no torch, so read-only code (reports, listings) can ask for a method's order or
-help without loading the training stack. The built-in methods are imported on first use."""
+help without loading the training stack."""
 from __future__ import annotations
 
 import importlib
+import os
+import pkgutil
 from typing import TYPE_CHECKING
+
+from ebtl_core.errors import RunError  # torch-free
 
 if TYPE_CHECKING:  # pragma: no cover
     from ebtl_core.methods.base import Method
 
-#: built-in methods, in table order; each is the module ebtl_core.methods.<name> ("none" lives in base)
+#: the paper's methods, in table order (their ``order`` 0-5): what read-only code sorts by without
+#: importing any method module
 BUILTIN = ("none", "aa", "finetune", "ksrl", "jsrl", "ebtl")
-_MODULES = {"none": "base"}
+_NOT_METHODS = {"registry"}
+ENTRY_POINT_GROUP = "ebtl.methods"
 
 _REGISTRY: dict[str, "type[Method]"] = {}
+_DISCOVERED = False
 
 
 def register(cls: "type[Method]") -> None:
@@ -23,16 +37,52 @@ def register(cls: "type[Method]") -> None:
     _REGISTRY[cls.name] = cls
 
 
-def _load_builtins() -> None:
-    for name in BUILTIN:
-        if name not in _REGISTRY:
-            importlib.import_module(f"ebtl_core.methods.{_MODULES.get(name, name)}")
+class PluginError(RunError):
+    """A plugin module (EBTL_PLUGINS or an entry point) that cannot be imported (one line)."""
+
+
+def plugin_modules() -> list[str]:
+    """The module names in ``EBTL_PLUGINS`` (comma-separated), in order."""
+    return [m.strip() for m in os.environ.get("EBTL_PLUGINS", "").split(",") if m.strip()]
+
+
+def load_plugins() -> None:
+    """Import every ``EBTL_PLUGINS`` module (each registers what it defines); a missing one is one line."""
+    for module in plugin_modules():
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise PluginError(f"EBTL_PLUGINS names {module!r}, which cannot be imported ({exc}); put it on "
+                              f"PYTHONPATH or fix the name") from None
+
+
+def _discover() -> None:
+    global _DISCOVERED
+    if _DISCOVERED:
+        return
+    _DISCOVERED = True
+    import ebtl_core.methods as package
+    for info in pkgutil.iter_modules(package.__path__):
+        if info.name not in _NOT_METHODS:
+            importlib.import_module(f"{package.__name__}.{info.name}")
+    from importlib.metadata import entry_points
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            ep.load()
+        except Exception as exc:  # noqa: BLE001 - a broken third-party plugin must not stop ebtl
+            raise PluginError(f"the {ENTRY_POINT_GROUP} entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from None
+    load_plugins()
 
 
 def methods() -> "dict[str, type[Method]]":
-    """Every registered method by name, built-ins first in table order, then plugins as defined."""
-    _load_builtins()
-    return {**{n: _REGISTRY[n] for n in BUILTIN}, **{n: c for n, c in _REGISTRY.items() if n not in BUILTIN}}
+    """Every registered method by name, in table order (``order``, then the name)."""
+    _discover()
+    return dict(sorted(_REGISTRY.items(), key=lambda kv: (_own_order(kv[1]), kv[0])))
+
+
+def _own_order(cls) -> int:
+    """The ``order`` a method class sets itself (an inherited one does not count: plugins go last)."""
+    return int(cls.__dict__.get("order", 100))
 
 
 def get(name: str) -> "type[Method]":
@@ -43,8 +93,9 @@ def get(name: str) -> "type[Method]":
 
 
 def method_order(name: str) -> int:
-    """A method's place in tables and legends, without importing any method (plugins go last)."""
+    """A method's place in tables and legends, without importing any method module (its ``order``;
+    plugins not loaded yet go last)."""
     if name in BUILTIN:
         return BUILTIN.index(name)
     cls = _REGISTRY.get(name)
-    return int(getattr(cls, "order", 100)) if cls is not None else 100
+    return _own_order(cls) if cls is not None else 100

@@ -55,9 +55,8 @@ def _host(value: Any) -> Any:
     return value
 
 
-def _checked(what: str, name: str, value: Any, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+def _checked(what: str, name: str, kind: str, value: Any, n: int) -> tuple[np.ndarray, np.ndarray | None]:
     """One column as (values, null mask or None), typed by its kind; errors name the column."""
-    kind = COLUMNS[name]
     arr = np.asarray(value)
     if arr.ndim == 0:
         arr = np.broadcast_to(arr, (n,))
@@ -93,7 +92,7 @@ def _checked(what: str, name: str, value: Any, n: int) -> tuple[np.ndarray, np.n
         arr = arr != 0 if arr.dtype.kind != "b" else arr
     else:
         arr = arr.astype(np.int64, copy=False)
-    if mask is not None and name not in NULLABLE:
+    if mask is not None and name in REQUIRED:
         raise BlockError(f"{what}: column '{name}' has missing values (NaN or None) but may not be NULL")
     return arr, mask
 
@@ -101,13 +100,16 @@ def _checked(what: str, name: str, value: Any, n: int) -> tuple[np.ndarray, np.n
 _KIND_NAMES = {"i": "integers", "f": "numbers", "b": "booleans"}
 
 
-def check_columns(what: str, columns: Mapping[str, Any]) -> tuple[dict[str, tuple[np.ndarray, np.ndarray | None]], int]:
+def check_columns(what: str, columns: Mapping[str, Any], extras: Mapping[str, str] | None = None
+                  ) -> tuple[dict[str, tuple[np.ndarray, np.ndarray | None]], int]:
     """Validate ``add_steps`` input: known names, required ones present, one length, types; returns
-    ({name: (values, null mask)}, row count). A column given as None is NULL (left out)."""
+    ({name: (values, null mask)}, row count). A column given as None is NULL (left out). ``extras``:
+    a method's own fields (``Method.step_fields``, name -> kind), stored beside the standard ones."""
     columns = {k: _host(v) for k, v in columns.items()}
-    unknown = sorted(set(columns) - set(COLUMNS))
+    kinds = {**COLUMNS, **{k: v for k, v in (extras or {}).items() if k not in COLUMNS}}
+    unknown = sorted(set(columns) - set(kinds))
     if unknown:
-        raise BlockError(f"{what}: unknown column(s) {', '.join(unknown)}; known: {', '.join(sorted(COLUMNS))}")
+        raise BlockError(f"{what}: unknown column(s) {', '.join(unknown)}; known: {', '.join(sorted(kinds))}")
     missing = [c for c in REQUIRED if columns.get(c) is None]
     if missing:
         raise BlockError(f"{what}: missing required column(s) {', '.join(missing)}")
@@ -122,7 +124,7 @@ def check_columns(what: str, columns: Mapping[str, Any]) -> tuple[dict[str, tupl
             raise BlockError(f"{what}: columns have different lengths ({n} and {length} for '{name}')")
     if n is None:
         raise BlockError(f"{what}: at least one column must be an array (all values were scalars)")
-    return {name: _checked(what, name, columns[name], n) for name in COLUMNS if columns.get(name) is not None}, n
+    return {name: _checked(what, name, kinds[name], columns[name], n) for name in kinds if columns.get(name) is not None}, n
 
 
 # ------------------------------------------------------------------ the block: encode / decode
@@ -158,9 +160,13 @@ def _smallest_int(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     return values
 
 
+def _kind_of(values: np.ndarray) -> str:
+    return "f" if values.dtype.kind == "f" else "b" if values.dtype.kind == "b" else "i"
+
+
 def _arrow(name: str, values: np.ndarray, mask: np.ndarray | None):
     pa = _pa()
-    kind = COLUMNS[name]
+    kind = COLUMNS.get(name) or _kind_of(values)
     if kind == "f":
         f32 = values.astype(np.float32)
         with np.errstate(invalid="ignore"):
@@ -218,6 +224,18 @@ def encode(cols: dict[str, tuple[np.ndarray, np.ndarray | None]], compress: bool
     return sink.getvalue().to_pybytes(), facts
 
 
+def _arrow_kind(arrow_type) -> str:
+    pa = _pa()
+    return "f" if pa.types.is_floating(arrow_type) else "b" if pa.types.is_boolean(arrow_type) else "i"
+
+
+def field_kinds(blob: bytes) -> dict[str, str]:
+    """The columns a block holds beyond the standard ones (a method's own fields), with their kinds."""
+    pa = _pa()
+    schema = pa.ipc.open_stream(pa.py_buffer(blob)).schema
+    return {f.name: _arrow_kind(f.type) for f in schema if f.name not in COLUMNS}
+
+
 def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
     """One block's ``columns`` (key columns included when asked) as (values, null mask or None);
     a column the block does not hold comes back all NULL."""
@@ -241,11 +259,12 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
                          else np.tile(np.arange(envs, dtype=np.int64), rows // envs), None)
             continue
         if name not in present:
-            out[name] = (np.zeros(rows, dtype={"i": np.int64, "f": np.float64, "b": bool}[COLUMNS[name]]), np.ones(rows, bool))
+            out[name] = (np.zeros(rows, dtype={"i": np.int64, "f": np.float64, "b": bool}[COLUMNS.get(name, "f")]),
+                         np.ones(rows, bool))
             continue
         col = table.column(name).combine_chunks()
         mask = col.is_null().to_numpy(zero_copy_only=False) if col.null_count else None
-        kind = COLUMNS[name]
+        kind = COLUMNS.get(name) or _arrow_kind(col.type)
         if kind != "f" and mask is not None:
             col = col.fill_null(False if kind == "b" else 0)
         raw = col.to_numpy(zero_copy_only=False)  # floats: nulls read NaN
@@ -261,25 +280,28 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
     return out
 
 
-def frame(parts: list[dict[str, tuple[np.ndarray, np.ndarray | None]]], columns: Sequence[str]):
+def frame(parts: list[dict[str, tuple[np.ndarray, np.ndarray | None]]], columns: Sequence[str],
+          extras: Mapping[str, str] | None = None):
     """Decoded blocks -> one DataFrame with the store's step dtypes: int64 for required integers,
     Int64 for nullable ones, float64 (NULL as NaN), bool for done, pandas 'boolean' for nullable flags."""
     import pandas as pd
     data = {}
+    kinds = {**(extras or {}), **COLUMNS}
     for name in columns:
-        values = np.concatenate([p[name][0] for p in parts]) if parts else np.zeros(0, {"i": np.int64, "f": np.float64, "b": bool}[COLUMNS[name]])
+        values = np.concatenate([p[name][0] for p in parts]) if parts else np.zeros(0, {"i": np.int64, "f": np.float64, "b": bool}[kinds[name]])
         masks = [p[name][1] for p in parts]
         mask = None if all(m is None for m in masks) else np.concatenate(
             [np.zeros(len(p[name][0]), bool) if m is None else m for p, m in zip(parts, masks)])
-        kind = COLUMNS[name]
+        kind = kinds[name]
+        values = values.astype({"i": np.int64, "f": np.float64, "b": bool}[kind], copy=False)
         if kind == "f":
             if mask is not None:
                 values = values.copy()
                 values[mask] = np.nan
             data[name] = values
-        elif name in NULLABLE and kind == "b":
+        elif name not in REQUIRED and kind == "b":
             data[name] = pd.arrays.BooleanArray(values, np.zeros(len(values), bool) if mask is None else mask)
-        elif name in NULLABLE:
+        elif name not in REQUIRED:
             data[name] = pd.arrays.IntegerArray(values, np.zeros(len(values), bool) if mask is None else mask)
         else:
             data[name] = values

@@ -1451,7 +1451,8 @@ class Store:
             conn.execute(sa.insert(m.metrics), rows)
         return len(rows)
 
-    def add_steps(self, run_id: int, columns: Mapping[str, Any], block_rows: int = BLOCK_ROWS) -> int:
+    def add_steps(self, run_id: int, columns: Mapping[str, Any], block_rows: int = BLOCK_ROWS,
+                  extras: Mapping[str, str] | None = None) -> int:
         """Record a batch of per-step rows given as equal-length 1-D arrays (numpy, lists, or CPU tensors),
         stored as a compressed columnar block (ebtl_core/store/blocks.py). Each batch is written (and
         readable) at once; once a run's small trailing blocks hold ``block_rows`` rows together, the same
@@ -1460,15 +1461,16 @@ class Store:
 
         Required: global_step, env_index, episode_step, action, reward, done. Optional (missing or None
         -> NULL; NaN in a float column -> NULL): phi, tau, delta, in_distribution, guided, familiar,
-        correct, cell_x, cell_y, facing (None entries of an object array -> NULL). A 0-d value is
-        broadcast to every row. One transaction per call; returns the row count. A batch that repeats
+        correct, cell_x, cell_y, facing (None entries of an object array -> NULL), and the columns named
+        in ``extras`` (a method's own fields, name -> kind "f" / "i" / "b": ``Method.step_fields``). A 0-d
+        value is broadcast to every row. One transaction per call; returns the row count. A batch that repeats
         a (global_step, env_index), or whose global steps overlap rows already recorded for the run,
         raises StoreError and writes nothing.
         """
         from ebtl_core.store import blocks
         run_id = int(run_id)
         try:
-            cols, n = blocks.check_columns("add steps", columns)
+            cols, n = blocks.check_columns("add steps", columns, extras)
         except blocks.BlockError as err:
             raise StoreError(str(err)) from None
         if n == 0:
@@ -1513,9 +1515,11 @@ class Store:
         t = m.step_blocks
         data = conn.execute(sa.select(t.c.data).where(t.c.run_id == run_id, t.c.start_step.in_(starts))
                             .order_by(t.c.start_step)).scalars().all()
-        parts = [blocks.decode(bytes(d), list(m.STEP_COLUMNS)) for d in data]
+        data = [bytes(d) for d in data]
+        names = list(m.STEP_COLUMNS) + sorted({k for d in data for k in blocks.field_kinds(d)})
+        parts = [blocks.decode(d, names) for d in data]
         merged = {}
-        for name in m.STEP_COLUMNS:
+        for name in names:
             masks = [p[name][1] for p in parts]
             if all(mk is not None and mk.all() for mk in masks):
                 continue  # NULL in every block: stays absent
@@ -1697,7 +1701,7 @@ class Store:
             if start >= step:
                 dropped += int(count)
                 continue
-            part = blocks.decode(bytes(data), list(m.STEP_COLUMNS))
+            part = blocks.decode(bytes(data), list(m.STEP_COLUMNS) + sorted(blocks.field_kinds(bytes(data))))
             keep = part["global_step"][0] < step
             dropped += int((~keep).sum())
             kept = {k: v for k, v in blocks.select(part, keep).items() if not (v[1] is not None and v[1].all())}
@@ -2014,30 +2018,39 @@ class Store:
         """Per-step rows ordered by (global_step, env_index). The frame always starts with global_step
         and env_index, followed by ``columns`` (default: all other columns; run_id is left out).
         ``start <= global_step < stop`` when given. Nullable booleans come back as pandas 'boolean'
-        (True/False/<NA>), floats with NULL as NaN."""
+        (True/False/<NA>), floats with NULL as NaN. A method's own fields (``Method.step_fields``) are
+        columns too: by name, and after the standard ones when ``columns`` is None."""
         from ebtl_core.store import blocks
         keys = ["global_step", "env_index"]
-        if columns is None:
-            wanted = [c for c in m.STEP_COLUMNS if c not in keys]
-        else:
-            wanted = [c for c in columns if c not in keys]
+        t = m.step_blocks
+        if t.name in self._absent_tables:  # a database older than 0006, opened read-only
+            wanted = [c for c in (columns or m.STEP_COLUMNS) if c not in keys]
             unknown = sorted(set(wanted) - set(m.STEP_COLUMNS))
             if unknown:
                 raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}")
-        names = [*keys, *dict.fromkeys(wanted)]
-        t = m.step_blocks
-        if t.name in self._absent_tables:  # a database older than 0006, opened read-only
-            return self._legacy_steps(int(run_id), names, start, stop)
+            return self._legacy_steps(int(run_id), [*keys, *dict.fromkeys(wanted)], start, stop)
         stmt = sa.select(t.c.data).where(t.c.run_id == int(run_id))
         if start is not None:
             stmt = stmt.where(t.c.stop_step > int(start))
         if stop is not None:
             stmt = stmt.where(t.c.start_step < int(stop))
         with self._read() as conn:
-            data = conn.execute(stmt.order_by(t.c.start_step)).scalars().all()
+            data = [bytes(d) for d in conn.execute(stmt.order_by(t.c.start_step)).scalars().all()]
+        extras: dict[str, str] = {}
+        for blob in data:  # a method's own fields, as its blocks hold them
+            extras.update(blocks.field_kinds(blob))
+        if columns is None:
+            wanted = [c for c in m.STEP_COLUMNS if c not in keys] + sorted(extras)
+        else:
+            wanted = [c for c in columns if c not in keys]
+            unknown = sorted(set(wanted) - set(m.STEP_COLUMNS) - set(extras))
+            if unknown:
+                own = f"; this run's own: {', '.join(sorted(extras))}" if extras else ""
+                raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}{own}")
+        names = [*keys, *dict.fromkeys(wanted)]
         parts = []
         for blob in data:
-            part = blocks.decode(bytes(blob), names)
+            part = blocks.decode(blob, names)
             if start is not None or stop is not None:
                 g = part["global_step"][0]
                 keep = np.ones(len(g), bool)
@@ -2048,7 +2061,7 @@ class Store:
                 if not keep.all():
                     part = blocks.select(part, keep)
             parts.append(part)
-        return blocks.frame(parts, names)
+        return blocks.frame(parts, names, extras)
 
     def _legacy_steps(self, run_id: int, names: list[str], start: int | None, stop: int | None) -> pd.DataFrame:
         """Step rows of a database still at revision 0001-0005 (a row per step in ``steps``), read-only:
