@@ -215,6 +215,8 @@ def _stop_when_orphaned(parent: int, poll_s: float = 1.0) -> None:
     def watch():
         while os.getppid() == parent:
             time.sleep(poll_s)
+        from ebtl_core.runner import set_stop_cause
+        set_stop_cause(f"stopped because its study coordinator (pid {parent}) is gone")
         os.kill(os.getpid(), signal.SIGTERM)
     threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
 

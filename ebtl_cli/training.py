@@ -265,6 +265,11 @@ def reproduce(
         print_table(["run", "table", "rows", "rerun rows", "same", "detail"],
                     [(c.run, c.table, c.rows, c.rerun_rows, "yes" if c.same else "NO", c.detail) for c in rows])
         bad = [c for c in rows if not c.same]
+        for c in rows:
+            if c.stops:   # the results are compared without it; the schedule is said apart
+                notice(f"{c.run}: its schedule had an extra stop checkpoint at step "
+                       f"{', '.join(f'{s:,}' for s in c.stops)}: it was stopped (Ctrl-C / SIGTERM) and resumed there; "
+                       f"a stop changes no result, so it is not compared")
         if bad and agree:
             for a in agree:
                 console.print(f"{a.run}: {a.line()}", highlight=False, markup=False, soft_wrap=True)

@@ -24,13 +24,18 @@ def save(path: Path, state: dict[str, Any]) -> str:
     """Write ``state`` (numpy arrays allowed anywhere: they are stored as tensors) to ``path``
     through a temporary file and a rename; returns the file's sha256."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
     torch.save({"format": FORMAT, **to_safe(state)}, buf)
     tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
-    return sha256_file(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_bytes(buf.getvalue())
+        os.replace(tmp, path)
+        return sha256_file(path)
+    except OSError as exc:   # a full disk, a read-only or missing artifacts directory: one line, no partial file
+        tmp.unlink(missing_ok=True)
+        raise CheckpointError(f"cannot write checkpoint {path}: {exc.strerror or exc} (checkpoints go under "
+                              f"EBTL_ARTIFACTS, else ebtl-artifacts/ beside the database)") from None
 
 
 def load(store, row: Mapping[str, Any], device: torch.device | str = "cpu", what: str = "checkpoint") -> dict[str, Any]:

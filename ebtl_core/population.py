@@ -39,7 +39,7 @@ from torch.func import functional_call, stack_module_state, vmap
 from ebtl_core.energy import EnergyRegularization
 from ebtl_core.ppo import average_stats, epoch_minibatches, minibatch_loss, restore_optimizer
 from ebtl_core.rollout import ONEDNN_MIN_BATCH, onednn
-from ebtl_core.runner import Progress, Runner, stop_signals
+from ebtl_core.runner import Progress, Runner, interrupted_reason, stop_signals
 
 
 def clip_grad_norm_per_member(params: list[torch.Tensor], max_norm: float) -> torch.Tensor:
@@ -190,7 +190,7 @@ class Population:
                 if m is failing:
                     continue
                 if interrupted:
-                    m._fail("interrupted", f"run {m.run_id} interrupted by the user before it started")
+                    m._fail("interrupted", f"run {m.run_id} {interrupted_reason()} before it started")
                 else:
                     m._fail("failed", f"run {failing.run_id} of its population could not start: {type(exc).__name__}: {exc}")
             raise

@@ -4,7 +4,9 @@ same numbers with this code (``ebtl reproduce RUN``).
 
 What is compared: the step, episode, evaluation and metric rows, the teacher's energy scores and OOD
 scores, and the checkpoint steps, ids and timestamps aside. A column the stored run never filled (a
-database older than it) is left out and said; anything else must be equal, bit for bit.
+database older than it) is left out and said; anything else must be equal, bit for bit. A run that was
+stopped (Ctrl-C, SIGTERM) and resumed has one checkpoint more than its schedule, at the stop: it is
+not part of its results, so it is left out of the comparison and said apart (``Comparison.stops``).
 
 Bit identity is expected only where every segment of the stored runs trained on this platform
 (``expectation``: the CPU, torch's kernel ISA, library versions, threads; ebtl_core/provenance.py).
@@ -40,6 +42,9 @@ class Comparison:
     rerun_rows: int
     same: bool
     detail: str = ""
+    #: the stored run's stop checkpoints (a Ctrl-C / SIGTERM stop, then a resume): steps with a checkpoint
+    #: the schedule does not have, which the rerun (never stopped) lacks; not part of the run's results
+    stops: tuple[int, ...] = ()
 
 
 def retrain(source, target, run_id: int, device: str = "cpu", train: Callable | None = None,
@@ -108,6 +113,20 @@ def _clean(df: pd.DataFrame, table: str) -> pd.DataFrame:
     return (df.sort_values(by) if by else df).reset_index(drop=True)
 
 
+def _without_stops(source, run_id: int, a: pd.DataFrame, b: pd.DataFrame) -> tuple[pd.DataFrame, tuple[int, ...]]:
+    """The stored run's checkpoint steps ``a`` without its stop checkpoints, and those steps. A stop
+    (Ctrl-C, SIGTERM) writes a checkpoint at the update it stopped after, which a resume continues
+    from: a step the rerun has no checkpoint at and a later training segment of the stored run
+    started from. What the run computed is the same either way (a resume gives the rows of an
+    uninterrupted run); only the schedule had one more checkpoint."""
+    resumed_at = {int(seg["start_step"]) for seg in source.segments(run_id) if int(seg["idx"]) > 0}
+    extra = set(a["step"].astype(int)) - set(b["step"].astype(int))
+    stops = tuple(sorted(s for s in extra if s in resumed_at))
+    if not stops:
+        return a, ()
+    return a[~a["step"].isin(stops)].reset_index(drop=True), stops
+
+
 def _first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str:
     if list(a.columns) != list(b.columns):
         return f"columns differ: {sorted(set(a.columns) ^ set(b.columns))}"
@@ -130,12 +149,18 @@ def compare(source, run_id: int, target, rerun_id: int) -> list[Comparison]:
     out = []
     for table, a in a_all.items():
         a, b = _clean(a, table), _clean(b_all[table], table)
+        stops: tuple[int, ...] = ()
+        if table == "checkpoints":
+            a, stops = _without_stops(source, run_id, a, b)
         # columns the stored run never filled: its database predates them
         unfilled = [c for c in a.columns if len(a) and a[c].isna().all() and c in b.columns and not b[c].isna().all()]
         a, b = a.drop(columns=unfilled), b.drop(columns=unfilled)
         detail = _first_difference(a, b)
         note = f"not compared (not recorded in the stored run): {', '.join(unfilled)}" if unfilled else ""
-        out.append(Comparison(name, table, len(a), len(b), detail == "", detail or note))
+        if stops and not detail:
+            note = (f"{len(a)} scheduled ones compared; also a stop checkpoint at step "
+                    f"{', '.join(f'{s:,}' for s in stops)} (stopped and resumed there)")
+        out.append(Comparison(name, table, len(a), len(b), detail == "", detail or note, stops))
     return out
 
 
@@ -237,6 +262,7 @@ def agreement(source, run_id: int, target, rerun_id: int) -> Agreement:
     from ebtl_core.analysis.metrics import curve_auc, final_return
     a_all, b_all = _tables(source, run_id), _tables(target, rerun_id)
     a, b = _clean(a_all["steps"], "steps"), _clean(b_all["steps"], "steps")
+    a_all["checkpoints"] = _without_stops(source, run_id, a_all["checkpoints"], b_all["checkpoints"])[0]
     structure = all(len(_clean(a_all[t], t)) == len(_clean(b_all[t], t)) for t in ("steps", "evaluations", "checkpoints"))
     first, max_rel = None, None
     if len(a) and len(a) == len(b):

@@ -53,15 +53,34 @@ def stop_signals(target):
         return
 
     def handler(signum, frame):
+        if not stop_cause:
+            stop_cause.append("interrupted by the user (Ctrl-C)" if signum == signal.SIGINT else "stopped by SIGTERM")
         if target.stop_requested:
             raise KeyboardInterrupt
         target.request_stop()
+    stop_cause.clear()
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
         for sig, h in previous.items():
             signal.signal(sig, h)
+        stop_cause.clear()
+
+
+#: why the run is being stopped, as its error says ("interrupted by the user (Ctrl-C)", "stopped by
+#: SIGTERM"); whoever sends the signal may say better first (``set_stop_cause``: a study worker whose
+#: coordinator is gone). Empty: a Ctrl-C that reached Python as KeyboardInterrupt.
+stop_cause: list[str] = []
+
+
+def set_stop_cause(text: str) -> None:
+    """Say why the next stop signal comes (before sending it)."""
+    stop_cause[:] = [text]
+
+
+def interrupted_reason() -> str:
+    return stop_cause[0] if stop_cause else "interrupted by the user (Ctrl-C)"
 
 
 @dataclass
@@ -130,7 +149,15 @@ class Runner:
         self.last_ckpt_step = self.step
         self._net_in_use()
         path = self.dir / f"ckpt-{self.step}.pt"
-        sha = checkpoints.save(path, {
+        try:
+            sha = self._save_checkpoint(path)
+        except checkpoints.CheckpointError as exc:
+            raise checkpoints.CheckpointError(f"{exc}; fix that, then `ebtl resume {self.run_id}` continues the run "
+                                              f"from its last checkpoint") from None
+        self.store.add_checkpoint(self.run_id, self.step, str(path.resolve()), sha)
+
+    def _save_checkpoint(self, path: Path) -> str:
+        return checkpoints.save(path, {
             "step": self.step, "updates": self.updates, "next_eval": self.next_eval, "next_ckpt": self.next_ckpt,
             "net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
             "obs_shape": list(self.env.obs_shape), "num_actions": int(self.env.num_actions),
@@ -141,7 +168,6 @@ class Runner:
             # a transfer from this checkpoint scores the last train.score_states of them for tau
             "states": self.ring.recent(len(self.ring.data)) if self.ring is not None else None,
         })
-        self.store.add_checkpoint(self.run_id, self.step, str(path.resolve()), sha)
 
     def _latest_intact_checkpoint(self) -> dict | None:
         """The newest checkpoint that exists, matches its sha256 and loads; older ones are tried in
@@ -253,7 +279,7 @@ class Runner:
             self.store.add_segment(self.run_id, self.step, numeric_platform(str(self.device)), git_revision(), git_dirty())
             self.store.set_status(self.run_id, "running")
         except KeyboardInterrupt:
-            self._fail("interrupted", f"run {self.run_id} interrupted by the user before it started")
+            self._fail("interrupted", f"run {self.run_id} {interrupted_reason()} before it started")
             raise
         except Exception as exc:
             self._fail("failed", f"{type(exc).__name__}: {exc}")
@@ -345,8 +371,7 @@ class Runner:
         self.store.set_status(self.run_id, "finished")
 
     def mark_interrupted(self) -> None:
-        self._fail("interrupted", f"run {self.run_id} interrupted by the user (Ctrl-C); "
-                                  f"resume with `ebtl resume {self.run_id}`")
+        self._fail("interrupted", f"run {self.run_id} {interrupted_reason()}; resume with `ebtl resume {self.run_id}`")
 
     def summary(self) -> dict:
         elapsed = time.perf_counter() - self.t0

@@ -189,6 +189,35 @@ def test_a_study_of_a_few_thousand_runs_plans_in_seconds_with_progress(tmp_path,
     assert time.perf_counter() - t0 < 60
 
 
+# ---------------------------------------------------------------- 4. reproduce after a stop
+
+def test_reproduce_of_a_stopped_and_resumed_run_is_identical_and_names_the_stop(tmp_path, monkeypatch):
+    from ebtl_core import runner as runner_mod
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = tmp_path / "r.db"
+    steps = ["--steps", "768", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
+             "--set", "train.checkpoint_every=512"]
+    after = runner_mod.Runner.after_update
+
+    def stop_at_384(self, batch, stats):   # a SIGTERM arriving during the update that ends at step 384
+        after(self, batch, stats)
+        if self.step == 384:
+            signal.raise_signal(signal.SIGTERM)
+    with monkeypatch.context() as mp:
+        mp.setattr(runner_mod.Runner, "after_update", stop_at_384)
+        res = ebtl("teacher", "train", TEACHER, *steps, "--set", "ppo.batch_size=128", "--set", "ppo.minibatch_size=64",
+                   "--name", "T", "--db", db)
+    assert res.exit_code == 130, res.output
+    with Store.open(f"sqlite:///{db}", readonly=True) as store:
+        assert "stopped by SIGTERM" in store.get_run("T")["error"]
+    res = ebtl("resume", "T", "--db", db)
+    assert res.exit_code == 0, res.output
+    res = ebtl("reproduce", "T", "--db", db)
+    assert res.exit_code == 0, res.output
+    assert "reproduced: all" in res.output and "identical" in res.output
+    assert "extra stop checkpoint at step 384" in res.output and "differs" not in res.output
+
+
 # ---------------------------------------------------------------- 5. report paper is atomic
 
 def test_report_paper_swaps_its_directory_whole_and_says_one_line_on_a_full_disk(trained, tmp_path, monkeypatch):
@@ -248,6 +277,26 @@ def test_integers_past_64_bits_and_seeds_past_32_bits_are_one_line(trained, tmp_
     assert res.exit_code == 2 and "--seed" in res.output, res.output
     one_line_error(ebtl("teacher", "train", TEACHER, "--set", f"seed={2 ** 32}", "--db", fresh), "seed")
     assert not fresh.exists()      # refused before any database is made: no failed run row
+
+
+def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_leaves_no_temporary_file(tmp_path, monkeypatch):
+    art = tmp_path / "art"
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(art))
+    real = Path.write_bytes
+
+    def full(self, data):
+        if self.suffix == ".tmp" and art in self.parents:
+            with open(self, "wb") as f:
+                f.write(data[:10])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+    monkeypatch.setattr(Path, "write_bytes", full)
+    db = tmp_path / "f.db"
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "T", "--db", db)
+    one_line_error(res, "cannot write checkpoint", "No space left on device", "ebtl resume 1")
+    assert not list(art.rglob("*.tmp"))
+    with Store.open(f"sqlite:///{db}", readonly=True) as store:
+        assert store.get_run("T")["status"] == "failed"
 
 
 # ---------------------------------------------------------------- 7. smaller ones
@@ -319,3 +368,47 @@ def test_a_write_command_on_a_read_only_database_says_read_only(trained, tmp_pat
     one_line_error(res, "read-only")
     assert "unable to open database file" not in res.output
     assert ebtl("list", "runs", "--db", db).exit_code == 0      # reading still works
+
+
+def test_a_worker_whose_coordinator_died_says_so(tmp_path, monkeypatch):
+    """`study work --parent PID`: once that process is gone the run stops with a checkpoint, and its
+    error says why (not "interrupted by the user")."""
+    import subprocess
+    import sys
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    study = tmp_path / "w.yaml"
+    study.write_text(f"name: w\nrecipe: {TEACHER}\nset: {{train.steps: 200000, train.eval_episodes: 2, "
+                     f"train.eval_every: 100000, train.checkpoint_every: 100000}}\n")
+    db = tmp_path / "w.db"
+    pidfile = tmp_path / "worker.pid"
+    # a coordinator that starts the worker, waits until its run trains, then dies (as if SIGKILLed)
+    coordinator = f"""
+import os, sqlite3, subprocess, sys, time
+w = subprocess.Popen([sys.executable, "-m", "ebtl_cli.main", "study", "work", {str(study)!r}, "--db", {str(db)!r},
+                      "--parent", str(os.getpid())], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+open({str(pidfile)!r}, "w").write(str(w.pid))
+deadline = time.time() + 180
+while time.time() < deadline:
+    try:
+        if sqlite3.connect({str(db)!r}).execute("select count(*) from runs where status = 'running'").fetchone()[0]:
+            break
+    except sqlite3.Error:
+        pass
+    time.sleep(0.2)
+os._exit(0)
+"""
+    subprocess.run([sys.executable, "-c", coordinator], env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=240)
+    pid = int(pidfile.read_text())
+    deadline = time.monotonic() + 120
+    from ebtl_core.store.store import _pid_alive   # a zombie (nobody reaps an orphan here) counts as gone
+    while time.monotonic() < deadline:
+        if not _pid_alive(pid):
+            break
+        time.sleep(0.5)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the orphaned worker did not stop")
+    with Store.open(f"sqlite:///{db}", readonly=True) as store:
+        run = store.get_run("w/run")
+    assert run["status"] == "interrupted", run
+    assert "coordinator" in run["error"] and "is gone" in run["error"] and "by the user" not in run["error"]
