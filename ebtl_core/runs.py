@@ -281,7 +281,8 @@ def resume(store, ref, device: str = "cpu", stop_at: int | None = None) -> Job:
     ``stop_at``, also a finished prefix run (``train.stop_at``), continued to that step (at most its
     train.steps: its schedules never change, so the continued run is the full run's first part)."""
     info = lookup_run(store, ref)
-    recipe = stored_recipe(info)
+    # the recipe is read before the claim only where the checks need it: a live run is refused first
+    recipe = stored_recipe(info) if stop_at is not None or info["status"] == "finished" else None
     if stop_at is not None:
         if stop_at > recipe.train.steps:
             raise RunError(f"--stop-at {stop_at:,} is past run {info['id']}'s train.steps ({recipe.train.steps:,}), the "
@@ -298,6 +299,8 @@ def resume(store, ref, device: str = "cpu", stop_at: int | None = None) -> Job:
     if not store.claim_run(info["id"], extend_to=stop_at):
         store.require_not_live(info)
         raise RunError(f"run {info['id']} ({info['name']}) was just taken over by another process; see `ebtl show run {info['id']}`")
+    if recipe is None:
+        recipe = stored_recipe(info)
     if stop_at is not None:  # an execution key: the run keeps its identity (recipe_hash)
         recipe = recipe.model_copy(update={"train": recipe.train.model_copy(update={"stop_at": stop_at})})
         store.update_run(info["id"], recipe_text=recipe.to_yaml(), total_steps=recipe.train.budget)
