@@ -4,6 +4,7 @@ from __future__ import annotations
 import typer
 
 from ebtl_cli import envs, export, listing, recipes, report, study, tags, training
+from ebtl_cli import render, ui
 
 app = typer.Typer(
     name="ebtl",
@@ -37,6 +38,8 @@ app.add_typer(report.report_app, name="report")
 app.add_typer(envs.env_app, name="env")
 app.add_typer(recipes.recipes_app, name="recipes")
 app.command("export")(export.export)
+app.command("render")(render.render)
+app.command("ui")(ui.ui)
 app.command("tag")(tags.tag)
 app.command("note")(tags.note)
 

@@ -298,6 +298,7 @@ class FourRoomsEnv(MiniGridEnv):
             see_through_walls=False,
             agent_view_size=7,
             render_mode=render_mode,
+            highlight=config.observation != "full",  # pictures shade the 7x7 view only where it is all the agent sees
         )
         shape = (side, side, 3) if self._full_obs else (self.agent_view_size, self.agent_view_size, 3)
         self.observation_space = spaces.Box(low=0, high=255, shape=shape, dtype=np.uint8)

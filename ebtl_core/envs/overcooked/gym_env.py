@@ -9,7 +9,7 @@ from gymnasium import spaces
 
 from ebtl_core.envs.overcooked.config import OvercookedConfig
 from ebtl_core.envs.overcooked.engine import OvercookedBatched
-from ebtl_core.envs.overcooked.rules import NUM_ACTIONS
+from ebtl_core.envs.overcooked.rules import ACTION_NAMES, NUM_ACTIONS
 
 
 class OvercookedGymEnv(gym.Env):
@@ -22,6 +22,11 @@ class OvercookedGymEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 8}
+    #: after an episode's last step the batched env below has already drawn the next episode, so
+    #: ``render()`` then shows that one, not the end state (``ebtl render`` stops a step earlier)
+    renders_final_state = False
+    #: what each action index does (captions of `ebtl render`)
+    action_names = ACTION_NAMES
 
     def __init__(
         self,

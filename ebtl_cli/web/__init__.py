@@ -1,0 +1,1 @@
+"""`ebtl ui`: a local, read-only web view of a results database (Flask; the optional extra ``ebtl[ui]``)."""
