@@ -37,7 +37,7 @@ def render(
         torch.set_num_threads(1)   # one observation at a time: more threads only wait on each other
         from ebtl_core import render as rendering
         with read_store(db) as store:
-            r = rendering.rollout(store, run, step=step, episodes=episodes, seed=seed, actions=actions)
+            r = rendering.rollout(store, run, step=step, episodes=episodes, seed=seed, actions=actions, need_rgb=gif)
             where = db_location(store)
         if r.note:
             console.print(f"note: {r.note}", highlight=False, markup=False, soft_wrap=True)

@@ -75,11 +75,12 @@ def _gym_env(recipe, render_mode: str | None):
 
 
 def rollout(store, ref, step: int | None = None, episodes: int = 1, seed: int = 0,
-            actions: str | None = None, max_frames: int = 5000) -> Rollout:
+            actions: str | None = None, max_frames: int = 5000, need_rgb: bool = False) -> Rollout:
     """Play ``episodes`` episodes (reset seeds ``seed``, ``seed + 1``, ...) of run ``ref``'s policy at
     checkpoint ``step`` (None: its newest) and keep a picture of every state, the last one included
     where the env can show it. ``actions``: ``sample`` or ``greedy`` (None: the recipe's
-    ``train.eval_actions``). At most ``max_frames`` pictures in all."""
+    ``train.eval_actions``). At most ``max_frames`` pictures in all. ``need_rgb``: refuse (before
+    playing) an env that renders text only."""
     import torch
 
     from ebtl_core import checkpoints
@@ -104,6 +105,9 @@ def rollout(store, ref, step: int | None = None, episodes: int = 1, seed: int = 
     modes = list((getattr(probe, "metadata", None) or {}).get("render_modes", []))
     probe.close()
     rgb = "rgb_array" in modes
+    if need_rgb and not rgb:
+        raise RunError(f"{run['env']} renders text only (env family {fam.name!r} has no render_mode 'rgb_array'), "
+                       "so no GIF can be made; pass a folder to --out for text frames")
     if rgb:
         _, env = _gym_env(recipe, "rgb_array")
     elif fam.render_text is not None:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from _tiny_runs import STUDENT_NAME, TEACHER_NAME, ebtl, tiny_db  # noqa: F401 - the fixture
@@ -58,21 +59,42 @@ def test_render_frames_are_reproducible_and_sample_by_seed(tiny_db):
     assert a.frames[-1].action is None and a.frames[0].action_name in ("left", "right", "forward", "pickup", "drop", "toggle", "done")
 
 
-def test_render_overcooked_frames(tmp_path):
-    """Overcooked renders RGB too (flat colours); its gymnasium view has already drawn the next episode
-    after the last step, so the frames are the states the policy acted in."""
-    url = f"sqlite:///{tmp_path / 'oc.db'}"
+@pytest.fixture(scope="module")
+def overcooked_db(tmp_path_factory):
+    """A tiny Overcooked teacher 'oc' (8-step episodes)."""
+    url = f"sqlite:///{tmp_path_factory.mktemp('oc') / 'oc.db'}"
     res = ebtl("teacher", "train", "overcooked/simple/teacher_o", "--steps", "64", "--set", "env.num_envs=2",
                "--set", "env.episode_length=8", "--set", "ppo.batch_size=64", "--set", "ppo.minibatch_size=32",
                "--set", "ppo.epochs=1", "--set", "train.eval_episodes=1", "--set", "energy.ood_episodes=1",
                "--set", "train.score_states=64", "--name", "oc", "--db", url)
     assert res.exit_code == 0, res.output
+    return url
+
+
+def test_render_overcooked_frames(overcooked_db, tmp_path):
+    """Overcooked renders RGB too (flat colours); its gymnasium view has already drawn the next episode
+    after the last step, so the frames are the states the policy acted in."""
+    url = overcooked_db
     out = tmp_path / "oc-frames"
     res = ebtl("render", "oc", "--out", out, "--db", url)
     assert res.exit_code == 0, res.output
     frames = sorted(out.glob("*.png"))
     assert len(frames) == 8
     assert min(Image.open(frames[0]).size) >= 100
+
+
+def test_an_env_without_rgb_pictures_gives_text_frames_and_no_gif(overcooked_db, tmp_path, monkeypatch):
+    """What an env family cannot draw is said: without render_mode 'rgb_array' the frames are its text
+    pictures (.txt), with a note, and a GIF is refused in one line."""
+    from ebtl_core.envs.overcooked.gym_env import OvercookedGymEnv
+    monkeypatch.setattr(OvercookedGymEnv, "metadata", {"render_modes": ["ansi"], "render_fps": 8})
+    out = tmp_path / "text"
+    res = ebtl("render", "oc", "--out", out, "--db", overcooked_db)
+    assert res.exit_code == 0, res.output
+    assert "note: env family 'overcooked' has no RGB rendering" in res.output and "8 text frames" in res.output
+    first = (out / "ep1-t0000.txt").read_text()
+    assert "recipe: onion soup" in first and "t=0  return 0.00  next: " in first
+    assert "renders text only" in _error_line(ebtl("render", "oc", "--out", tmp_path / "x.gif", "--db", overcooked_db))
 
 
 def test_render_refuses_bad_input_in_one_line(tiny_db, tmp_path):
