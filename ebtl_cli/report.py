@@ -264,7 +264,10 @@ evaluations / step span), one number per run. **Relative transfer performance** 
 AUC_none) / AUC_none against the no-transfer run of the same seed, env and budget (their mean where that
 seed has none), then over seeds. **Guidance rates**: correct / incorrect = teacher actions in familiar /
 unfamiliar states, over all steps (`*_of_steps`) and over teacher actions (`correct_rate`). Every
-aggregate: mean and IQM over seeds with 95% stratified-bootstrap intervals, and the seed count."""
+aggregate: mean and IQM over seeds with 95% t intervals (Student's t over the seeds' standard error; the
+IQM's from its bootstrap: they hold their coverage with 3 to 10 seeds, where a percentile bootstrap of 3
+seeds is [min, max]), and the seed count. **p-values**: permutation tests, paired by seed where a method
+is compared with no transfer."""
 
 def _paper_runs(store, studies):
     """Finished runs of the studies (teachers included), with their teachers."""
@@ -295,11 +298,15 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                 err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
                                   soft_wrap=True)
             title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
+            from ebtl_core.analysis.paper import provenance, _cmd
+            whole = _cmd(["report", "paper", *map(str, studies), "--out", str(out), "--db", store.display_url,
+                          *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
             # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report
             with replaced_dir(out) as building:
                 sections = build_report(store, runs, building, [str(s) for s in studies], pool_teacher_seeds,
-                                        on_progress=progress)
-                write_report(sections, building, title, PAPER_DEFINITIONS)
+                                        on_progress=progress, db=store.display_url)
+                write_report(sections, building, title, PAPER_DEFINITIONS,
+                             provenance=provenance(store, runs, whole, pool_teacher_seeds))
         index, md = out / "index.html", out / "report.md"
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
         console.print(f"wrote {index} and {md}: {filled} of {len(sections)} items filled", highlight=False)
@@ -321,7 +328,8 @@ def _item(name: str):
             check_out_dir(out)
             with read_store(db) as store:
                 runs = _paper_runs(store, [str(s) for s in study])
-                sections = [s for s in build_report(store, runs, out, [str(s) for s in study], pool_teacher_seeds) if s.key == name]
+                sections = [s for s in build_report(store, runs, out, [str(s) for s in study], pool_teacher_seeds,
+                                                    db=store.display_url) if s.key == name]
             if not sections:
                 raise UserError(f"the studies have no runs for `report {name}`")
             for s in sections:

@@ -75,7 +75,7 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     assert "seeds" in md and "[" in md                            # intervals and seed counts in the tables
     # the energy teacher's effect per configuration (none, aa, ebtl at 2 q x 2 decays): a difference with its interval
     diffs = md.split("AUC energy − plain, mean [95% CI]")[1].split("\n\n")[0]
-    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| 2 / 2 \|", diffs)) == 6
+    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 6
     for png in (out / "figures").glob("*.png"):
         assert png.with_suffix(".pdf").is_file()
     assert check_html(out / "index.html") >= (6 if task == "alt_goal" else 5)
@@ -139,7 +139,8 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch
         monkeypatch.setattr(paper, "_head_saturation", lambda _store, t: saturation.get(t["name"], float("nan")))
         sec = item_teachers(store, store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
     rows = {r["network"]: r for r in sec.rows}
-    assert rows["grid_conv"]["policy-head tanh saturation [95% CI]"].startswith("0.600 [0.200, 1.000]")
+    # two seeds: the t interval (t_1 = 12.7) is wide, as two seeds say little
+    assert rows["grid_conv"]["policy-head tanh saturation [95% CI]"].startswith("0.600 [-4.482, 5.682]")
     assert rows["grid_conv"]["collapsed"] == "1/2"
     assert rows["towers"]["policy-head tanh saturation [95% CI]"] == rows["towers"]["collapsed"] == "–"
     assert set(rows) == {"grid_conv", "towers"}
@@ -236,3 +237,104 @@ def test_report_pools_students_of_teachers_that_differ_only_in_their_seed(tmp_pa
     ebtl = {pool: [(r["teacher"], r["seeds"]) for r in rows[pool] if r["configuration"].startswith("EBTL")] for pool in rows}
     assert ebtl[False] == [("t-ts0", 1), ("t-ts1", 1)]
     assert ebtl[True] == [("t-ts0 (teacher seeds 0, 1)", 2)]
+
+
+def _cells_per_row(page: str) -> list[tuple[int, list[int]]]:
+    """Per HTML table: its header cell count and each body row's cell count (html.parser)."""
+    from html.parser import HTMLParser
+
+    class Tables(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.tables, self.row = [], None
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "table":
+                self.tables.append([])
+            elif tag == "tr":
+                self.row = {"th": 0, "td": 0}
+            elif tag in ("th", "td") and self.row is not None:
+                self.row[tag] += 1
+
+        def handle_endtag(self, tag):
+            if tag == "tr" and self.row is not None:
+                self.tables[-1].append(self.row)
+                self.row = None
+    parser = Tables()
+    parser.feed(page)
+    out = []
+    for rows in parser.tables:
+        head = [r["th"] for r in rows if r["th"]]
+        assert len(head) == 1, rows
+        out.append((head[0], [r["td"] for r in rows if not r["th"]]))
+    return out
+
+
+def test_report_page_tables_provenance_and_regularisation_per_teacher(tmp_path, monkeypatch):
+    """A tiny study with a plain and two energy teachers (other energy weights): every HTML table has as
+    many cells per row as header cells (`KL(source || target)` included), no literal markdown is left
+    on the page; the page says its provenance (revision, version, database, machine, date, the command
+    that rebuilds it) and names runs by id and recipe hash; items' commands carry --db; the
+    regularisation item keeps the two energy teachers' students apart; transfer-grid gives a paired
+    permutation p-value."""
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = f"sqlite:///{tmp_path / 'p|pipe.db'}"
+    study = tmp_path / "two_energy.yaml"
+    study.write_text(f"""
+name: two-energy
+recipe: {ROOT / 'recipes/minigrid/alt_goal/transfer.yaml'}
+teacher: {{recipe: {ROOT / 'recipes/minigrid/alt_goal/teacher.yaml'},
+          set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256, energy.ood_episodes: 8}}}}
+set: {{train.steps: 256, train.eval_episodes: 2, train.eval_every: 128, transfer.ebtl.q: 0.5}}
+grids:
+  - {{transfer.method: [none, ebtl], seed: [0, 1], teacher.energy.regularize: [false]}}
+  - {{transfer.method: [none, ebtl], seed: [0, 1], teacher.energy.regularize: [true], teacher.energy.weight: [0.1, 0.2]}}
+""")
+    res = ebtl("study", "run", study, "--db", db)
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "report"
+    res = ebtl("report", "paper", study, "--out", out, "--db", db)
+    assert res.exit_code == 0, res.output
+    page, md = (out / "index.html").read_text(), (out / "report.md").read_text()
+    tables = _cells_per_row(page)
+    assert len(tables) >= 6
+    for head, rows in tables:
+        assert rows and all(n == head for n in rows), (head, rows)
+    assert "<th>KL(source || target)</th>" in page and "KL(source \\|\\| target)" in md
+    assert "**" not in page and "`" not in page and "<strong>AUC</strong>" in page
+    assert "p|pipe.db" in page and "p\\|pipe.db" not in page                    # the database, as text
+    # provenance
+    from ebtl_core.provenance import git_revision, numeric_platform, platform_summary
+    for text in ("ebtl ", "git revision", f"database: <code>{db}</code>", "generated: 20",
+                 platform_summary(numeric_platform()).split(",")[0], "intervals: 95% t intervals",
+                 f"rebuild this page: <code>ebtl report paper {study} --out {out} --db '{db}'</code>",
+                 "cover student seeds only"):
+        assert text in page, text
+    assert git_revision() is None or git_revision() in page
+    assert "Rebuilt by <code>ebtl report transfer-grid --study" in page and f"--db '{db}'</code>" in page
+    assert re.search(r"two-energy/ebtl-s0-regularizeFalse \(#\d+, recipe [0-9a-f]{12}\)", page)
+    # regularisation: one row per teacher, the two energy teachers apart, each against the plain one
+    reg = md.split("## With vs without energy regularisation")[1].split("\n## ")[0]
+    rows = [line for line in reg.split("The difference")[0].splitlines() if line.startswith(("| ebtl", "| none"))]
+    main = [r for r in rows if r.count("|") == 9]     # method, q, decay, teacher, regularised, mean, IQM, seeds
+    assert len(main) == 6 and sum("| True |" in r for r in main) == 4 and all(r.endswith("| 2 |") for r in main)
+    assert len({r.split("|")[4] for r in main}) == 3                            # three teachers, three rows each method
+    diffs = reg.split("AUC energy − plain, mean [95% CI]")[1]
+    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 4
+    # transfer-grid: EBTL against no transfer paired by seed
+    assert "p vs no transfer (paired by seed)" in md
+
+
+def test_provenance_masks_the_password_and_pooled_teacher_seeds_are_said(monkeypatch):
+    import pandas as pd
+    from ebtl_core.analysis import paper
+
+    class Store:
+        display_url = "postgresql+psycopg://ebtl:***@db.example/ebtl"
+    runs = pd.DataFrame([{"kind": "transfer", "teacher_run_id": 1}])
+    text = paper.provenance(Store(), runs, "ebtl report paper s.yaml", generated="2026-01-01 00:00 UTC")
+    assert "postgresql+psycopg://ebtl:***@db.example/ebtl` (password masked)" in text
+    assert "generated: 2026-01-01 00:00 UTC" in text and "student seeds only" in text
+    monkeypatch.setattr(paper, "_pooled_teachers", lambda store, ids: {1: (1, "t"), 2: (1, "t")})
+    assert "student and teacher seeds together" in paper.seed_note(Store(), runs, True)
+    assert paper._cell_text("a|b\nc") == "a\\|b c"

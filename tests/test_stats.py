@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ebtl_core.analysis import stats
 from ebtl_core.analysis.metrics import aggregate
 from ebtl_core.analysis.stats import (curve_band, difference_interval, interval, iqm, stratified_interval,
                                       summarize)
@@ -257,3 +258,57 @@ def test_auroc_is_the_mann_whitney_probability():
     a, b = rng.normal(1, 1, 400), rng.normal(0, 1, 300)
     brute = np.mean(a[:, None] > b[None, :]) + 0.5 * np.mean(a[:, None] == b[None, :])
     assert auroc(a, b) == pytest.approx(brute)
+
+
+def _coverage(n: int, statistic: str, method: str, trials: int = 300) -> float:
+    """Share of ``trials`` normal samples of ``n`` seeds whose 95% interval covers the true value (0)."""
+    rng = np.random.default_rng(12345)
+    hits = 0
+    for i in range(trials):
+        _, low, high = stats.interval(rng.normal(size=n), statistic, method=method, seed=i, reps=1000)
+        hits += low <= 0.0 <= high
+    return hits / trials
+
+
+def test_percentile_bootstrap_of_three_seeds_is_min_max_and_undercovers():
+    """The reason `report paper` uses t intervals: with 3 seeds the 95% percentile interval of the
+    mean is (to interpolation) [min, max], which covers the true mean 75% of the time at most."""
+    x = np.array([0.1, 0.5, 0.9])
+    _, low, high = stats.interval(x, "mean")
+    assert low == pytest.approx(x.min(), abs=0.02) and high == pytest.approx(x.max(), abs=0.02)
+    assert _coverage(3, "mean", "percentile") < 0.8
+    assert _coverage(5, "mean", "percentile") < 0.88
+
+
+@pytest.mark.parametrize("n", [3, 5, 10])
+@pytest.mark.parametrize("statistic", ["mean", "iqm"])
+def test_t_intervals_hold_their_coverage_with_few_seeds(n, statistic):
+    """Simulated coverage of nominal 95% with 3, 5 and 10 seeds (normal data): >= 0.9 for the mean
+    (Student's t, exact for normal data) and the IQM (t over its bootstrap standard error)."""
+    cover = _coverage(n, statistic, "t")
+    assert 0.9 <= cover <= 0.99, cover
+
+
+def test_t_interval_by_hand_and_deterministic():
+    from scipy.stats import t as student
+    x = [1.0, 2.0, 4.0]
+    point, low, high = stats.interval(x, "mean", method="t")
+    half = student.ppf(0.975, 2) * np.std(x, ddof=1) / np.sqrt(3)
+    assert (point, low, high) == pytest.approx((7 / 3, 7 / 3 - half, 7 / 3 + half))
+    y = np.arange(8.0) ** 1.5
+    assert stats.interval(y, "iqm", method="t") == stats.interval(y, "iqm", method="t")
+    assert stats.curve_band(np.c_[y, y], "iqm", method="t")[1][0] == pytest.approx(stats.interval(y, "iqm", method="t")[1])
+    with pytest.raises(ValueError, match="method"):
+        stats.interval(x, method="bca")
+    # Welch's interval of a difference of means
+    d, lo, hi = stats.difference_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0, 8.0], method="t")
+    assert d == pytest.approx(3.0) and lo < 3.0 < hi
+
+
+def test_paired_permutation_p():
+    a = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
+    assert stats.permutation_p(a, a + 1.0) == pytest.approx(2 / 2 ** 5)     # every seed better: the exact minimum
+    assert stats.permutation_p(a, a) == 1.0
+    assert stats.permutation_p(a, a + 1.0) == stats.permutation_p(a, a + 1.0)   # deterministic
+    assert np.isnan(stats.permutation_p([0.1], [0.2]))
+    assert stats.permutation_p([0.1, 0.2, 0.3], [0.5, 0.6, 0.7], paired=False) == pytest.approx(0.1)  # 2 of 20 splits

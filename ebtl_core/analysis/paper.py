@@ -16,8 +16,11 @@ Definitions (docs/report.md says why):
 * Guidance rates: over all steps, correct = teacher actions in familiar states / steps, incorrect =
   teacher actions in unfamiliar states / steps; over teacher steps, correct = those in familiar
   states / teacher actions.
-* Every aggregate: mean and IQM over seeds with 95% stratified-bootstrap intervals
-  (``ebtl_core.analysis.stats``), and the seed count.
+* Every aggregate: mean and IQM over seeds with 95% t intervals (``INTERVALS``: Student's t over
+  the seeds' standard error, the IQM's from its bootstrap; ``ebtl_core.analysis.stats``), and the
+  seed count. Reports written before this used the percentile bootstrap.
+* Two configurations compared by seed (a method and no transfer, transfer-grid): a paired
+  permutation test's p-value; students of two teachers (regularisation): an unpaired one.
 """
 from __future__ import annotations
 
@@ -38,6 +41,15 @@ from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
+
+#: the interval method of every aggregate of the report (``stats.METHODS``): "t" holds its 95% coverage
+#: with 3 to 10 seeds, where the percentile bootstrap covers 0.75 / 0.83 / 0.89 (tests/test_stats.py)
+INTERVALS = "t"
+INTERVALS_TEXT = ("95% t intervals (Student's t over the seeds' standard error; the IQM's from 2000 bootstrap "
+                  "resamples)")
+
+#: the p-value column of a method against no transfer, paired by seed
+P_PAIRED = "p vs no transfer (paired by seed)"
 
 #: one colour per method, the same in every figure
 METHOD_COLORS = dict(zip(BUILTIN, ["#7f7f7f", "#1f77b4", "#9467bd", "#8c564b", "#2ca02c", "#d62728"]))
@@ -108,9 +120,15 @@ def _fmt_ci(point, low, high, digits=3) -> str:
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
+def _cell_text(value) -> str:
+    """A table cell's markdown: one line, its pipes escaped (``\\|``) so that a ``|`` in a header, a
+    value or a run name never splits the row."""
+    return " ".join(str(value).splitlines()).replace("\\", "\\\\").replace("|", "\\|")
+
+
 def _table(rows: list[dict], columns: list[str]) -> str:
-    head = "| " + " | ".join(columns) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
-    return head + "".join("| " + " | ".join(str(r.get(c, "")) for c in columns) + " |\n" for r in rows)
+    head = "| " + " | ".join(map(_cell_text, columns)) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
+    return head + "".join("| " + " | ".join(_cell_text(r.get(c, "")) for c in columns) + " |\n" for r in rows)
 
 
 #: configuration keys the paper's items have columns of their own for (or that the env column names)
@@ -196,12 +214,15 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
     missing)."""
     table = table.copy()
     table["rtp"] = np.nan
+    table["none_auc"] = np.nan
     for _, g in table.groupby(["env", "steps", "teacher", "setting"], dropna=False):
         none = g[g["method"] == "none"].groupby("seed")["auc"].mean()
         if none.empty:
             continue
-        base = g["seed"].map(none).fillna(none.mean())
+        own = g["seed"].map(none)
+        base = own.fillna(none.mean())
         table.loc[g.index, "rtp"] = 100.0 * (g["auc"] - base) / base.abs().where(base.abs() > 1e-9)
+        table.loc[g.index, "none_auc"] = own   # the same seed's no-transfer AUC (NaN: none of that seed)
     return table
 
 
@@ -211,7 +232,7 @@ def _key_cell(value):
 
 
 def _summary_rows(table: pd.DataFrame, by: list[str], values: list[str]) -> list[dict]:
-    summ = stats.summarize(table, by, values)
+    summ = stats.summarize(table, by, values, method=INTERVALS)
     rows = []
     for r in summ.to_dict("records"):
         row = {k: _key_cell(r[k]) for k in by}
@@ -264,7 +285,10 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     grid["teacher"] = grid["teacher"].map(names)
     by = _with_variant(grid, ["teacher", "decay", "q"])
     rows = _summary_rows(grid, by, ["auc", "rtp"])
-    summ = stats.summarize(grid, by, ["rtp"])
+    for row, (_, g) in zip(rows, grid.groupby(by, dropna=False)):   # summarize's groups, in its order
+        p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
+        row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
+    summ = stats.summarize(grid, by, ["rtp"], method=INTERVALS)
     plt = _plt()
     teachers = sorted(summ["teacher"].unique())
     fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.6), squeeze=False, sharey=True)
@@ -285,7 +309,10 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     axes[0][0].set_ylabel("relative transfer performance (%)")
     fig.suptitle(f"{env}: EBTL vs no transfer (mean, 95% CI; {int(summ['seeds'].min())}+ seeds per point)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"transfer_grid_{env}"))
-    sec.rows, sec.body = rows, _table(rows, list(rows[0]))
+    sec.rows, sec.body = rows, _table(rows, list(rows[0])) + (
+        f"\n{P_PAIRED}: AUC against the no-transfer run of the same seed, a two-sided paired permutation test "
+        "(`scipy.stats.permutation_test`, seeds' pairs swapped, exact up to 9,999 arrangements); with n seeds "
+        "it is at least 2 / 2^n (0.25 at 3 seeds, 0.0625 at 5).\n")
     none_auc = t.loc[t["method"] == "none", "auc"]
     if (none_auc < SMALL_BASELINE_AUC).any():  # a ratio over a near-zero baseline explodes; say so
         sec.body += (f"\nNo transfer's AUC is below {SMALL_BASELINE_AUC} in {int((none_auc < SMALL_BASELINE_AUC).sum())} of "
@@ -308,7 +335,7 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     t["decay"] = t["decay"].astype(float)
     by = _with_variant(t, ["teacher", "q", "decay"])   # decay schedules (and other variants) are never pooled either
     rows = _summary_rows(t, by, values)
-    summ = stats.summarize(t, by, values)
+    summ = stats.summarize(t, by, values, method=INTERVALS)
     several_decays = t["decay"].nunique() > 1
     if "variant" not in summ:
         summ = summ.assign(variant="")
@@ -381,7 +408,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
             seen[method] = k + 1
             for ax, (key, ylabel) in zip(axes[ti], keys):
                 grid, ys = _curves(store, sub, key=key)
-                mean, low, high = stats.curve_band(ys)
+                mean, low, high = stats.curve_band(ys, method=INTERVALS)
                 ax.plot(grid, mean, linestyle=ls, marker=marker, markevery=max(1, len(grid) // 10), markersize=4,
                         label=f"{label} ({len(ys)} seeds)", color=color(method))
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
@@ -394,7 +421,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
         if teacher is not None:
             axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
         axes[ti][0].legend(fontsize=6)
-    fig.suptitle(f"{env} (mean over seeds, 95% bootstrap band)", fontsize=9)
+    fig.suptitle(f"{env} (mean over seeds, 95% t band)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"curves_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     sec.runs = sorted(t["name"])
@@ -446,7 +473,7 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
         ax.set_ylabel("density")
         ax.legend(fontsize=6)
-        point, low, high = stats.interval(e["auroc"], "mean")
+        point, low, high = stats.interval(e["auroc"], "mean", method=INTERVALS)
         ood = store.ood_scores(tid)
         ood_fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
         ood_auc = stats.auroc(ood["phi"].to_numpy(float)[ood_fam], ood["phi"].to_numpy(float)[~ood_fam]) if len(ood) else float("nan")
@@ -469,7 +496,7 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                 "\nAUROC: the probability that a familiar state scores a higher phi than an unfamiliar one (ties "
                 "half; 0.5 = no separation, 1 = perfect), per student run over the target states it visited "
                 "(the teacher's phi and the env's familiar label of every recorded step), then the mean over "
-                "runs with its 95% bootstrap interval; 'OOD set': the same over the teacher's stored "
+                "runs with its 95% t interval; 'OOD set': the same over the teacher's stored "
                 "random-policy target states (`energy.ood_episodes`). KL estimator: both samples binned on a "
                 "shared 50-bin histogram over their joint range, empty bins smoothed by 1e-10 "
                 "(`ebtl_core/analysis/divergence.py`).\n")
@@ -478,6 +505,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
 
 
 def item_regularisation(store, table, env, out_dir, cmd) -> Section:
+    """Students of energy-regularised vs plain teachers, one row per (configuration, teacher): students
+    of two energy teachers with other energy settings (or other teacher runs) are never pooled."""
     sec = Section("regularisation", f"With vs without energy regularisation — {env}", "Fig. 5a",
                   command=cmd(["report", "regularisation"]))
     t = table[(table["env"] == env) & table["teacher"].notna()]
@@ -485,31 +514,42 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     if len({reg for _, reg in flags.values()}) < 2:
         sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
         return sec
-    t = t.assign(regularised=t["teacher"].map(lambda x: flags[int(x)][1]), decay=t["decay"].astype(float))
-    by = _with_variant(t, ["method", "q", "decay"]) + ["regularised"]   # EBTL's q / decay variants stay apart
+    names = _teacher_names(store, t)
+    t = t.assign(regularised=t["teacher"].map(lambda x: flags[int(x)][1]), decay=t["decay"].astype(float),
+                 teacher=t["teacher"].map(names))
+    # EBTL's q / decay variants stay apart, and so does every teacher (its energy settings, its run)
+    by = _with_variant(t, ["method", "q", "decay"]) + ["teacher", "regularised"]
     rows = _summary_rows(t, by, ["auc"])
-    summ = stats.summarize(t, by, ["auc"])
+    summ = stats.summarize(t, by, ["auc"], method=INTERVALS)
     if "variant" not in summ:
         summ = summ.assign(variant="")
+    teachers = sorted(set(summ["teacher"]), key=lambda n: (bool(summ.loc[summ["teacher"] == n, "regularised"].iloc[0]), n))
+    markers = ["o", "s", "^", "D", "v", "P", "X"]
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
     configs = sorted({(m, q, d, v) for m, q, d, v in zip(summ["method"], summ["q"], summ["decay"], summ["variant"])},
                      key=lambda c: (method_order(c[0]), str(c[1:])))
+    width = 0.6 / max(1, len(teachers))
     for i, (m, q, d, v) in enumerate(configs):
-        for reg, off in ((True, -0.15), (False, 0.15)):
+        for k, teacher in enumerate(teachers):
             r = summ[(summ["method"] == m) & (summ["q"].fillna(-9) == (q if q == q else -9))
                      & (summ["decay"].fillna(-9) == (d if d == d else -9)) & (summ["variant"] == v)
-                     & (summ["regularised"] == reg)]
+                     & (summ["teacher"] == teacher)]
             if r.empty:
                 continue
             r = r.iloc[0]
             err = np.nan_to_num([[r["auc_mean"] - r["auc_mean_low"]], [r["auc_mean_high"] - r["auc_mean"]]])
-            ax.errorbar(i + off, r["auc_mean"], yerr=err, fmt="o", color=color(m), capsize=3,
-                        mfc=color(m) if reg else "white")
+            ax.errorbar(i - 0.3 + width * (k + 0.5), r["auc_mean"], yerr=err, fmt=markers[k % len(markers)], color=color(m),
+                        capsize=3, mfc=color(m) if r["regularised"] else "white")
+    for k, teacher in enumerate(teachers):   # which marker is which teacher
+        reg = bool(summ.loc[summ["teacher"] == teacher, "regularised"].iloc[0])
+        ax.plot([], [], markers[k % len(markers)], color="k", mfc="k" if reg else "white",
+                label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
     labels = [method_name(m) + (f"\nq={q:g}" if m == "ebtl" and q == q else "") + (f"\n{v}" if v else "")
               for m, q, _, v in configs]
     ax.set_xticks(range(len(configs)), labels, fontsize=6)
     ax.set_ylabel("AUC (mean evaluation return)")
+    ax.legend(fontsize=6)
     ax.set_title(f"{env}: filled = energy-regularised teacher, open = plain (mean, 95% CI)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"regularisation_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0])) + _regularisation_differences(t, by)
@@ -518,23 +558,28 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
 
 
 def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
-    """Per configuration with students of both teachers: AUC with the energy-regularised teacher minus
-    AUC with the plain one, its 95% two-group bootstrap interval (``stats.difference_interval``)."""
-    keys = [k for k in by if k != "regularised"]
+    """Per configuration, for each pair of a plain and an energy-regularised teacher with students of
+    it: AUC with the energy teacher minus AUC with the plain one, its 95% Welch t interval
+    (``stats.difference_interval``) and an unpaired permutation test's p-value."""
+    keys = [k for k in by if k not in ("regularised", "teacher")]
     rows = []
     for key, g in t.groupby(keys, dropna=False, sort=True):
         regularised = g["regularised"].astype(bool)
-        plain, energy = g.loc[~regularised, "auc"], g.loc[regularised, "auc"]
-        if plain.empty or energy.empty:
-            continue
-        row = {k: _key_cell(v) for k, v in zip(keys, key)}
-        row["AUC energy − plain, mean [95% CI]"] = _fmt_ci(*stats.difference_interval(plain, energy, "mean"))
-        row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
-        rows.append(row)
+        for plain_teacher, plain in g[~regularised].groupby("teacher", sort=True):
+            for energy_teacher, energy in g[regularised].groupby("teacher", sort=True):
+                row = {k: _key_cell(v) for k, v in zip(keys, key)}
+                row["plain teacher"], row["energy teacher"] = plain_teacher, energy_teacher
+                row["AUC energy − plain, mean [95% CI]"] = _fmt_ci(*stats.difference_interval(
+                    plain["auc"], energy["auc"], "mean", method=INTERVALS))
+                p = stats.permutation_p(plain["auc"], energy["auc"], paired=False)
+                row["p (permutation)"] = "–" if p != p else f"{p:.3f}"
+                row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
+                rows.append(row)
     if not rows:
         return ""
-    return ("\nThe difference per configuration (each teacher's students resampled on their own; an interval "
-            "that excludes 0 says the energy-regularised teacher changed that method's AUC):\n\n"
+    return ("\nThe difference per configuration and pair of teachers (each teacher's students on their own: "
+            "Welch's t interval, and a two-sided permutation test of the students' labels; an interval that "
+            "excludes 0 says the energy-regularised teacher changed that method's AUC):\n\n"
             + _table(rows, list(rows[0])))
 
 
@@ -645,10 +690,10 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         row = dict(zip(by, keys))
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
-            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean"))
+            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
         if frame["saturation"].notna().any():   # a network without a tanh head (towers) shows "–"
             measured = g["saturation"].dropna()
-            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean"))
+            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
             row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
         reached = g["first_09"].dropna()
         row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
@@ -658,7 +703,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                                 "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
                                 "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
                                 "than an unfamiliar one, over the teacher's labelled random-policy target states "
-                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% bootstrap interval. "
+                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval. "
                                 "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
                                 "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
                                 f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
@@ -701,17 +746,20 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
 # ---------------------------------------------------------------- the report
 
 def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
-                 pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None) -> list[Section]:
+                 pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None,
+                 db: str | None = None) -> list[Section]:
     """Every paper item the selected runs can fill (per target env), in the paper's order.
     ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
-    ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes)."""
+    ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes).
+    ``db``: the database URL the items' commands name (``--db``). Each section's ``runs`` name every
+    run with its id and recipe hash."""
     say = on_progress or (lambda message: None)
     out = Path(out)
     figs = out / "figures"
 
     def cmd(args):
         return _cmd([*args, *[a for s in study_args for a in ("--study", s)],
-                     *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
+                     *(["--pool-teacher-seeds"] if pool_teacher_seeds else []), *(["--db", db] if db else [])])
     transfers = runs[runs["kind"] == "transfer"].reset_index(drop=True)
     teacher_ids = set(transfers["teacher_run_id"].dropna().astype(int)) | set(runs.loc[runs["kind"] == "teacher", "id"])
     teachers = pd.DataFrame([store.get_run(int(i)) for i in sorted(teacher_ids)])
@@ -737,23 +785,84 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         sections.append(item_teachers(store, teachers, cmd))
         sections.append(item_tables(store, transfers if not transfers.empty else teachers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
+    known = {r["name"]: r for r in [*runs.to_dict("records"), *teachers.to_dict("records")]}
+    for sec in sections:
+        sec.runs = [run_ref(known[n]) if n in known else n for n in sec.runs]
     return sections
 
 
-def write_report(sections: list[Section], out: Path, title: str, definitions: str) -> tuple[Path, Path]:
+def run_ref(run: dict) -> str:
+    """``name (#id, recipe <hash>)``: a run as the page lists it, findable by id and recipe."""
+    digest = str(run.get("recipe_hash") or "")[:12]
+    return f"{run['name']} (#{run['id']}" + (f", recipe {digest})" if digest else ")")
+
+
+def seed_note(store, runs: pd.DataFrame, pool_teacher_seeds: bool) -> str:
+    """What the students' intervals cover: student seeds only where every row's students share one
+    teacher run (one teacher seed), student and teacher seeds where rows pool teacher seeds."""
+    ids = {int(t) for t in runs.loc[runs["kind"] == "transfer", "teacher_run_id"].dropna()} if "kind" in runs else set()
+    if not ids:
+        return ""
+    pooled = {}
+    if pool_teacher_seeds:
+        for tid, (row, _) in _pooled_teachers(store, ids).items():
+            pooled.setdefault(row, []).append(tid)
+    if not any(len(m) > 1 for m in pooled.values()):
+        return ("The students' intervals cover student seeds only: every row's students share one teacher run "
+                "(one teacher seed), so a teacher's own seed-to-seed variation is not in them.")
+    return ("Rows whose teacher label names several teacher seeds (`--pool-teacher-seeds`) cover student and "
+            "teacher seeds together; every other row's students share one teacher run, and its interval covers "
+            "student seeds only.")
+
+
+def _code(text: str) -> str:
+    """``text`` as a markdown code span (a longer fence where it holds backticks)."""
+    fence = "``" if "`" in text else "`"
+    return f"{fence} {text} {fence}" if fence == "``" else f"`{text}`"
+
+
+def provenance(store, runs: pd.DataFrame, command: str, pool_teacher_seeds: bool = False,
+               generated: str | None = None) -> str:
+    """The page's provenance, as a markdown list: ebtl's version and git revision, the database (its
+    password masked), the machine (``provenance.platform_summary``), the date, the one command that
+    rebuilds the whole page, what the intervals are, and what they cover."""
+    import datetime
+
+    from ebtl_core.provenance import git_revision, numeric_platform, platform_summary, version_text
+    rev = git_revision()
+    when = generated or datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    lines = [f"- version and git revision: {version_text()}" + ("" if rev else " (not a git checkout: no revision)"),
+             f"- database: {_code(store.display_url)}" + (" (password masked)" if ":***@" in store.display_url else ""),
+             f"- machine: {platform_summary(numeric_platform())}",
+             f"- generated: {when}",
+             f"- rebuild this page: {_code(command)}",
+             f"- intervals: {INTERVALS_TEXT}; p-values: permutation tests (`scipy.stats.permutation_test`)"]
+    note = seed_note(store, runs, pool_teacher_seeds)
+    if note:
+        lines.append(f"- {note}")
+    return "**Provenance**\n\n" + "\n".join(lines) + "\n"
+
+
+def write_report(sections: list[Section], out: Path, title: str, definitions: str,
+                 provenance: str = "") -> tuple[Path, Path]:
+    """``report.md`` and ``index.html`` of ``sections``; ``provenance`` (markdown, see :func:`provenance`)
+    under the title. The HTML is the markdown rendered by markdown-it-py (CommonMark and its tables,
+    raw HTML off: a name from the database is text)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     def text(value: str) -> str:   # names come from the database: no raw HTML in the markdown either
         return html.escape(value, quote=False)
-    md = [f"# {text(title)}\n", definitions, ""]
-    parts = [f"<h1>{html.escape(title)}</h1>", f"<div class='defs'>{_md_to_html(definitions)}</div>"]
+    md = [f"# {text(title)}\n", *([provenance] if provenance else []), definitions, ""]
+    parts = [f"<h1>{html.escape(title)}</h1>",
+             *([f"<div class='provenance'>{_md_to_html(provenance)}</div>"] if provenance else []),
+             f"<div class='defs'>{_md_to_html(definitions)}</div>"]
     for s in sections:
         md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
         parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
                      f"<code>{html.escape(s.command)}</code>.</em></p>")
         if s.missing and not s.figures:
             md.append(f"> Not filled by these studies: {text(s.missing)}\n")
-            parts.append(f"<p class='missing'>Not filled by these studies: {html.escape(s.missing)}</p>")
+            parts.append(f"<p class='missing'>Not filled by these studies: {_md_inline(s.missing)}</p>")
             continue
         for fig in s.figures:
             rel = fig.relative_to(out)
@@ -769,32 +878,22 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
     (out / "report.md").write_text("\n".join(md), encoding="utf-8")
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}img{max-width:100%}"
              "table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:2px 6px}"
-             ".missing{color:#a40}code{background:#f4f4f4}")
+             ".missing{color:#a40}code{background:#f4f4f4}th{background:#f4f4f4}"
+             ".provenance{font-size:.85em;background:#fafafa;border:1px solid #ddd;padding:0 1em}"
+             "table{display:block;overflow-x:auto}")
     (out / "index.html").write_text(encoding="utf-8", data=f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
                                     f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
     return out / "index.html", out / "report.md"
 
 
-def _md_to_html(text: str) -> str:
-    """The little markdown the report writes: tables, bold lines and paragraphs."""
-    out, rows = [], []
+def _md_inline(text: str) -> str:
+    """One line of the report's markdown (code spans, emphasis) as inline HTML, raw HTML escaped."""
+    from markdown_it import MarkdownIt
+    return MarkdownIt("commonmark", {"html": False}).renderInline(text)
 
-    def flush():
-        if rows:
-            head, *body = rows
-            out.append("<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in head) + "</tr>"
-                       + "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body)
-                       + "</table>")
-            rows.clear()
-    for line in text.splitlines():
-        if line.startswith("|"):
-            cells = [c.strip() for c in line.strip().strip("|").split("|")]
-            if not all(set(c) <= {"-", ":"} for c in cells):
-                rows.append(cells)
-            continue
-        flush()
-        if line.strip():
-            t = html.escape(line.strip())
-            out.append(f"<p><b>{t.strip('*')}</b></p>" if t.startswith("**") else f"<p>{t}</p>")
-    flush()
-    return "".join(out)
+
+def _md_to_html(text: str) -> str:
+    """The report's markdown as HTML: markdown-it-py's CommonMark with GFM tables (``\\|`` in a cell is
+    a pipe, not a column), raw HTML off (escaped as text)."""
+    from markdown_it import MarkdownIt
+    return MarkdownIt("commonmark", {"html": False}).enable("table").render(text)

@@ -35,6 +35,10 @@ import pandas as pd
 #: the statistics an interval can be computed for
 STATISTICS = ("mean", "iqm")
 
+#: interval methods: "percentile" (the percentile bootstrap, rliable's) and "t" (Student's t over the
+#: seeds' standard error; the IQM's standard error from the bootstrap), which `ebtl report paper` uses
+METHODS = ("percentile", "t")
+
 #: default bootstrap resamples (rliable's default for figures and profiles; enough for 95% bounds to
 #: about +-0.01 of the spread of the statistic); ``reps`` raises it
 DEFAULT_REPS = 2000
@@ -56,7 +60,9 @@ def iqm(x, axis: int | None = None) -> float | np.ndarray:
     return float(out) if axis is None else np.asarray(out, dtype=float)
 
 
-def _check(statistic: str, confidence: float, reps: int) -> None:
+def _check(statistic: str, confidence: float, reps: int, method: str = "percentile") -> None:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
     if statistic not in STATISTICS:
         raise ValueError(f"statistic must be one of {', '.join(STATISTICS)}, not {statistic!r}")
     if not 0.0 < confidence < 1.0:
@@ -86,14 +92,32 @@ def _bounds(boot: np.ndarray, confidence: float, axis: int = 0) -> tuple:
     return low, high
 
 
+def _t_quantile(confidence: float, df):
+    from scipy.stats import t
+    return t.ppf((1.0 + confidence) / 2.0, df)
+
+
+def _se(a: np.ndarray, statistic: str, boot: np.ndarray | None, axis: int = 0):
+    """The standard error of ``statistic`` over ``a`` (seeds along ``axis``): the mean's is s / sqrt(n)
+    (ddof=1); the IQM's (with 4 or more seeds; with fewer it is the mean) is the standard deviation of
+    its bootstrap resamples ``boot`` times sqrt(n / (n - 1)), the factor by which the bootstrap
+    under-states the mean's variance."""
+    n = a.shape[axis]
+    if statistic == "mean" or n < 4:
+        return np.std(a, axis=axis, ddof=1) / np.sqrt(n)
+    return np.std(boot, axis=0, ddof=1) * np.sqrt(n / (n - 1.0))
+
+
 def interval(x, statistic: str = "mean", confidence: float = 0.95, reps: int = DEFAULT_REPS,
-             seed: int = 0) -> tuple[float, float, float]:
-    """``(point, low, high)`` of ``statistic`` ("mean" or "iqm") over one group's per-seed values,
-    with a ``confidence`` percentile-bootstrap interval from ``reps`` resamples drawn by
-    ``numpy.random.default_rng(seed)``: ``rng.integers(0, n, size=(reps, n))`` picks the seeds of
-    each resample. NaN values are dropped first; one value gives ``(value, nan, nan)``, none gives
-    ``(nan, nan, nan)``."""
-    _check(statistic, confidence, reps)
+             seed: int = 0, method: str = "percentile") -> tuple[float, float, float]:
+    """``(point, low, high)`` of ``statistic`` ("mean" or "iqm") over one group's per-seed values.
+    ``method="percentile"``: a ``confidence`` percentile-bootstrap interval from ``reps`` resamples
+    drawn by ``numpy.random.default_rng(seed)``: ``rng.integers(0, n, size=(reps, n))`` picks the
+    seeds of each resample. ``method="t"``: ``point +- t_{n-1} x se`` (Student's t quantile with
+    n - 1 degrees of freedom; ``se`` as :func:`_se`, the IQM's from the same resamples), which holds
+    its coverage with 3 to 10 seeds where the percentile bootstrap does not (docs/statistics.md).
+    NaN values are dropped first; one value gives ``(value, nan, nan)``, none gives ``(nan, nan, nan)``."""
+    _check(statistic, confidence, reps, method)
     a = _values(x)
     n = a.size
     if n == 0:
@@ -101,19 +125,25 @@ def interval(x, statistic: str = "mean", confidence: float = 0.95, reps: int = D
     point = _stat(a, statistic)
     if n == 1:
         return point, float("nan"), float("nan")
+    if method == "t":
+        boot = _boot(np.random.default_rng(seed), a, statistic, reps) if statistic == "iqm" and n >= 4 else None
+        half = float(_t_quantile(confidence, n - 1)) * float(_se(a, statistic, boot))
+        return float(point), float(point - half), float(point + half)
     low, high = _bounds(_boot(np.random.default_rng(seed), a, statistic, reps), confidence)
     return point, float(low), float(high)
 
 
 def difference_interval(before, after, statistic: str = "mean", confidence: float = 0.95,
-                        reps: int = DEFAULT_REPS, seed: int = 0) -> tuple[float, float, float]:
+                        reps: int = DEFAULT_REPS, seed: int = 0, method: str = "percentile") -> tuple[float, float, float]:
     """``(point, low, high)`` of ``statistic(after) - statistic(before)`` for two independent groups of
     per-seed values (runs of two configurations), with a percentile-bootstrap interval: each
     resample draws each group's seeds with replacement from that group alone (``before`` first,
     then ``after``, from one ``default_rng(seed)``), as ``scipy.stats.bootstrap`` with two unpaired
     samples. An interval that excludes 0 says the two differ at that confidence. NaN values are
-    dropped; a group with one value gives NaN bounds, an empty one all NaN."""
-    _check(statistic, confidence, reps)
+    dropped; a group with one value gives NaN bounds, an empty one all NaN. ``method="t"``: Welch's
+    interval, ``point +- t_df x sqrt(se_a^2 + se_b^2)`` with the Welch-Satterthwaite degrees of
+    freedom (each ``se`` as in :func:`interval`)."""
+    _check(statistic, confidence, reps, method)
     a, b = _values(before), _values(after)
     if a.size == 0 or b.size == 0:
         return (float("nan"),) * 3
@@ -122,6 +152,14 @@ def difference_interval(before, after, statistic: str = "mean", confidence: floa
         return point, float("nan"), float("nan")
     rng = np.random.default_rng(seed)
     boot_a = _boot(rng, a, statistic, reps)   # before first: the order of the draws is documented
+    if method == "t":
+        va = float(_se(a, statistic, boot_a)) ** 2
+        vb = float(_se(b, statistic, _boot(rng, b, statistic, reps))) ** 2
+        if va + vb == 0.0:
+            return float(point), float(point), float(point)
+        df = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1))
+        half = float(_t_quantile(confidence, df)) * float(np.sqrt(va + vb))
+        return float(point), float(point - half), float(point + half)
     low, high = _bounds(_boot(rng, b, statistic, reps) - boot_a, confidence)
     return point, float(low), float(high)
 
@@ -157,7 +195,7 @@ def stratified_interval(groups: Mapping[str, object], statistic: str = "mean", c
 
 
 def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence: float = 0.95,
-              reps: int = DEFAULT_REPS, seed: int = 0) -> pd.DataFrame:
+              reps: int = DEFAULT_REPS, seed: int = 0, method: str = "percentile") -> pd.DataFrame:
     """Per group of ``by`` (NaN keys are a group, as in :func:`ebtl_core.analysis.metrics.aggregate`):
     for each of ``values`` the columns ``<v>_mean``, ``<v>_mean_low``, ``<v>_mean_high``, ``<v>_std``
     (ddof=1, as ``aggregate``), ``<v>_iqm``, ``<v>_iqm_low``, ``<v>_iqm_high``, then ``seeds`` (rows
@@ -172,8 +210,8 @@ def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence:
         row: dict[str, float] = {}
         for v in values:
             x = sub[v].to_numpy(dtype=float)
-            mean, m_lo, m_hi = interval(x, "mean", confidence, reps, seed)
-            point, i_lo, i_hi = interval(x, "iqm", confidence, reps, seed)
+            mean, m_lo, m_hi = interval(x, "mean", confidence, reps, seed, method)
+            point, i_lo, i_hi = interval(x, "iqm", confidence, reps, seed, method)
             finite = _values(x)
             row.update({f"{v}_mean": mean, f"{v}_mean_low": m_lo, f"{v}_mean_high": m_hi,
                         f"{v}_std": float(finite.std(ddof=1)) if finite.size > 1 else float("nan"),
@@ -187,14 +225,15 @@ def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence:
 
 
 def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: int = DEFAULT_REPS,
-               seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               seed: int = 0, method: str = "percentile") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-point ``statistic`` of learning curves (``curves``: [seeds, points], e.g. evaluation returns
     on a common step grid) with a percentile-bootstrap band: ``(point, low, high)``, arrays of length
     ``points``. A resample draws whole seeds (a seed's curve stays together), the same draws at every
     point, so point ``j`` equals :func:`interval` of ``curves[:, j]`` with the same ``seed``. A point
     with NaN values (a seed without that evaluation) is :func:`interval` of its other values; the
-    bounds are NaN where fewer than two seeds have a value."""
-    _check(statistic, confidence, reps)
+    bounds are NaN where fewer than two seeds have a value. ``method="t"``: each point's interval is
+    :func:`interval`'s t interval."""
+    _check(statistic, confidence, reps, method)
     c = np.asarray(curves, dtype=float)
     if c.ndim == 1:
         c = c[:, None]
@@ -215,13 +254,18 @@ def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: 
             for start in range(0, whole.size, step):
                 cols = whole[start:start + step]
                 boot = _stat(c[:, cols][idx], statistic, axis=1)  # [reps, len(cols)]
-                low[cols], high[cols] = _bounds(boot, confidence)
+                if method == "t":
+                    half = _t_quantile(confidence, n - 1) * _se(c[:, cols], statistic, boot)
+                    low[cols], high[cols] = point[cols] - half, point[cols] + half
+                else:
+                    low[cols], high[cols] = _bounds(boot, confidence)
     for j in np.flatnonzero(holes):
-        point[j], low[j], high[j] = interval(c[:, j], statistic, confidence, reps, seed)
+        point[j], low[j], high[j] = interval(c[:, j], statistic, confidence, reps, seed, method)
     return point, low, high
 
 
-__all__ = ["STATISTICS", "DEFAULT_REPS", "iqm", "interval", "stratified_interval", "summarize", "curve_band"]
+__all__ = ["STATISTICS", "METHODS", "DEFAULT_REPS", "iqm", "interval", "difference_interval", "stratified_interval",
+           "summarize", "curve_band", "permutation_p", "auroc"]
 
 
 def auroc(positive, negative) -> float:
@@ -237,3 +281,35 @@ def auroc(positive, negative) -> float:
     ranks = rankdata(np.concatenate([pos, neg]))
     u = ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0
     return float(u / (pos.size * neg.size))
+
+
+def permutation_p(a, b, paired: bool = True, reps: int = 9999, seed: int = 0) -> float:
+    """Two-sided p-value of "``a`` and ``b`` have the same mean" by a permutation test
+    (``scipy.stats.permutation_test``, statistic mean(b) - mean(a), ``random_state=seed``).
+    ``paired=True``: ``a[i]`` and ``b[i]`` are one seed's two runs, and a permutation swaps them
+    within seeds (``permutation_type="samples"``; 2**n arrangements, enumerated exactly up to
+    ``reps``); pairs with a NaN are dropped. ``paired=False``: the pooled values are relabelled
+    (``"independent"``). NaN with fewer than two pairs (or values per side). With n seeds the
+    smallest paired p-value is 2 / 2**n (0.25 at 3 seeds, 0.0625 at 5)."""
+    from scipy.stats import permutation_test
+
+    if paired:
+        x, y = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+        if x.size != y.size:
+            raise ValueError(f"paired samples need as many values each, not {x.size} and {y.size}")
+        keep = ~(np.isnan(x) | np.isnan(y))
+        x, y = x[keep], y[keep]
+        if x.size < 2:
+            return float("nan")
+    else:
+        x, y = _values(a), _values(b)
+        if x.size < 2 or y.size < 2:
+            return float("nan")
+    if np.all(np.concatenate([x, y]) == x[0]):
+        return 1.0
+
+    def statistic(u, v, axis):
+        return np.mean(v, axis=axis) - np.mean(u, axis=axis)
+    res = permutation_test((x, y), statistic, permutation_type="samples" if paired else "independent",
+                           vectorized=True, n_resamples=int(reps), alternative="two-sided", random_state=seed)
+    return float(min(1.0, res.pvalue))
