@@ -23,10 +23,21 @@ def ebtl(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
+#: built once per test session: each module that imports the fixture gets a fixture of its own, and
+#: they share this
+_BUILT: dict = {}
+
+
 @pytest.fixture(scope="session")
 def tiny_db(tmp_path_factory):
     """(SQLite URL, its folder): the teacher (run 1) and its EBTL student (run 2), checkpoints in
     ``ebtl-artifacts/`` next to the file."""
+    if "db" not in _BUILT:
+        _BUILT["db"] = _build(tmp_path_factory)
+    return _BUILT["db"]
+
+
+def _build(tmp_path_factory):
     d = tmp_path_factory.mktemp("tiny-runs")
     url = f"sqlite:///{d / 'runs.db'}"
     saved = os.environ.pop("EBTL_ARTIFACTS", None)   # checkpoints next to the database file
