@@ -35,7 +35,9 @@ def test_list_methods_needs_no_recipe():
     res = ebtl("transfer", "--list-methods")
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
-    assert [line.split()[0] for line in lines] == ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl"]
+    names = [line.split()[0] for line in lines]
+    # the paper's six in table order, then ebtl_auto (its order 6); a plugin another test defined may follow
+    assert names[:7] == ["none", "aa", "finetune", "ksrl", "jsrl", "ebtl", "ebtl_auto"]
     res = ebtl("transfer")   # without it a recipe is still required
     assert res.exit_code == 2 and "RECIPE" in res.output.upper()
 
