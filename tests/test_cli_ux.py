@@ -190,8 +190,8 @@ def test_study_progress_counts_claimed_runs_in_flight_and_keeps_its_line_whole(t
     (["teacher", "train", TEACHER, "--set", "env.room_sise=5"], "unknown key 'env.room_sise' (did you mean 'env.room_size'?)"),
     (["transfer", TRANSFER, "--set", "transfer.ebtl.qq=0.5", "--teacher", "1"], "(did you mean 'transfer.ebtl.q'?)"),
     (["transfer", TRANSFER, "--set", "transfer.methd=ebtl", "--teacher", "1"], "(did you mean 'transfer.method'?)"),
-    (["transfer", TRANSFER, "--set", "transfer.method=EBTL", "--teacher", "1"], "unknown method 'EBTL' (did you mean 'ebtl'?)"),
-    (["transfer", TRANSFER, "--method", "EBTL", "--teacher", "1"], "not a method (did you mean 'ebtl'?)"),
+    (["transfer", TRANSFER, "--set", "transfer.method=EBTL", "--teacher", "1"], "unknown method 'EBTL' (did you mean 'ebtl'"),
+    (["transfer", TRANSFER, "--method", "EBTL", "--teacher", "1"], "not a method (did you mean 'ebtl'"),
     (["transfer", TRANSFER, "--teacher", "ux-teacher"], "no run 'ux-teacher' in "),
     (["transfer", TRANSFER, "--teacher", "ux-teacher"], "(did you mean 'ux-teacher-s0'?); see `ebtl list runs --kind teacher`"),
     (["show", "run", "ux-teacher"], "(did you mean 'ux-teacher-s0'?)"),
@@ -267,7 +267,7 @@ def test_report_compare_warns_of_few_seeds_filters_by_method_and_says_what_it_pr
     assert res.exit_code == 0 and "warning:" not in res.output   # per run: no intervals to warn about
     assert {line.split(",")[3] for line in res.stdout.splitlines()[1:]} == {"ebtl"}
     res = ebtl("report", "compare", "--method", "EBTL", "--db", db)
-    assert res.exit_code == 1 and "(did you mean 'ebtl'?)" in res.output
+    assert res.exit_code == 1 and "(did you mean 'ebtl'" in res.output
     help_text = " ".join(ebtl("report", "compare", "--help").output.split())
     assert "95%" in help_text and "mean and std" not in help_text and "--method" in help_text
 

@@ -111,7 +111,7 @@ grids:
     assert "overcooked-simple-OTF-fromO" in md                       # the setup's own label
     for title in ("Evaluation returns", "Energy-score distributions", "Teacher checkpoints"):
         assert title in md, title
-    assert "KL(source || target)" in md                               # the source-target divergence per setup
+    assert "KL(source \\|\\| target)" in md                            # the source-target divergence per setup
     assert check_html(out / "index.html") >= 2
 
 
