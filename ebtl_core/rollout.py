@@ -26,6 +26,8 @@ from ebtl_core.nets import ActorCritic, masked_log_probs
 # on one CPU thread: 8 copies of a 9x9 grid, forward 0.47 ms native vs 0.84 ms oneDNN; at 16 copies
 # oneDNN wins), so small-batch rollouts switch oneDNN off. The update's minibatches keep it.
 ONEDNN_MIN_BATCH = 16
+#: the per-step record columns a Collector gathers itself (a method's own step_fields come on top)
+STANDARD_RECORDS = ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution", "agent_cell", "agent_dir")
 
 
 @contextlib.contextmanager
@@ -112,8 +114,7 @@ class Collector:
         self.bufs: dict[str, list] = {k: [] for k in ("obs", "mask", "act", "logp", "slogp", "val", "nval", "rew", "term",
                                                       "done", "guided", "tlogp")}
         # per-step record columns the rollout buffers above do not already hold
-        self.rec: dict[str, list] = {k: [] for k in ("episode_step", "familiar", "phi", "tau", "delta", "in_distribution",
-                                                     "agent_cell", "agent_dir")}
+        self.rec: dict[str, list] = {k: [] for k in STANDARD_RECORDS}
         self.extra_fields = tuple(method.step_fields)  # a method's own per-step record fields
         for k in self.extra_fields:
             self.rec[k] = []
@@ -252,9 +253,6 @@ def collect(env, cursor: EnvCursor, student: ActorCritic, method: Method, teache
                      energy_cfg).run(student)
 
 
-_STANDARD = frozenset(("episode_step", "familiar", "phi", "tau", "delta", "in_distribution", "agent_cell", "agent_dir"))
-
-
 def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_step: int, n: int,
                  has_teacher: bool) -> dict[str, np.ndarray]:
     """The per-step rows of one rollout, time-major (step t, copy i at row t * n + i). Columns a run
@@ -283,7 +281,7 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
         out["delta"] = np.repeat(np.asarray(rec["delta"], dtype=np.float64), n)
         out["in_distribution"] = np.concatenate(rec["in_distribution"])
     for k, parts in rec.items():  # a method's own fields (Method.step_fields): a value per copy per step
-        if k not in _STANDARD and parts:
+        if k not in STANDARD_RECORDS and parts:
             if len(parts) != horizon:
                 raise RuntimeError(f"the method's step field {k!r} came on {len(parts)} of {horizon} steps of a "
                                    f"recorded rollout: teacher_acts must return its step_fields on every step")

@@ -34,7 +34,8 @@ _FLOATS = {"phi", "tau", "delta", "reward"}
 _FLAGS = {"in_distribution", "guided", "familiar", "correct", "done"}
 #: The step columns, in their frame order, with their kind: i integer, f float, b flag.
 COLUMNS: dict[str, str] = {c: "f" if c in _FLOATS else "b" if c in _FLAGS else "i" for c in STEP_COLUMNS}
-NULLABLE = frozenset(c for c in COLUMNS if c not in REQUIRED)
+#: the numpy dtype a column of each kind is read back as (NULLs aside)
+DTYPES = {"i": np.int64, "f": np.float64, "b": bool}
 KEYS = ("global_step", "env_index")
 
 
@@ -68,7 +69,7 @@ def _checked(what: str, name: str, kind: str, value: Any, n: int) -> tuple[np.nd
         mask = np.equal(arr, None)
         filled = np.where(mask, 0, arr)
         try:
-            arr = filled.astype({"i": np.int64, "f": np.float64, "b": bool}[kind])
+            arr = filled.astype(DTYPES[kind])
         except (TypeError, ValueError):
             raise BlockError(f"{what}: column '{name}' holds values that are not {_KIND_NAMES[kind]}") from None
         if not mask.any():
@@ -146,27 +147,27 @@ def _layout(global_step: np.ndarray, env_index: np.ndarray) -> tuple[int, int] |
     return n, stride
 
 
-_INT_TYPES = ((np.int8, "int8"), (np.int16, "int16"), (np.int32, "int32"), (np.int64, "int64"))
+_INT_TYPES = (np.int8, np.int16, np.int32, np.int64)
 
 
 def _smallest_int(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     """``values`` in the smallest integer type that holds the (non-NULL) ones."""
     v = values if mask is None else values[~mask]
     lo, hi = (int(v.min()), int(v.max())) if v.size else (0, 0)
-    for dtype, _ in _INT_TYPES:
+    for dtype in _INT_TYPES:
         info = np.iinfo(dtype)
         if info.min <= lo and hi <= info.max:
             return values.astype(dtype)
     return values
 
 
-def _kind_of(values: np.ndarray) -> str:
+def kind_of(values: np.ndarray) -> str:
     return "f" if values.dtype.kind == "f" else "b" if values.dtype.kind == "b" else "i"
 
 
 def _arrow(name: str, values: np.ndarray, mask: np.ndarray | None):
     pa = _pa()
-    kind = COLUMNS.get(name) or _kind_of(values)
+    kind = COLUMNS.get(name) or kind_of(values)
     if kind == "f":
         f32 = values.astype(np.float32)
         with np.errstate(invalid="ignore"):
@@ -236,15 +237,18 @@ def field_kinds(blob: bytes) -> dict[str, str]:
     return {f.name: _arrow_kind(f.type) for f in schema if f.name not in COLUMNS}
 
 
-def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
+def decode(blob: bytes, columns: Sequence[str], extras: bool = False) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
     """One block's ``columns`` (key columns included when asked) as (values, null mask or None);
-    a column the block does not hold comes back all NULL."""
+    a column the block does not hold comes back all NULL. ``extras``: every column the block holds
+    beyond the standard ones (a method's own fields) too."""
     pa = _pa()
     buf = pa.py_buffer(blob)
     schema = pa.ipc.open_stream(buf).schema
     meta = {k.decode(): v.decode() for k, v in (schema.metadata or {}).items()}
     if int(meta.get("format", 0)) != FORMAT:
         raise BlockError(f"a step block of format {meta.get('format')!r}; this ebtl reads format {FORMAT}: upgrade ebtl")
+    if extras:
+        columns = [*columns, *(n for n in schema.names if n not in COLUMNS and n not in columns)]
     present = [name for name in columns if name in schema.names]
     # decompress only the columns asked for
     options = pa.ipc.IpcReadOptions(included_fields=[schema.get_field_index(name) for name in present])
@@ -259,7 +263,7 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
                          else np.tile(np.arange(envs, dtype=np.int64), rows // envs), None)
             continue
         if name not in present:
-            out[name] = (np.zeros(rows, dtype={"i": np.int64, "f": np.float64, "b": bool}[COLUMNS.get(name, "f")]),
+            out[name] = (np.zeros(rows, dtype=DTYPES[COLUMNS.get(name, "f")]),
                          np.ones(rows, bool))
             continue
         col = table.column(name).combine_chunks()
@@ -268,7 +272,7 @@ def decode(blob: bytes, columns: Sequence[str]) -> dict[str, tuple[np.ndarray, n
         if kind != "f" and mask is not None:
             col = col.fill_null(False if kind == "b" else 0)
         raw = col.to_numpy(zero_copy_only=False)  # floats: nulls read NaN
-        dtype = {"i": np.int64, "f": np.float64, "b": bool}[kind]
+        dtype = DTYPES[kind]
         if meta.get("order") == "env":  # back to the rollout's order, converting in the same pass:
             values = np.empty(rows, dtype)   # stored row c * T + t is (t, c)
             values.reshape(rows // envs, envs)[:] = raw.reshape(envs, rows // envs).T
@@ -288,12 +292,12 @@ def frame(parts: list[dict[str, tuple[np.ndarray, np.ndarray | None]]], columns:
     data = {}
     kinds = {**(extras or {}), **COLUMNS}
     for name in columns:
-        values = np.concatenate([p[name][0] for p in parts]) if parts else np.zeros(0, {"i": np.int64, "f": np.float64, "b": bool}[kinds[name]])
+        values = np.concatenate([p[name][0] for p in parts]) if parts else np.zeros(0, DTYPES[kinds[name]])
         masks = [p[name][1] for p in parts]
         mask = None if all(m is None for m in masks) else np.concatenate(
             [np.zeros(len(p[name][0]), bool) if m is None else m for p, m in zip(parts, masks)])
         kind = kinds[name]
-        values = values.astype({"i": np.int64, "f": np.float64, "b": bool}[kind], copy=False)
+        values = values.astype(DTYPES[kind], copy=False)
         if kind == "f":
             if mask is not None:
                 values = values.copy()

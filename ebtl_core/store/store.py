@@ -2036,21 +2036,10 @@ class Store:
             stmt = stmt.where(t.c.start_step < int(stop))
         with self._read() as conn:
             data = [bytes(d) for d in conn.execute(stmt.order_by(t.c.start_step)).scalars().all()]
-        extras: dict[str, str] = {}
-        for blob in data:  # a method's own fields, as its blocks hold them
-            extras.update(blocks.field_kinds(blob))
-        if columns is None:
-            wanted = [c for c in m.STEP_COLUMNS if c not in keys] + sorted(extras)
-        else:
-            wanted = [c for c in columns if c not in keys]
-            unknown = sorted(set(wanted) - set(m.STEP_COLUMNS) - set(extras))
-            if unknown:
-                own = f"; this run's own: {', '.join(sorted(extras))}" if extras else ""
-                raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}{own}")
-        names = [*keys, *dict.fromkeys(wanted)]
+        keys_and_std = [*keys, *(c for c in (columns or m.STEP_COLUMNS) if c not in keys and c in m.STEP_COLUMNS)]
         parts = []
-        for blob in data:
-            part = blocks.decode(blob, names)
+        for blob in data:  # with every field of a method's own the block holds (columns named or not)
+            part = blocks.decode(blob, keys_and_std, extras=True)
             if start is not None or stop is not None:
                 g = part["global_step"][0]
                 keep = np.ones(len(g), bool)
@@ -2061,6 +2050,21 @@ class Store:
                 if not keep.all():
                     part = blocks.select(part, keep)
             parts.append(part)
+        extras = {k: blocks.kind_of(v) for part in parts for k, (v, _) in part.items() if k not in m.STEP_COLUMNS}
+        if columns is None:
+            wanted = [c for c in m.STEP_COLUMNS if c not in keys] + sorted(extras)
+        else:
+            wanted = [c for c in columns if c not in keys]
+            unknown = sorted(set(wanted) - set(m.STEP_COLUMNS) - set(extras))
+            if unknown:
+                own = f"; this run's own: {', '.join(sorted(extras))}" if extras else ""
+                raise StoreError(f"unknown step column(s) {', '.join(unknown)}; known: {', '.join(m.STEP_COLUMNS)}{own}")
+        names = [*keys, *dict.fromkeys(wanted)]
+        for part in parts:  # a block from before a field existed: NULL there
+            for k in extras:
+                if k not in part:
+                    n = len(part["global_step"][0])
+                    part[k] = (np.zeros(n, blocks.DTYPES[extras[k]]), np.ones(n, bool))
         return blocks.frame(parts, names, extras)
 
     def _legacy_steps(self, run_id: int, names: list[str], start: int | None, stop: int | None) -> pd.DataFrame:
@@ -2076,12 +2080,12 @@ class Store:
             if stop is not None:
                 stmt = stmt.where(t.c.global_step < int(stop))
             rows = conn.execute(stmt.order_by(t.c.global_step, t.c.env_index)).all()
-        stored = [c for c in names if c in have]
+        where = {c: i for i, c in enumerate(c for c in names if c in have)}
         part = {}
-        for i, name in enumerate(names):
-            values = np.array([r[stored.index(name)] for r in rows] if name in have else [None] * len(rows), dtype=object)
+        for name in names:
+            values = np.array([r[where[name]] for r in rows] if name in have else [None] * len(rows), dtype=object)
             mask = np.equal(values, None)
-            filled = np.where(mask, 0, values).astype({"i": np.int64, "f": np.float64, "b": bool}[blocks.COLUMNS[name]])
+            filled = np.where(mask, 0, values).astype(blocks.DTYPES[blocks.COLUMNS[name]])
             part[name] = (filled, mask if mask.any() else None)
         return blocks.frame([part], names)
 
