@@ -123,6 +123,7 @@ class Collector:
         self.own_phi = teacher is None and energy_cfg is not None and record  # a teacher's own phi is only recorded
         self.on_device = cursor.on_device
         self._obs_t = self._mask_t = None
+        self._own_logits: list[torch.Tensor] = []
 
     def obs(self) -> torch.Tensor:
         """The current observation of every copy, as a tensor on the device (cached for ``step``)."""
@@ -141,9 +142,8 @@ class Collector:
         action = sample(s_logp, generator)
         guided, phi = None, None
         fields: dict = {}
-        if self.own_phi:  # a teacher's own run: its own familiarity
-            cfg = self.energy_cfg
-            phi = energy_score(logits, cfg.temperature)
+        if self.own_phi:  # a teacher's own run: its own familiarity, scored once per rollout in finish
+            self._own_logits.append(logits)
         if self.run_teacher:
             t_logp = masked_log_probs(t_logits, mask_t)
             phi = energy_score(t_logits, teacher.temperature)
@@ -234,6 +234,8 @@ class Collector:
         }
         if b["tlogp"]:
             tensors["teacher_logp"] = torch.stack(b["tlogp"])
+        if self._own_logits:  # one batched score of the whole rollout, not one per step
+            self.rec["phi"] = [energy_score(torch.stack(self._own_logits), self.energy_cfg.temperature)]
         records = step_records(self.rec, tensors, self.global_step, n, self.teacher is not None) if self.record else {}
         return Batch(tensors, records, self.episodes)
 
@@ -275,7 +277,7 @@ def step_records(rec: dict[str, list], tensors: dict[str, torch.Tensor], first_s
         guided = tensors["guided"].reshape(-1).cpu().numpy()
         out["guided"], out["correct"] = guided, guided & familiar
     if rec["phi"]:
-        out["phi"] = np.concatenate(rec["phi"])
+        out["phi"] = np.concatenate(rec["phi"]).reshape(-1)  # per-step [n] parts, or one [horizon, n]
     if rec["tau"]:
         out["tau"] = np.repeat(np.asarray(rec["tau"], dtype=np.float64), n)
         out["delta"] = np.repeat(np.asarray(rec["delta"], dtype=np.float64), n)

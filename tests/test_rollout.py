@@ -148,7 +148,7 @@ def test_a_method_that_guides_after_saying_the_teacher_is_out_of_use_is_an_error
         run_with(lambda teacher: Liar(None, teacher, 4000), record=False)
 
 
-def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
+def test_a_teachers_own_energy_is_computed_once_per_rollout_and_only_when_recorded(monkeypatch):
     import ebtl_core.rollout as rollout_mod
     calls = []
     score = rollout_mod.energy_score
@@ -157,7 +157,7 @@ def test_a_teachers_own_energy_is_computed_only_when_recorded(monkeypatch):
     off, _, _ = run_with(lambda t: Method(None, None, 4000), record=False, energy_cfg=energy_cfg, with_teacher=False)
     assert calls == []
     on, _, _ = run_with(lambda t: Method(None, None, 4000), record=True, energy_cfg=energy_cfg, with_teacher=False)
-    assert len(calls) == HORIZON and on.records["phi"].shape == (N * HORIZON,)
+    assert len(calls) == 1 and on.records["phi"].shape == (N * HORIZON,)  # one batched score per rollout
     for k, v in off.tensors.items():
         assert torch.equal(v, on.tensors[k]), k
 
