@@ -95,3 +95,34 @@ def test_a_run_through_the_cli_records_tau_and_the_separation(tmp_path, monkeypa
     gate = metrics[metrics["name"] == "auto_gate"]["value"]
     if not gate.any():                                     # shut: nobody was guided
         assert not steps["guided"].astype(bool).any()
+
+
+def test_the_separation_statistic_reads_two_modes_one_mode_and_too_few():
+    from ebtl_core.thresholds import separation
+    assert separation(BIMODAL) > 6 and separation(UNIMODAL) < 2.0
+    assert separation(BIMODAL[:15]) != separation(BIMODAL[:15])          # NaN: too few scores to fit
+
+
+def test_every_ebtl_family_run_records_the_separation_of_each_rollouts_scores(tmp_path, monkeypatch):
+    """EBTL (and action advising, its q = -1 case) records per update Ashman's D of the two-mode fit
+    to the teacher's scores of that rollout's states: the same value the recorded phi gives."""
+    from ebtl_core.store import Store
+    from ebtl_core.thresholds import separation
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = f"sqlite:///{tmp_path / 'a.db'}"
+    tiny = ["--steps", "1024", "--set", "train.eval_episodes=2", "--set", "train.eval_every=512"]
+    cli = CliRunner()
+    res = cli.invoke(app, ["teacher", "train", str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml"), *tiny, "--name", "t", "--db", db])
+    assert res.exit_code == 0, res.output
+    for method in ("ebtl", "aa"):
+        res = cli.invoke(app, ["transfer", str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml"), "--method", method,
+                               "--teacher", "t", *tiny, "--name", method, "--db", db])
+        assert res.exit_code == 0, res.output
+        with Store.open(db, readonly=True) as store:
+            rid = store.resolve_run(method)
+            sep = store.metrics(rid, "separation")
+            phi = store.steps(rid, ["phi"])
+        assert len(sep) == 4                                             # one per update of 256 steps
+        for step, value in zip(sep["step"], sep["value"]):
+            rollout = phi[(phi["global_step"] >= step - 256) & (phi["global_step"] < step)]["phi"]
+            assert len(rollout) == 256 and value == separation(rollout.to_numpy(np.float32))

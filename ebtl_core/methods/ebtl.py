@@ -6,6 +6,24 @@ from pydantic import Field, field_validator
 
 from ebtl_core.energy import threshold
 from ebtl_core.methods.base import Method, MethodConfig, StepContext, linear_decay
+from ebtl_core.thresholds import separation
+
+
+class RolloutScores:
+    """The teacher's scores of one rollout's states, for the per-update ``separation`` metric every
+    EBTL-family run records: Ashman's D of their two-mode fit (label-free: whether the energy can
+    tell two kinds of state apart at all, which a fixed q cannot say). Emptied at each update, so a
+    resumed run (checkpoints fall between updates) gives the same values."""
+
+    def __init__(self):
+        self.parts: list[torch.Tensor] = []
+
+    def add(self, phi: torch.Tensor) -> None:
+        self.parts.append(phi.detach())
+
+    def separation(self) -> float:
+        parts, self.parts = self.parts, []
+        return separation(torch.cat(parts).cpu().numpy()) if parts else float("nan")
 
 
 class GuidanceConfig(MethodConfig):
@@ -37,6 +55,7 @@ class EBTL(Method):
         super().__init__(*args, **kwargs)
         self.q = self.quantile()
         self.tau = threshold(self.teacher.scores, self.q)
+        self.rollout_scores = RolloutScores()
 
     def quantile(self) -> float:
         return self.config.q
@@ -53,6 +72,7 @@ class EBTL(Method):
         p = torch.rand(n, generator=ctx.generator)
         if ctx.phi is None:
             return torch.zeros(n, dtype=torch.bool), {}
+        self.rollout_scores.add(ctx.phi)
         in_distribution = ctx.phi >= self.tau
         guided = in_distribution & (p.to(ctx.phi.device) < delta)
         return guided, {"tau": self.tau, "delta": delta, "in_distribution": in_distribution}
@@ -61,7 +81,7 @@ class EBTL(Method):
         return self.delta(global_step) > 0  # delta only decays: once 0, no later step can be guided
 
     def metrics(self, global_step: int):
-        return {"delta": self.delta(global_step), "tau": self.tau}
+        return {"delta": self.delta(global_step), "tau": self.tau, "separation": self.rollout_scores.separation()}
 
     def run_fields(self) -> dict:
         return {"quantile": self.q, "tau": self.tau}

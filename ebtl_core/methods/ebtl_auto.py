@@ -19,16 +19,12 @@ of the checkpoint, so a resumed run gives the uninterrupted run's rows.
 """
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import torch
 from pydantic import Field
 
 from ebtl_core.methods.base import Method, linear_decay
-from ebtl_core.methods.ebtl import GuidanceConfig
-
-EM_ITERATIONS = 50
+from ebtl_core.methods.ebtl import GuidanceConfig, RolloutScores
+from ebtl_core.thresholds import otsu, two_modes  # noqa: F401  (the rule's fit; tests import it here)
 
 
 class AutoConfig(GuidanceConfig):
@@ -36,54 +32,6 @@ class AutoConfig(GuidanceConfig):
     every: int = Field(2048, ge=1, description="env steps between re-estimates of tau and the separation")
     min_samples: int = Field(512, ge=16, description="scores the window needs before the first estimate")
     min_separation: float = Field(2.0, ge=0, description="Ashman's D below which the scores count as one mode: no guidance")
-
-
-def otsu(x: np.ndarray) -> float:
-    """Otsu's threshold of a sample: the split of the sorted values that maximises the between-class
-    variance, placed halfway between the two values it falls between."""
-    s = np.sort(np.asarray(x, dtype=np.float64))
-    m = len(s)
-    k = np.arange(1, m)
-    c = np.cumsum(s)[:-1]
-    mu0, mu1 = c / k, (s.sum() - c) / (m - k)
-    between = (k / m) * (1 - k / m) * (mu0 - mu1) ** 2
-    i = int(np.argmax(between))
-    return float((s[i] + s[i + 1]) / 2)
-
-
-def two_modes(x: np.ndarray, iterations: int = EM_ITERATIONS) -> tuple[float, float]:
-    """(tau, Ashman's D) of a two-component Gaussian mixture fitted to ``x`` by EM from Otsu's split.
-    tau: where the weighted component densities are equal between the two means (Otsu's threshold
-    when the fit collapses); D = |mu1 - mu2| sqrt(2 / (s1^2 + s2^2))."""
-    x = np.asarray(x, dtype=np.float64)
-    t0 = otsu(x)
-    lo = x < t0
-    if lo.all() or not lo.any():
-        return t0, 0.0
-    w = np.array([lo.mean(), 1 - lo.mean()])
-    mu = np.array([x[lo].mean(), x[~lo].mean()])
-    var = np.maximum(np.array([x[lo].var(), x[~lo].var()]), 1e-12)
-    for _ in range(iterations):
-        logp = -0.5 * ((x[:, None] - mu) ** 2 / var + np.log(2 * np.pi * var)) + np.log(np.maximum(w, 1e-300))
-        r = np.exp(logp - logp.max(axis=1, keepdims=True))
-        r /= r.sum(axis=1, keepdims=True)
-        nk = r.sum(axis=0)
-        if (nk < 1e-9).any():
-            return t0, 0.0
-        w = nk / len(x)
-        mu = (r * x[:, None]).sum(axis=0) / nk
-        var = np.maximum((r * (x[:, None] - mu) ** 2).sum(axis=0) / nk, 1e-12)
-    d = float(abs(mu[1] - mu[0]) * math.sqrt(2.0 / (var[0] + var[1])))
-    a, b = sorted(range(2), key=lambda j: mu[j])
-    grid = np.linspace(mu[a], mu[b], 1025)
-
-    def density(j):
-        return w[j] * np.exp(-0.5 * (grid - mu[j]) ** 2 / var[j]) / math.sqrt(2 * math.pi * var[j])
-
-    diff = density(a) - density(b)
-    cross = np.flatnonzero(np.diff(np.sign(diff)) != 0)
-    tau = float(grid[cross[0]] + grid[cross[0] + 1]) / 2 if len(cross) else t0
-    return tau, d
 
 
 class EBTLAuto(Method):
@@ -100,6 +48,7 @@ class EBTLAuto(Method):
         self.tau = float("nan")
         self.separation = 0.0
         self.next_estimate = 0
+        self.rollout_scores = RolloutScores()
 
     def delta(self, global_step: int) -> float:
         return linear_decay(self.config.delta0, global_step, self.config.decay_fraction * self.total_steps)
@@ -129,6 +78,7 @@ class EBTLAuto(Method):
         if ctx.phi is None:
             return torch.zeros(n, dtype=torch.bool), {}
         self._remember(ctx.phi)
+        self.rollout_scores.add(ctx.phi)
         self._estimate(ctx.global_step)
         in_distribution = ctx.phi >= self.tau if self.tau == self.tau else torch.zeros(n, dtype=torch.bool, device=ctx.phi.device)
         guided = in_distribution & (p.to(ctx.phi.device) < delta) if self.gate_open() else torch.zeros_like(in_distribution)
@@ -139,7 +89,7 @@ class EBTLAuto(Method):
 
     def metrics(self, global_step: int):
         return {"delta": self.delta(global_step), "auto_tau": self.tau, "auto_separation": self.separation,
-                "auto_gate": float(self.gate_open())}
+                "auto_gate": float(self.gate_open()), "separation": self.rollout_scores.separation()}
 
     def state_dict(self) -> dict:
         return {"scores": self.scores.clone(), "count": self.count, "tau": self.tau, "separation": self.separation,
