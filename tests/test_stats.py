@@ -258,6 +258,9 @@ def test_auroc_is_the_mann_whitney_probability():
     a, b = rng.normal(1, 1, 400), rng.normal(0, 1, 300)
     brute = np.mean(a[:, None] > b[None, :]) + 0.5 * np.mean(a[:, None] == b[None, :])
     assert auroc(a, b) == pytest.approx(brute)
+    a, b = np.round(a), np.round(b)                           # many ties, as float32 scores have
+    brute = np.mean(a[:, None] > b[None, :]) + 0.5 * np.mean(a[:, None] == b[None, :])
+    assert auroc(a, b) == pytest.approx(brute) and auroc(a, [*b, np.nan]) == pytest.approx(brute)
 
 
 def _coverage(n: int, statistic: str, method: str, trials: int = 300) -> float:
