@@ -21,13 +21,14 @@ NoteStartOption = typer.Option(None, "--note", help="a note about the run (shown
 def tag_pairs(texts: Optional[list[str]], *, bare: bool = False, option: str = "--tag") -> dict[str, Optional[str]]:
     """``key=value`` texts (``bare``: also a lone ``key``, any value) as {key: value}, each checked by the
     tag rules; a key given twice is refused. Empty when none are given."""
+    from ebtl_core.recipe import shown
     from ebtl_core.store import StoreError, parse_tag
     out: dict[str, Optional[str]] = {}
     for text in texts or []:
         try:
             key, value = parse_tag(text, bare=bare)
         except StoreError as exc:
-            raise UserError(f"{option} {text!r}: {exc}") from None
+            raise UserError(f"{option} {shown(text, 80)}: {exc}") from None  # bounded: the text may be huge
         if key in out:
             raise UserError(f"{option}: tag '{key}' is given twice")
         out[key] = value

@@ -495,9 +495,17 @@ def _read_yaml(path: Path) -> dict:
     return copy.deepcopy(_READ[key])
 
 
+def resolved(path: str | Path) -> Path:
+    """``path`` made absolute with its symlinks followed; a symlink loop is one RecipeError line."""
+    try:
+        return Path(path).resolve()
+    except (RuntimeError, OSError) as exc:  # RuntimeError: "Symlink loop from ..." (Python 3.11)
+        raise RecipeError(f"cannot follow {path}: {exc}") from None
+
+
 def load_raw(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     """Read a recipe and everything it ``extends:`` (a path or list of paths, relative to the file)."""
-    path = Path(path).resolve()
+    path = resolved(path)
     if path in _seen:
         raise RecipeError(f"recipe cycle: {' -> '.join(str(p) for p in (*_seen, path))}")
     data = _read_yaml(path)

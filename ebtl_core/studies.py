@@ -37,7 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from ebtl_core import shipped
 from ebtl_core.errors import RecipeError, RunError, did_you_mean, lookup_run
-from ebtl_core.recipe import SEED_LIMIT, Recipe, load_recipe, read_yaml_file
+from ebtl_core.recipe import SEED_LIMIT, Recipe, load_recipe, read_yaml_file, resolved
 from ebtl_core.store import StoreError
 
 #: short names of common axes in run names (others: the key's last segment)
@@ -209,7 +209,7 @@ def load_study(path: str | Path, on_progress: Callable[[int, int], None] | None 
                           f"split the study into smaller ones, or raise the limit with EBTL_MAX_STUDY_RUNS")
     total = sum(cells)
     base = path.parent
-    recipe_path = (base / spec.recipe).resolve()
+    recipe_path = resolved(base / spec.recipe)
     common = dict(spec.set)
     teachers: dict[str, Item] = {}
     items: list[Item] = []
@@ -227,7 +227,7 @@ def load_study(path: str | Path, on_progress: Callable[[int, int], None] | None 
                 t_name = f"{spec.name}/teacher" + (f"-{_label(t_axes)}" if t_axes else "")
                 if t_name not in teachers:
                     with _in_study(path, f"teacher{' (' + cell + ')' if t_axes else ''}"):
-                        teachers[t_name] = _item(t_name, "teacher", (base / spec.teacher.recipe).resolve(), t_over, t_axes)
+                        teachers[t_name] = _item(t_name, "teacher", resolved(base / spec.teacher.recipe), t_over, t_axes)
                 teacher = teachers[t_name]
             elif spec.teacher is not None:
                 if teacher_over:

@@ -412,3 +412,24 @@ os._exit(0)
         run = store.get_run("w/run")
     assert run["status"] == "interrupted", run
     assert "coordinator" in run["error"] and "is gone" in run["error"] and "by the user" not in run["error"]
+
+
+# Round 2 (inputs no test named yet): each fixed defect, through the CLI.
+
+def test_a_recipe_or_study_through_a_symlink_loop_is_one_line(tmp_path):
+    loop = tmp_path / "a.yaml"
+    loop.symlink_to(tmp_path / "b.yaml")
+    (tmp_path / "b.yaml").symlink_to(loop)
+    db = tmp_path / "x.db"
+    one_line_error(ebtl("teacher", "train", loop, "--db", db), "cannot follow", "a.yaml")
+    study = tmp_path / "s.yaml"
+    study.write_text("name: s\nrecipe: a.yaml\ngrids:\n  - {seed: [1]}\n")
+    one_line_error(ebtl("study", "run", study, "--dry-run", "--db", db), "cannot follow", "a.yaml")
+    assert not db.exists()
+
+
+def test_a_huge_bad_tag_is_named_in_a_bounded_message(trained):
+    _, url, _ = trained
+    res = ebtl("tag", "1", "k=" + "v" * 100_000, "--db", url)
+    one_line_error(res, "100000 characters long", "limit is 256")
+    assert len(res.output) < 400
