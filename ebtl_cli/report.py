@@ -90,7 +90,7 @@ def compare(
 ):
     """Compare transfer runs: area under the evaluation-return curve (mean return over training),
     final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95%
-    stratified-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
+    percentile-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
     interval). One row per configuration (everything but the seed): q, decay, teacher and budget are
     never pooled. A row of fewer than 5 seeds is warned about: its interval is too narrow to trust."""
     with user_errors():
@@ -204,13 +204,12 @@ def energy(
                 raise UserError(f"--q: {exc}") from None
         else:
             tau = info.get("tau")  # the run's own threshold (a run-level field; None without a gate)
-        fam = steps["familiar"].fillna(False).astype(bool).to_numpy()
-        phi = steps["phi"].to_numpy(dtype=float)
         if tau is not None and np.isfinite(tau):
-            ind = phi >= tau
-            console.print(f"tau = {tau:.3f}: in-distribution for {ind[fam].mean():.1%} of familiar and "
-                          f"{ind[~fam].mean():.1%} of unfamiliar target states; familiar share of in-distribution "
-                          f"states {fam[ind].mean():.1%} (base rate {fam.mean():.1%})", highlight=False)
+            from ebtl_core.analysis.metrics import gate_rates
+            r = gate_rates(steps["phi"], steps["familiar"].fillna(False).astype(bool), tau)
+            console.print(f"tau = {tau:.3f}: in-distribution for {r['familiar_in']:.1%} of familiar and "
+                          f"{r['unfamiliar_in']:.1%} of unfamiliar target states; familiar share of in-distribution "
+                          f"states {r['precision']:.1%} (base rate {r['base_rate']:.1%})", highlight=False)
         console.print(f"wrote {saving(lambda: plot_energy(scores, steps, tau, out, title=info['name']), out)}")
 
 

@@ -28,11 +28,14 @@ from ebtl_core.provenance import git_dirty, git_revision, numeric_platform
 from ebtl_core.errors import RunError  # noqa: F401  (re-exported: runner errors are RunErrors)
 from ebtl_core.evaluation import EVAL_SEED_OFFSET, evaluate
 from ebtl_core.methods import Method, Teacher, get
-from ebtl_core.nets import ActorCritic, build_actor_critic
+from ebtl_core.nets import ActorCritic, build_actor_critic, tanh_saturation
 from ebtl_core.ppo import PPOLoss, gae, make_optimizer, ppo_update, restore_optimizer
 from ebtl_core.recipe import Recipe
 from ebtl_core.rollout import Collector, EnvCursor
 from ebtl_core.states import StateRing, ood_set
+
+#: the metric a finished teacher records: its policy head's tanh saturation (``nets.tanh_saturation``)
+HEAD_SATURATION = "policy_head_saturation"
 
 
 def build_net(recipe: Recipe, obs_shape, num_actions) -> ActorCritic:
@@ -242,9 +245,14 @@ class Runner:
     def _finish_teacher(self) -> None:
         """Score, with the final network, the teacher's own recent training states (tau for any q
         later) and its fixed OOD set of target states with their familiar labels (what analysis
-        reads: the energy figures and the sensitivity tests never rebuild a network)."""
+        reads: the energy figures and the sensitivity tests never rebuild a network), and the policy
+        head's tanh saturation over those states (the metric ``policy_head_saturation``; NaN for a
+        head without tanh) for the teachers table."""
         self._net_in_use()
-        self.store.add_energy_scores(self.run_id, self._phi(self.ring.recent(self.recipe.train.score_states)))
+        recent = self.ring.recent(self.recipe.train.score_states)
+        self.store.add_energy_scores(self.run_id, self._phi(recent))
+        saturation = tanh_saturation(self.net, torch.as_tensor(recent, device=self.device)) if len(recent) else float("nan")
+        self.store.add_metrics(self.run_id, self.step, {HEAD_SATURATION: saturation})
         states, familiar = self.ood if self.ood is not None else ood_set(self.recipe)
         self.store.add_ood_scores(self.run_id, self._phi(states), familiar)
 

@@ -121,7 +121,7 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch
     without a tanh head (towers) has no saturation ("–"); a fully saturated head counts as collapsed."""
     import numpy as np
 
-    from ebtl_core.analysis import paper
+    from ebtl_core.analysis.frame import HEAD_SATURATION
     from ebtl_core.analysis.paper import item_teachers
     from ebtl_core.recipe import load_recipe
     from ebtl_core.store import Store
@@ -135,8 +135,10 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch
             familiar = np.array([1, 1, 0, 0])
             store.add_ood_scores(rid, np.array([3.0, 4.0, 1.0, 2.0]) if separates else np.array([1.0, 2.0, 3.0, 4.0]), familiar)
             store.set_status(rid, "finished")
-        saturation = {"auto-s0": 1.0, "grid_conv-s1": 0.2}   # what the final checkpoints would give
-        monkeypatch.setattr(paper, "_head_saturation", lambda _store, t: saturation.get(t["name"], float("nan")))
+        # what the teachers recorded when they finished (towers: no tanh head, NaN)
+        saturation = {"auto-s0": 1.0, "grid_conv-s1": 0.2, "towers-s0": float("nan"), "towers-s1": float("nan")}
+        for name, value in saturation.items():
+            store.add_metrics(store.resolve_run(name), 100, {HEAD_SATURATION: value})
         sec = item_teachers(store, store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
     rows = {r["network"]: r for r in sec.rows}
     # two seeds: the t interval (t_1 = 12.7) is wide, as two seeds say little
@@ -169,7 +171,7 @@ def test_paper_items_never_pool_runs_that_differ_in_another_key(tmp_path):
                                        recipe_hash=recipe.hash(), total_steps=100)
                 for step in (0, 100):
                     store.add_evaluation(rid, step, episodes=2, mean_return=value, std_return=0.0, success_rate=value)
-                store.update_run(rid, current_step=100)
+                store.update_run(rid, current_step=100, quantile=0.2 if method == "ebtl" else None)   # q: the run's field
         runs = store.list_runs(kind="transfer")
         table = run_table(store, runs)
         rtp = _with_none_baseline(table).set_index("name")["rtp"]

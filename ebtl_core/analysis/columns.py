@@ -149,17 +149,7 @@ def values(store, records: Sequence[dict], names: Sequence[str]) -> dict[str, li
 
 
 def results_of(store, run_id: int, names: Sequence[str] = tuple(COMPUTED)) -> dict[str, float]:
-    """The computed results ``names`` of one run (NaN where it has none): what ``report compare
-    --per-run`` reports for it (``ebtl_core.analysis.tables.run_summaries``), read the same way."""
-    from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
-    nan = float("nan")
-    out: dict[str, float] = {}
-    if {"auc", "final_return", "final_success"} & set(names):
-        evals = store.evaluations(run_id)
-        out["auc"], out["final_return"] = curve_auc(evals), final_return(evals)
-        success = evals.sort_values("step")["success_rate"] if not evals.empty else None
-        out["final_success"] = float(success.iloc[-1]) if success is not None and success.notna().any() else nan
-    if {"guided_fraction", "correct_rate"} & set(names):
-        g = guidance_summary_of_counts(store.guidance_counts(run_id))
-        out["guided_fraction"], out["correct_rate"] = g["guided_fraction"], g["correct_rate"]
-    return {n: out[n] for n in names}
+    """The computed results ``names`` of one run (NaN where it has none): ``frame.run_results``, the
+    per-run fields ``report compare`` and ``report paper`` read."""
+    from ebtl_core.analysis.frame import run_results
+    return run_results(store, int(run_id), list(names))

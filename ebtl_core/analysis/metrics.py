@@ -73,3 +73,18 @@ def aggregate(per_run: pd.DataFrame, by: list[str], values: list[str]) -> pd.Dat
     mean, std = g.mean(), g.std(ddof=1)
     out = pd.concat({f"{v}_{stat}": frame[v] for v in values for stat, frame in (("mean", mean), ("std", std))}, axis=1)
     return out.join(g.size().rename("seeds")).reset_index()
+
+
+def gate_rates(phi, familiar, tau: float) -> dict[str, float]:
+    """How a threshold tau separates a run's target states (phi >= tau: in-distribution): the share of
+    familiar and of unfamiliar states it lets through, the familiar share of those it lets through
+    (its precision) and the familiar share of all (the base rate). NaN where a share has no states."""
+    phi = np.asarray(phi, dtype=float)
+    fam = np.asarray(familiar, dtype=bool)
+    ind = phi >= tau
+
+    def share(mask, of):
+        return float(mask[of].mean()) if of.any() else float("nan")
+    everything = np.ones(len(phi), dtype=bool)
+    return {"familiar_in": share(ind, fam), "unfamiliar_in": share(ind, ~fam),
+            "precision": share(fam, ind), "base_rate": share(fam, everything)}

@@ -38,7 +38,7 @@ import pandas as pd
 from ebtl_core.analysis import stats
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
-from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
+from ebtl_core.analysis.frame import GUIDANCE, HEAD_SATURATION, run_frame, teacher_metric
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.methods.registry import BUILTIN, method_order
 
@@ -172,17 +172,12 @@ def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd
     teachers = (_pooled_teachers(store, ids) if pool_teacher_seeds       # teacher id -> (its row's id, label)
                 else {t: (t, store.get_run(t)["name"]) for t in ids})
     variants, settings = _variants(runs)
-    for run, variant, setting in zip(runs.to_dict("records"), variants, settings):
-        cfg = flat_config(run["recipe_text"])
-        evals = store.evaluations(run["id"])
-        row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "seed": run["seed"],
-               "teacher": run.get("teacher_run_id"), "steps": run["current_step"],
-               "q": cfg.get("transfer.ebtl.q") if run["method"] == "ebtl" else (-1.0 if run["method"] == "aa" else None),
-               "decay": cfg.get(f"transfer.{run['method']}.decay_fraction"), "variant": variant, "setting": setting,
-               "auc": curve_auc(evals), "final_return": final_return(evals)}
-        if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
-            row.update({k: v for k, v in guidance_summary_of_counts(store.guidance_counts(run["id"])).items() if k != "steps"})
-        if pd.notna(row["teacher"]):
+    frame = run_frame(store, runs)   # the per-run fields, read one way (q: the run's stored quantile)
+    for row, variant, setting in zip(frame.to_dict("records"), variants, settings):
+        row = {**row, "variant": variant, "setting": setting}
+        if row["method"] == "none":   # no teacher acts: no guidance figures (NaN, not 0)
+            row.update({k: float("nan") for k in GUIDANCE})
+        if row["teacher"] is not None:
             row["teacher"], row["teacher_label"] = teachers[int(row["teacher"])]
         rows.append(row)
     return pd.DataFrame(rows)
@@ -257,20 +252,39 @@ SHIPPED_STUDIES = {
 }
 
 
-def _study_to_run(env: str, item: str) -> str:
+def _study_to_run(env: str, item: str, family: str | None = None) -> str:
     """`ebtl study run studies/<the shipped study for this env and item>.yaml` (Overcooked: its setups)."""
     for task, studies in SHIPPED_STUDIES.items():
         if f"-{task}-" in f"{env}-":
             return f"`ebtl study run studies/{studies[item]}.yaml`"
-    return "`ebtl study run studies/overcooked/<setup>.yaml`" if env.startswith("overcooked") else "a study with such runs"
+    return "`ebtl study run studies/overcooked/<setup>.yaml`" if family == "overcooked" else "a study with such runs"
+
+
+def _q_text(table: pd.DataFrame, method: str, q, sep: str) -> str:
+    """`` q=0.2`` for a legend: a run's stored quantile, left out where every run of its method in
+    ``table`` has the same one (action advising's -1: the method's name says it)."""
+    if q is None or q != q:
+        return ""
+    own = table.loc[table["method"] == method, "q"].dropna().unique()
+    return "" if len(own) == 1 and q == -1 else f"{sep}q={q:g}"
+
+
+#: the report items an env family's runs fill beyond the curves and energy items (an env family's
+#: record declares no report items yet: docs/architecture.md); a family not named gets only those two
+FAMILY_ITEMS = {"minigrid": ("transfer-grid", "guidance", "regularisation", "heatmap")}
+
+
+def _family(table: pd.DataFrame, env: str) -> str | None:
+    """The env family (the runs' stored ``env.family``) of ``env``'s runs."""
+    fams = table.loc[table["env"] == env, "family"].dropna().unique()
+    return str(fams[0]) if len(fams) else None
 
 
 def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     sec = Section("transfer-grid", f"Relative transfer performance over q and decay — {env}", "Fig. 3a/4a (top)",
                   command=cmd(["report", "transfer-grid"]))
     t = _with_none_baseline(table[table["env"] == env])
-    grid = t[t["method"].isin(["ebtl", "aa"]) & t["rtp"].notna()].copy()
-    grid.loc[grid["method"] == "aa", "q"] = -1.0
+    grid = t[t["q"].notna() & t["rtp"].notna()].copy()   # runs gated by a stored quantile (EBTL; AA: q = -1)
     if (t["method"] == "none").any() and t.loc[t["method"] == "none", "auc"].abs().max() <= 1e-9:
         sec.missing = ("the no-transfer runs never scored (AUC 0), so performance relative to them is undefined; "
                        "train longer (the paper's Locked Room budget is 1M steps)")
@@ -325,11 +339,10 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
 def item_guidance(store, table, env, out_dir, cmd) -> Section:
     sec = Section("guidance", f"Correct and incorrect guidance per q — {env}", "Fig. 3a/4a (bottom)",
                   command=cmd(["report", "guidance"]))
-    t = table[(table["env"] == env) & table["method"].isin(["ebtl", "aa"])].copy()
+    t = table[(table["env"] == env) & table["q"].notna()].copy()   # runs gated by a stored quantile (AA: q = -1)
     if t.empty or "correct_of_steps" not in t:
         sec.missing = "needs EBTL or action-advising runs with step records (train.record_steps: true)"
         return sec
-    t.loc[t["method"] == "aa", "q"] = -1.0
     t["teacher"] = t["teacher"].map(_teacher_names(store, t))
     values = ["correct_of_steps", "incorrect_of_steps", "correct_rate"]
     t["decay"] = t["decay"].astype(float)
@@ -379,7 +392,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                   command=cmd(["report", "curves"]))
     t = table[table["env"] == env]
     if t["method"].nunique() < 2:
-        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main')}"
+        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main', family)}"
         return sec
     keys = [("mean_return", "shaped return" if family == "overcooked" else "evaluation return (success reward)")]
     if family == "overcooked":
@@ -398,7 +411,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
         seen: dict[str, int] = {}
         for (method, q, decay, variant), g in groups:
             sub = runs[runs["id"].isin(g["id"])]
-            label = method_name(method) + (f" q={q:g}" if method == "ebtl" and q == q and q is not None else "")
+            label = method_name(method) + _q_text(table, method, q, " ")
             if len({str(d) for (m, _, d, _), _ in groups if m == method}) > 1 and decay == decay and decay is not None:
                 label += f", decay {decay:.0%}"
             label += f", {variant}" if variant else ""
@@ -545,7 +558,7 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
         reg = bool(summ.loc[summ["teacher"] == teacher, "regularised"].iloc[0])
         ax.plot([], [], markers[k % len(markers)], color="k", mfc="k" if reg else "white",
                 label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
-    labels = [method_name(m) + (f"\nq={q:g}" if m == "ebtl" and q == q else "") + (f"\n{v}" if v else "")
+    labels = [method_name(m) + _q_text(t, m, q, "\n") + (f"\n{v}" if v else "")
               for m, q, _, v in configs]
     ax.set_xticks(range(len(configs)), labels, fontsize=6)
     ax.set_ylabel("AUC (mean evaluation return)")
@@ -586,7 +599,7 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
 def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
     sec = Section("heatmap", f"Energy quantile per cell — {env}", "Fig. 5b", command=cmd(["report", "heatmap"]))
     from ebtl_core.analysis.heatmap import heatmap_for_run
-    chosen = runs[(runs["env"] == env) & (runs["method"] == "ebtl")]
+    chosen = runs[(runs["env"] == env) & (runs["quantile"] >= 0)]   # gated by an energy threshold (q >= 0)
     for run in chosen.to_dict("records"):
         try:
             sec.figures.append(heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.png"))
@@ -643,16 +656,15 @@ COLLAPSED = 0.99
 SMALL_BASELINE_AUC = 0.05
 
 
-def _head_saturation(store, teacher: dict) -> float:
-    """``runs.policy_head_saturation`` of a teacher, NaN where its checkpoint cannot be read (the
-    analysis itself stays torch-free: this item alone loads the teachers' networks)."""
-    from ebtl_core.errors import RunError
-    from ebtl_core.runs import policy_head_saturation
-    from ebtl_core.store import StoreError
-    try:
-        return policy_head_saturation(store, int(teacher["id"]))
-    except (RunError, StoreError, OSError):
-        return float("nan")
+def _nan_if_none(value) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def _head_saturation(store, teacher: dict) -> float | None:
+    """The policy-head tanh saturation a teacher recorded when it finished (``HEAD_SATURATION``; NaN:
+    its network has no tanh head), None where its database predates the metric ("not recorded"):
+    analysis never rebuilds a network to measure it."""
+    return teacher_metric(store, int(teacher["id"]), HEAD_SATURATION)
 
 
 def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
@@ -673,12 +685,13 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
         phi = ood["phi"].to_numpy(float) if len(ood) else np.zeros(0)
         regularised = bool(cfg.get("energy.regularize"))
+        saturation = _head_saturation(store, t)
         per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
                                                      f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
                     "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
                     "first_09": float(first.iloc[0]) if len(first) else float("nan"),
-                    "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _head_saturation(store, t)})
+                    "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _nan_if_none(saturation), "saturation_recorded": saturation is not None})
     if not per:
         sec.missing = "needs finished teacher runs with evaluations"
         return sec
@@ -691,10 +704,17 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
-        if frame["saturation"].notna().any():   # a network without a tanh head (towers) shows "–"
-            measured = g["saturation"].dropna()
-            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
-            row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
+        if frame["saturation"].notna().any() or not frame["saturation_recorded"].all():
+            # a network without a tanh head (towers) shows "–"; a teacher that predates the metric "not recorded"
+            recorded = g["saturation_recorded"].astype(bool)
+            measured = g.loc[recorded, "saturation"].dropna()
+            if not recorded.any():
+                row["policy-head tanh saturation [95% CI]"] = row["collapsed"] = "not recorded"
+            else:
+                row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
+                row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
+                if not recorded.all():
+                    row["collapsed"] += f" ({int((~recorded).sum())} not recorded)"
         reached = g["first_09"].dropna()
         row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
         row["seeds"] = len(g)
@@ -768,16 +788,17 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
     sections: list[Section] = []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
-        family = "overcooked" if env.startswith("overcooked") else "minigrid"
+        family = _family(table, env)
+        items = FAMILY_ITEMS.get(family, ())
         n = int((transfers["env"] == env).sum())
-        if family == "minigrid":
+        if "transfer-grid" in items:
             say(f"{env}: relative transfer performance and guidance")
             sections += [item_transfer_grid(store, table, env, figs, cmd), item_guidance(store, table, env, figs, cmd)]
         say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
         sections.append(item_energy(store, transfers, env, figs, cmd))
-        if family == "minigrid":
+        if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
     if not teachers.empty:

@@ -13,7 +13,7 @@ import warnings
 import pandas as pd
 
 from ebtl_core.analysis.config import flat_config
-from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
+from ebtl_core.analysis.frame import RESULTS, identity, run_results
 from ebtl_core.analysis.stats import summarize
 from ebtl_core.errors import EbtlWarning, lookup_run
 from ebtl_core.methods.registry import method_order
@@ -115,8 +115,9 @@ def _pool_teacher_seeds(store, records: list[dict], configs: list[dict]) -> None
 
 def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher_seeds: bool = False) -> pd.DataFrame:
     """One row per run: method, seed, its configuration group and the keys that vary across the
-    selection, AUC, final return, and (with step records) guidance figures. ``pool_teacher_seeds``:
-    a student's teacher counts by its configuration less the seed, not by its run."""
+    selection, AUC, final return, and (with step records) guidance figures; the per-run fields are
+    ``frame.run_frame``'s (q: the run's stored quantile). ``pool_teacher_seeds``: a student's teacher
+    counts by its configuration less the seed, not by its run."""
     rows = []
     records = runs.to_dict("records")
     configs = [config_of(r) for r in records]
@@ -124,21 +125,17 @@ def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher
         _pool_teacher_seeds(store, records, configs)
     vary = distinguishing_keys(configs)
     names = short_names(vary)
+    wanted = (*RESULTS, "guided_fraction", "correct_rate") if guidance else RESULTS
     for run, cfg in zip(records, configs):
-        evals = store.evaluations(run["id"])
-        q = run.get("quantile") if run["method"] == "ebtl" else None  # the run's resolved quantile
-        row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "q": q, "seed": run["seed"],
-               "teacher": run.get("teacher_run_id"), "steps": run["current_step"], "group": config_key(cfg),
-               **{names[k]: _cell(cfg.get(k)) for k in vary},
-               "auc": curve_auc(evals), "final_return": final_return(evals)}
-        if not evals.empty and evals["success_rate"].notna().any():
-            row["final_success"] = float(evals.sort_values("step")["success_rate"].iloc[-1])
-        if guidance:
-            g = guidance_summary_of_counts(store.guidance_counts(run["id"]))
-            row.update(guided_fraction=g["guided_fraction"], correct_rate=g["correct_rate"])
+        own = identity(run)
+        row = {"id": own["id"], "name": own["name"], "env": own["env"], "method": own["method"], "q": own["q"],
+               "seed": own["seed"], "teacher": run.get("teacher_run_id"), "steps": own["steps"], "group": config_key(cfg),
+               **{names[k]: _cell(cfg.get(k)) for k in vary}, **run_results(store, int(run["id"]), wanted)}
         rows.append(row)
     df = pd.DataFrame(rows)
     if not df.empty:
+        if df["final_success"].isna().all():   # an env that records no success rate: no such column
+            df = df.drop(columns="final_success")
         df["_order"] = df["method"].map(method_order)
         df = df.sort_values(["env", "_order", "seed"]).drop(columns="_order").reset_index(drop=True)
     return df

@@ -1,0 +1,76 @@
+"""The one per-run table (ebtl_core/analysis/frame.py): q from the run's stored quantile only, the env
+family from the stored recipe, the same results `report compare`, `report paper` and `export` read; a
+teacher's head saturation read from its recorded metric ("not recorded" in an older database)."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _runs(store):
+    from ebtl_core.recipe import load_recipe
+    t = load_recipe(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
+    tid = store.create_run(kind="teacher", name="t", env="minigrid-alt_goal-source", seed=0, recipe_text=t.to_yaml(),
+                           recipe_hash=t.hash(), total_steps=100)
+    store.add_evaluation(tid, 100, episodes=2, mean_return=1.0, std_return=0.0, success_rate=1.0)
+    store.add_ood_scores(tid, np.array([3.0, 1.0]), np.array([1, 0]))
+    store.set_status(tid, "finished")
+    for method, q in (("none", None), ("aa", -1.0), ("ebtl", 0.3)):
+        # the recipe says q = 0.2 for ebtl; the run's stored field (what the method resolved) says 0.3
+        r = load_recipe(ROOT / "recipes/minigrid/alt_goal/transfer.yaml", [f"transfer.method={method}"])
+        rid = store.create_run(kind="transfer", name=method, env="minigrid-alt_goal-target", seed=0, method=method,
+                               teacher_run_id=tid, recipe_text=r.to_yaml(), recipe_hash=r.hash(), total_steps=100)
+        for step, ret in ((0, 0.0), (100, 1.0)):
+            store.add_evaluation(rid, step, episodes=2, mean_return=ret, std_return=0.0, success_rate=ret)
+        store.update_run(rid, current_step=100, quantile=q)
+        store.set_status(rid, "finished")
+    return tid
+
+
+def test_run_frame_reads_q_from_the_stored_field_and_the_family_from_the_recipe(tmp_path):
+    from ebtl_core.analysis.columns import results_of
+    from ebtl_core.analysis.frame import run_frame
+    from ebtl_core.analysis.paper import run_table
+    from ebtl_core.analysis.tables import run_summaries
+    from ebtl_core.store import Store
+    with Store.open(f"sqlite:///{tmp_path / 'f.db'}") as store:
+        _runs(store)
+        runs = store.list_runs(kind="transfer")
+        frame = run_frame(store, runs).set_index("method")
+        summaries = run_summaries(store, runs).set_index("method")
+        table = run_table(store, runs).set_index("method")
+        exported = {m: results_of(store, int(frame.loc[m, "id"]), ["auc", "final_return"]) for m in frame.index}
+    assert frame.loc["ebtl", "q"] == 0.3 and frame.loc["aa", "q"] == -1.0 and np.isnan(frame.loc["none", "q"])
+    assert set(frame["family"]) == {"minigrid"} and frame.loc["ebtl", "decay"] == 0.5
+    for m in ("none", "aa", "ebtl"):   # every reader gives the same q and AUC
+        assert summaries.loc[m, "auc"] == table.loc[m, "auc"] == frame.loc[m, "auc"] == exported[m]["auc"] == 0.5
+        assert (summaries.loc[m, "q"] == table.loc[m, "q"]) or np.isnan(table.loc[m, "q"])
+
+
+def test_teachers_table_says_not_recorded_where_the_teacher_predates_the_metric(tmp_path):
+    from ebtl_core.analysis.frame import HEAD_SATURATION
+    from ebtl_core.analysis.paper import item_teachers
+    from ebtl_core.store import Store
+    with Store.open(f"sqlite:///{tmp_path / 'f.db'}") as store:
+        tid = _runs(store)
+        teachers = store.list_runs(kind="teacher")
+        sec = item_teachers(store, teachers, lambda a: "ebtl")
+        assert sec.rows[0]["policy-head tanh saturation [95% CI]"] == "not recorded"
+        store.add_metrics(tid, 100, {HEAD_SATURATION: 0.25})
+        sec = item_teachers(store, teachers, lambda a: "ebtl")
+        assert sec.rows[0]["policy-head tanh saturation [95% CI]"] == "0.250" and sec.rows[0]["collapsed"] == "0/1"
+
+
+def test_the_runner_and_analysis_name_the_metric_alike():
+    from ebtl_core.analysis.frame import HEAD_SATURATION
+    from ebtl_core.runner import HEAD_SATURATION as RUNNER
+    assert HEAD_SATURATION == RUNNER
+
+
+def test_gate_rates():
+    from ebtl_core.analysis.metrics import gate_rates
+    r = gate_rates([1.0, 2.0, 3.0, 4.0], [True, True, False, False], 2.0)
+    # phi >= 2 lets through states 2-4: one of the two familiar, both unfamiliar
+    assert r == pytest.approx({"familiar_in": 0.5, "unfamiliar_in": 1.0, "precision": 1 / 3, "base_rate": 0.5})
