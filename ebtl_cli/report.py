@@ -297,7 +297,7 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                 err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
                                   soft_wrap=True)
             title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
-            from ebtl_core.analysis.paper import provenance, _cmd
+            from ebtl_core.analysis.paper import provenance, study_summary, _cmd
             whole = _cmd(["report", "paper", *map(str, studies), "--out", str(out), "--db", store.display_url,
                           *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
             # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report
@@ -305,7 +305,8 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                 sections = build_report(store, runs, building, [str(s) for s in studies], pool_teacher_seeds,
                                         on_progress=progress, db=store.display_url)
                 write_report(sections, building, title, PAPER_DEFINITIONS,
-                             provenance=provenance(store, runs, whole, pool_teacher_seeds))
+                             provenance=provenance(store, runs, whole, pool_teacher_seeds) + "\n" +
+                             study_summary([str(s) for s in studies]))
         index, md = out / "index.html", out / "report.md"
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
         console.print(f"wrote {index} and {md}: {filled} of {len(sections)} items filled", highlight=False)

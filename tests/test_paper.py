@@ -325,6 +325,11 @@ grids:
     assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 4
     # transfer-grid: EBTL against no transfer paired by seed
     assert "p vs no transfer (paired by seed)" in md
+    # verdicts on the page: claim, measurement, verdict and its rule, the link to docs/results.md
+    assert page.count("The paper claims</strong>") >= 4 and page.count("Verdict: ") >= 4 and "Rule: " in page
+    assert "docs/results.md#the-papers-claims-measured" in page
+    # what the study runs: its settings against its recipes, and what its grids vary
+    assert "What these studies run" in page and "teacher train.steps=512" in page and "varies: " in page
 
 
 def test_provenance_masks_the_password_and_pooled_teacher_seeds_are_said(monkeypatch):

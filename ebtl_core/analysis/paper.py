@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import shlex
 import textwrap
 from collections.abc import Callable
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import stats
+from ebtl_core.analysis import claims, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.frame import GUIDANCE, HEAD_SATURATION, run_frame, teacher_metric
@@ -68,6 +69,7 @@ class Section:
     command: str = ""
     missing: str | None = None
     rows: list[dict] = field(default_factory=list)   # the table, for --format json/csv
+    verdicts: list = field(default_factory=list)     # claims.Verdict: the paper's claim, what we measure, the verdict
 
 
 # ---------------------------------------------------------------- helpers
@@ -302,6 +304,8 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     for row, (_, g) in zip(rows, grid.groupby(by, dropna=False)):   # summarize's groups, in its order
         p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
         row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
+    lines = [k for k in by if k != "q"]
+    sec.verdicts = [v for v in (verdicts.mountain(grid, lines), verdicts.beats_none(grid, lines)) if v]
     summ = stats.summarize(grid, by, ["rtp"], method=INTERVALS)
     plt = _plt()
     teachers = sorted(summ["teacher"].unique())
@@ -348,6 +352,7 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     t["decay"] = t["decay"].astype(float)
     by = _with_variant(t, ["teacher", "q", "decay"])   # decay schedules (and other variants) are never pooled either
     rows = _summary_rows(t, by, values)
+    sec.verdicts = [v for v in (verdicts.correct_guidance(t, [k for k in by if k != "q"]),) if v]
     summ = stats.summarize(t, by, values, method=INTERVALS)
     several_decays = t["decay"].nunique() > 1
     if "variant" not in summ:
@@ -402,9 +407,11 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     names = _teacher_names(store, t)
     fig, axes = plt.subplots(len(teachers), len(keys), figsize=(5.4 * len(keys), 3.6 * len(teachers)), squeeze=False)
     rows = []
+    per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
     styles = ["-", "--", ":", "-."]
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else t[(t["teacher"] == teacher) | t["teacher"].isna()]
+        labelled = []
         # one curve per (method, q, decay): never pooled across configurations
         groups = sorted(tt.groupby(["method", "q", "decay", "variant"], dropna=False),
                         key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
@@ -428,13 +435,17 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
             one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"])[0]
+            labelled.append(g.assign(configuration=label))
             if teacher is not None:
                 one = {"teacher": names[teacher], **one}
             rows.append(one)
+        per_teacher[f"teacher {names[teacher]}" if teacher is not None else "all runs"] = pd.concat(labelled)
         if teacher is not None:
             axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
         axes[ti][0].legend(fontsize=6)
     fig.suptitle(f"{env} (mean over seeds, 95% t band)", fontsize=9)
+    sec.verdicts = [v for v in (verdicts.most_efficient(per_teacher, lambda c: c["configuration"].iloc[0],
+                                                        ["method", "q", "decay", "variant"]),) if v]
     sec.figures.append(_save(fig, out_dir, f"curves_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     sec.runs = sorted(t["name"])
@@ -501,6 +512,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                      "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
                      "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",
                      "states": f"{len(phi):,}"})
+    sec.verdicts = [v for v in (verdicts.separates({f"teacher {flags[tid][0]}": teachers[tid]["auroc"] for tid in order},
+                                                   "student run(s)' states"),) if v]
     fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
     fig.tight_layout()
     sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
@@ -533,6 +546,7 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     # EBTL's q / decay variants stay apart, and so does every teacher (its energy settings, its run)
     by = _with_variant(t, ["method", "q", "decay"]) + ["teacher", "regularised"]
     rows = _summary_rows(t, by, ["auc"])
+    sec.verdicts = [v for v in (verdicts.regularisation(t, [k for k in by if k not in ("teacher", "regularised")]),) if v]
     summ = stats.summarize(t, by, ["auc"], method=INTERVALS)
     if "variant" not in summ:
         summ = summ.assign(variant="")
@@ -699,6 +713,9 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
     rows = []
     # teachers of different networks are different configurations, not seeds of one
     by = ["env", "network", "energy loss", "steps"] if frame["network"].nunique() > 1 else ["env", "energy loss", "steps"]
+    sec.verdicts = [v for v in (verdicts.separates(
+        {", ".join(f"{k} {v}" for k, v in zip(by, keys) if k not in ("env", "steps")) or "teachers": g["auroc"].dropna().tolist()
+         for keys, g in frame.groupby(by, sort=True)}, "teacher(s), on their OOD sets"),) if v]
     for keys, g in frame.groupby(by, sort=True):
         row = dict(zip(by, keys))
         row["steps"] = f"{int(row['steps']):,}"
@@ -732,6 +749,19 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
     return sec
 
 
+def _margin_aurocs(store, per: pd.DataFrame) -> dict[str, list[float]]:
+    """Per (m_in, m_out) group (and setting) of ``per`` (``sensitivity.separations``): its teachers'
+    OOD-set AUROCs (familiar vs unfamiliar)."""
+    out: dict[str, list[float]] = {}
+    for r in per.to_dict("records"):
+        ood = store.ood_scores(int(r["id"]))
+        fam = ood["familiar"].astype(bool).to_numpy()
+        phi = ood["phi"].to_numpy(float)
+        label = f"{r['env']} ({r['m_in']:g}, {r['m_out']:g})" + (f" {r['setting']}" if r.get("setting") else "")
+        out.setdefault(label, []).append(stats.auroc(phi[fam], phi[~fam]))
+    return out
+
+
 def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
     from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
     sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
@@ -756,6 +786,7 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
              "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
             for r in tests.to_dict("records")]
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
+    sec.verdicts = [verdicts.margins(tests, _margin_aurocs(store, per))]
     if not untested.empty:  # a setting the test cannot compare is named, not printed as NaN rows
         sec.body = sec.body.rstrip("\n") + "\n\nNot tested: " + "; ".join(
             f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + ".\n"
@@ -864,6 +895,55 @@ def provenance(store, runs: pd.DataFrame, command: str, pool_teacher_seeds: bool
     return "**Provenance**\n\n" + "\n".join(lines) + "\n"
 
 
+def _yaml_value(v) -> str:
+    return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
+
+
+def _description(text: str) -> str:
+    """A study file's leading comment, up to its first command line (``#   ebtl ...``) or key."""
+    lines = []
+    for line in text.splitlines():
+        if not line.startswith("#") or line.startswith("#  "):
+            break
+        lines.append(line[1:].strip())
+    return " ".join(lines)
+
+
+def study_summary(paths: list[str]) -> str:
+    """What the studies run, as markdown: per study file its leading comment, what it changes from its
+    recipes (``set:`` of every run, the teacher's ``set:``) and what its grids vary. An ablation's
+    page says what was ablated by the file's own settings, not by a word on the page."""
+    import yaml
+
+    from ebtl_core.shipped import resolve
+    out = ["**What these studies run** (from the study files)\n"]
+    for arg in paths:
+        try:
+            path = resolve(arg, "study")
+            text = path.read_text(encoding="utf-8")
+            spec = yaml.safe_load(text) or {}
+        except Exception:  # noqa: BLE001 - the page still builds; it says the file could not be read
+            out.append(f"- {_code(str(arg))}: the study file could not be read again")
+            continue
+        teacher = spec.get("teacher") if isinstance(spec.get("teacher"), dict) else {}
+        changes = [f"{k}={_yaml_value(v)}" for k, v in (spec.get("set") or {}).items()]
+        changes += [f"teacher {k}={_yaml_value(v)}" for k, v in (teacher.get("set") or {}).items()]
+        axes: dict[str, list] = {}
+        for grid in spec.get("grids") or []:
+            for k, values in grid.items():
+                axes.setdefault(k, [])
+                axes[k] += [v for v in values if v not in axes[k]]
+        line = f"- {_code(str(arg))} ({spec.get('name', '?')})"
+        desc = _description(text)
+        if desc:
+            line += f": {desc}"
+        line += ("\n  - changes from its recipes: " + (", ".join(map(_code, changes)) if changes else "nothing (the recipes as shipped)"))
+        if axes:
+            line += "\n  - varies: " + "; ".join(f"{_code(k)} over {', '.join(_yaml_value(v) for v in vs)}" for k, vs in axes.items())
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
 def write_report(sections: list[Section], out: Path, title: str, definitions: str,
                  provenance: str = "") -> tuple[Path, Path]:
     """``report.md`` and ``index.html`` of ``sections``; ``provenance`` (markdown, see :func:`provenance`)
@@ -881,6 +961,10 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
         md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
         parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
                      f"<code>{html.escape(s.command)}</code>.</em></p>")
+        block = claims.markdown(s.verdicts)
+        if block:
+            md.append(text(block))
+            parts.append(f"<div class='verdict'>{_md_to_html(block)}</div>")
         if s.missing and not s.figures:
             md.append(f"> Not filled by these studies: {text(s.missing)}\n")
             parts.append(f"<p class='missing'>Not filled by these studies: {_md_inline(s.missing)}</p>")
@@ -901,7 +985,8 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
              "table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:2px 6px}"
              ".missing{color:#a40}code{background:#f4f4f4}th{background:#f4f4f4}"
              ".provenance{font-size:.85em;background:#fafafa;border:1px solid #ddd;padding:0 1em}"
-             "table{display:block;overflow-x:auto}")
+             "table{display:block;overflow-x:auto}"
+             ".verdict{background:#f3f7fc;border-left:4px solid #4a7ab5;padding:0 1em;margin:.5em 0}")
     (out / "index.html").write_text(encoding="utf-8", data=f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
                                     f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
     return out / "index.html", out / "report.md"

@@ -1,0 +1,107 @@
+"""The paper's claims beside what a report measures, and a verdict computed by a stated rule.
+
+``CLAIMS`` is the small table of what the paper claims (C1-C5, docs/results.md's claims table); each
+report item measures its own numbers and asks a rule here for the verdict: an interval against a
+reference value (``side``), or two samples of per-seed values compared by a permutation test
+(``compare``). Nothing here knows an item's text: the items pass numbers and labels.
+
+Verdict words: ``agrees`` / ``disagrees`` (the data decide it, by the rule; ``agrees in part``: the
+half of a claim the data hold agrees, the other half was not measured), ``inconclusive`` (the
+rule cannot tell at these seeds), ``mixed`` (parts of the selection go each way), ``vacuous`` (the
+test passes but could not have failed: nothing for it to detect), ``not tested`` (the data cannot
+answer the claim)."""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from ebtl_core.analysis import stats
+
+#: a p-value below this decides a comparison
+ALPHA = 0.05
+#: where the claims are discussed (relative to the repository)
+RESULTS = "docs/results.md"
+CLAIMS_SECTION = "The paper's claims, measured"
+
+#: claim id -> what the paper claims
+CLAIMS = {
+    "C1": "EBTL is the most sample-efficient method: its AUC is above every baseline's, no transfer's included",
+    "C1 (vs no transfer)": "EBTL learns faster than learning from scratch: its AUC is above no transfer's "
+                           "(relative transfer performance above 0)",
+    "C2": "the teacher's energy score separates familiar from unfamiliar target states (less on Locked Room)",
+    "C3": "performance over the threshold q is mountain-shaped: it rises to a peak and falls past q > 0.7; "
+          "a higher q gives more correct guidance",
+    "C4": "energy regularisation of the teacher helps EBTL (most on Locked Room) and not the baselines",
+    "C5": "the separation is insensitive to the energy margins (m_in, m_out): ANOVA / Kruskal-Wallis p > 0.1",
+}
+
+
+def slug(title: str) -> str:
+    """A markdown heading's anchor as GitHub writes it (lower case, punctuation dropped, spaces -> -)."""
+    return re.sub(r"[^\w\- ]", "", title.lower()).replace(" ", "-")
+
+
+def link(section: str = CLAIMS_SECTION) -> str:
+    return f"[{RESULTS}: {section}]({RESULTS}#{slug(section)})"
+
+
+@dataclass
+class Verdict:
+    claim: str      # the claim's id in CLAIMS
+    measured: str   # what the data say (numbers)
+    verdict: str    # one of the verdict words
+    rule: str       # how the verdict follows from the numbers
+
+    def markdown(self) -> str:
+        return (f"- **The paper claims** ({self.claim}): {CLAIMS[self.claim]}.\n"
+                f"- **We measure**: {self.measured}\n"
+                f"- **Verdict: {self.verdict}**. Rule: {self.rule}\n")
+
+
+def markdown(verdicts: list[Verdict]) -> str:
+    """The verdict block of a section (empty without verdicts), with the link to docs/results.md."""
+    if not verdicts:
+        return ""
+    return "\n".join(v.markdown() for v in verdicts) + f"\nDiscussed in {link()} (the ebtl repository).\n"
+
+
+def fmt(point, low, high, digits: int = 3) -> str:
+    if point != point:
+        return "–"
+    if low != low:
+        return f"{point:.{digits}f}"
+    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def side(low: float, high: float, ref: float) -> int:
+    """+1 where the interval [low, high] lies above ``ref``, -1 below it, 0 where it holds it (or is NaN)."""
+    if low != low or high != high:
+        return 0
+    return 1 if low > ref else -1 if high < ref else 0
+
+
+def compare(a, b, paired: bool = False) -> tuple[int, float]:
+    """(+1: ``b``'s mean above ``a``'s, -1: below, 0: the permutation test cannot tell at ``ALPHA``;
+    its p-value) of two samples of per-seed values."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    a, b = a[~np.isnan(a)], b[~np.isnan(b)]
+    if len(a) < 2 or len(b) < 2:
+        return 0, float("nan")
+    p = stats.permutation_p(a, b, paired=paired and len(a) == len(b))
+    if p != p or p >= ALPHA:
+        return 0, p
+    return (1 if b.mean() > a.mean() else -1), p
+
+
+def combine(words: list[str]) -> str:
+    """One verdict of several parts: theirs when they agree, else ``mixed`` (``not tested`` parts aside)."""
+    tested = [w for w in words if w != "not tested"]
+    if not tested:
+        return "not tested"
+    return tested[0] if len(set(tested)) == 1 else "mixed"
+
+
+def p_text(p: float) -> str:
+    return "p –" if p != p else f"p = {p:.3f}"

@@ -1,0 +1,187 @@
+"""Each report item's verdict on the paper's claim it rebuilds, computed from the item's per-seed data
+by the rule it states (``claims``: intervals against a reference, permutation tests)."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ebtl_core.analysis import stats
+from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, side
+
+INTERVALS = "t"
+
+
+def _mean_ci(values) -> tuple[float, float, float]:
+    return stats.interval(pd.Series(values, dtype=float).dropna(), "mean", method=INTERVALS)
+
+
+def _line_name(key: dict) -> str:
+    return ", ".join(f"{k} {v:.0%}" if k == "decay" and isinstance(v, float) else
+                     f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                     for k, v in key.items() if v not in ("", None) and v == v) or "all runs"
+
+
+def _lines(frame: pd.DataFrame, keys: list[str]):
+    keys = [k for k in keys if k in frame]
+    for key, g in frame.groupby(keys, dropna=False, sort=True) if keys else [((), frame)]:
+        yield dict(zip(keys, key if isinstance(key, tuple) else (key,))), g
+
+
+def mountain(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
+    """C3's shape over q >= 0 (q = -1, guidance everywhere, is no threshold), per line of ``line_keys``."""
+    parts, words = [], []
+    for key, g in _lines(grid[grid["q"] >= 0], line_keys):
+        means = g.groupby("q")["auc"].mean().sort_index()
+        if len(means) < 3:
+            continue
+        peak, top = float(means.idxmax()), float(means.index.max())
+        if peak == top:
+            word, why = "disagrees", f"highest at the largest q ({top:g})"
+        elif peak == float(means.index.min()):
+            word, why = "disagrees", f"highest at the smallest q ({peak:g})"
+        else:
+            s, p = compare(g.loc[g["q"] == peak, "auc"], g.loc[g["q"] == top, "auc"])
+            word = "agrees" if s < 0 else "inconclusive"
+            why = (f"peak at q = {peak:g}, " + (f"falls to q = {top:g} ({p_text(p)})" if s < 0 else
+                                                 f"no detectable fall to q = {top:g} ({p_text(p)}, {len(g) // len(means)} seeds)"))
+        parts.append(f"{_line_name(key)}: AUC {means.min():.3f}-{means.max():.3f} over q = "
+                     f"{', '.join(f'{q:g}' for q in means.index)}, {why}")
+        words.append(word)
+    if not words:
+        return None
+    return Verdict("C3", "; ".join(parts) + ".", combine(words),
+                   "per line (teacher, decay), over q >= 0: agrees where the highest mean AUC is at an inner q and "
+                   f"the largest q's AUC is below it (unpaired permutation test, p < {ALPHA}); disagrees where the "
+                   "highest mean is at the smallest or the largest q; inconclusive otherwise")
+
+
+def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
+    """C1 on the grid: the best cell (by mean AUC) against no transfer, by its seed-paired AUC difference."""
+    cells = grid[grid["none_auc"].notna()]
+    if cells.empty:
+        return None
+    keys = [k for k in (*line_keys, "q") if k in cells]
+    means = cells.groupby(keys, dropna=False)["auc"].mean()
+    best = means.idxmax()
+    best = best if isinstance(best, tuple) else (best,)
+    g = cells[np.logical_and.reduce([cells[k].eq(v) if v == v else cells[k].isna() for k, v in zip(keys, best)])]
+    diff = g["auc"] - g["none_auc"]
+    point, low, high = _mean_ci(diff)
+    s, p = compare(g["none_auc"], g["auc"], paired=True)
+    where = side(low, high, 0.0)
+    word = "agrees" if where > 0 and s > 0 else "disagrees" if where < 0 and s < 0 else "inconclusive"
+    n_cells = len(means)
+    return Verdict("C1 (vs no transfer)", f"the best of {n_cells} cell{'s' * (n_cells > 1)} ({_line_name(dict(zip(keys, best)))}): "
+                         f"AUC minus the same seed's no-transfer AUC {fmt(point, low, high)} (95% t), paired permutation "
+                         f"{p_text(p)}, {len(g)} seeds" + (" (the best of several cells: chosen on these seeds, so "
+                                                           "biased upwards)" if n_cells > 1 else "") + ".",
+                   word, "agrees where the 95% t interval of the seed-paired AUC difference lies above 0 and the "
+                         f"paired permutation test gives p < {ALPHA}; disagrees where both say below; inconclusive otherwise")
+
+
+def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
+    """C3's mechanism: the correct-guidance rate at the largest q against the smallest, per line."""
+    parts, words = [], []
+    for key, g in _lines(t, line_keys):
+        qs = sorted(g["q"].dropna().unique())
+        if len(qs) < 2:
+            continue
+        lo, hi = g.loc[g["q"] == qs[0], "correct_rate"], g.loc[g["q"] == qs[-1], "correct_rate"]
+        s, p = compare(lo, hi)
+        words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
+        parts.append(f"{_line_name(key)}: correct-guidance rate {lo.mean():.3f} at q = {qs[0]:g} -> {hi.mean():.3f} at "
+                     f"q = {qs[-1]:g} ({p_text(p)})")
+    if not words:
+        return None
+    return Verdict("C3", "; ".join(parts) + ".", combine(words),
+                   "per line: agrees where the largest q's correct-guidance rate (teacher actions in familiar states / "
+                   f"teacher actions) is above the smallest q's (unpaired permutation test, p < {ALPHA}); disagrees "
+                   "where it is below; inconclusive otherwise")
+
+
+def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list[str]) -> Verdict | None:
+    """C1: per teacher (its students and the no-transfer runs beside them), EBTL's best configuration
+    against the best other one (by mean AUC)."""
+    parts, words = [], []
+    for name, g in per_teacher.items():
+        configs = {k: c for k, c in g.groupby(group_keys, dropna=False)}
+        ours = {k: c for k, c in configs.items() if c["method"].iloc[0] == "ebtl"}
+        theirs = {k: c for k, c in configs.items() if c["method"].iloc[0] != "ebtl"}
+        if not ours or not theirs:
+            continue
+        best_ours = max(ours.values(), key=lambda c: c["auc"].mean())
+        best_theirs = max(theirs.values(), key=lambda c: c["auc"].mean())
+        s, p = compare(best_theirs["auc"], best_ours["auc"])
+        words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
+        parts.append(f"{name}: best EBTL "
+                     f"({label(best_ours)}) AUC {best_ours['auc'].mean():.3f} vs best other ({label(best_theirs)}) "
+                     f"{best_theirs['auc'].mean():.3f} ({p_text(p)}; {len(best_ours)} / {len(best_theirs)} seeds"
+                     + (f"; the best of {len(ours)} EBTL configurations" if len(ours) > 1 else "") + ")")
+    if not words:
+        return None
+    return Verdict("C1", "; ".join(parts) + ".", combine(words),
+                   "per teacher: agrees where EBTL's best configuration has a higher AUC than the best other "
+                   f"configuration (unpaired permutation test, p < {ALPHA}); disagrees where it is lower; "
+                   "inconclusive otherwise")
+
+
+def separates(aurocs: dict[str, list[float]], what: str) -> Verdict | None:
+    """C2: per teacher (or teacher configuration), whether the 95% t interval of its AUROCs lies above 0.5."""
+    parts, words = [], []
+    for name, values in aurocs.items():
+        point, low, high = _mean_ci(values)
+        if point != point:
+            continue
+        where = side(low, high, 0.5)
+        words.append("inconclusive" if low != low else "agrees" if where > 0 else "disagrees")
+        parts.append(f"{name}: AUROC {fmt(point, low, high)} ({len(values)} {what})")
+    if not words:
+        return None
+    return Verdict("C2", "; ".join(parts) + ".", combine(words),
+                   "agrees where the 95% t interval of the AUROC (familiar vs unfamiliar, 0.5 = no separation) lies "
+                   "above 0.5; disagrees where it holds 0.5 or lies below; inconclusive with one value (no interval)")
+
+
+def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
+    """C4: per configuration and pair of teachers, the 95% Welch t interval of AUC energy - plain."""
+    effects: dict[bool, list[int]] = {True: [], False: []}   # is EBTL -> signs
+    parts = []
+    for key, g in _lines(t[t["method"] != "none"], keys):   # no transfer never asks its teacher
+        regularised = g["regularised"].astype(bool)
+        for _, plain in g[~regularised].groupby("teacher"):
+            for _, energy in g[regularised].groupby("teacher"):
+                point, low, high = stats.difference_interval(plain["auc"], energy["auc"], "mean", method=INTERVALS)
+                sign = side(low, high, 0.0)
+                effects[key.get("method") == "ebtl"].append(sign)
+                parts.append(f"{_line_name(key)}: {fmt(point, low, high)}")
+    if not parts:
+        return None
+    ebtl, others = effects[True], effects[False]
+    if not ebtl:
+        word = "not tested"
+    elif all(s > 0 for s in ebtl):
+        word = "mixed" if any(s > 0 for s in others) else "agrees" if others else "agrees in part"
+    elif any(s < 0 for s in ebtl):
+        word = "disagrees"
+    else:
+        word = "inconclusive" if not any(s > 0 for s in ebtl) else "mixed"
+    note = "" if others else " No baseline ran with both kinds of teacher here, so the claim's \"not the baselines\" is untested."
+    return Verdict("C4", "AUC with the energy teacher minus with the plain one, 95% Welch t: " + "; ".join(parts) + "." + note,
+                   word, "agrees where every EBTL difference interval lies above 0 and no baseline's does (agrees in "
+                         "part where no baseline was measured); mixed where EBTL's and some baseline's do; disagrees where an EBTL interval lies below 0; inconclusive "
+                         "where EBTL's hold 0")
+
+
+def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdict:
+    """C5: every p > 0.1 agrees; vacuous where no (m_in, m_out) group's teachers separate (their OOD-set
+    AUROC interval never lies above 0.5): with nothing separated, the margins have nothing to change."""
+    ps = pd.concat([tests["anova_p"], tests["kruskal_p"]]).astype(float)
+    word = "agrees" if (ps > 0.1).all() else "disagrees"
+    sep = {g: side(*_mean_ci(v)[1:], 0.5) > 0 for g, v in group_aurocs.items()}
+    if word == "agrees" and not any(sep.values()):
+        word = "vacuous"
+    groups = "; ".join(f"{g}: OOD-set AUROC {fmt(*_mean_ci(v))}" for g, v in group_aurocs.items())
+    return Verdict("C5", f"p-values {ps.min():.3f}-{ps.max():.3f} over {len(tests)} tests; {groups}.", word,
+                   "agrees where every ANOVA and Kruskal-Wallis p-value is above 0.1; disagrees otherwise; vacuous "
+                   "where it agrees but no (m_in, m_out) group separates familiar from unfamiliar states (95% t "
+                   "interval of its teachers' OOD-set AUROC above 0.5): the test then had no separation to detect")
