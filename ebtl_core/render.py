@@ -237,3 +237,24 @@ def write_gif(r: Rollout, out: Path, fps: float = 6.0) -> Path:
     images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=durations, loop=0)
     tmp.replace(out)
     return out
+
+
+def env_pictures(runs: list[dict], seed: int = 0) -> list[tuple[str, np.ndarray]]:
+    """One RGB picture per env of ``runs`` (teachers' source tasks, students' target tasks), in their
+    order: the env's own renderer after its first reset with ``seed`` (the report's Fig. 2). An env
+    without an RGB view (or a recipe that no longer validates) is left out."""
+    from ebtl_core.recipe import stored_recipe
+    pictures: dict[str, np.ndarray] = {}
+    for run in runs:
+        if run["env"] in pictures:
+            continue
+        try:
+            _, env = _gym_env(stored_recipe(run), "rgb_array")
+            env.reset(seed=seed)
+            rgb = env.render()
+            env.close()
+        except Exception:  # noqa: BLE001 - a picture is an illustration; the report builds without it
+            continue
+        if isinstance(rgb, np.ndarray) and rgb.ndim == 3:
+            pictures[run["env"]] = rgb
+    return list(pictures.items())

@@ -120,10 +120,10 @@ def _pyplot():
 
 
 def plot_heatmaps(maps: Mapping[str, np.ndarray], out: Path, *, title: str | None = None,
-                  counts: Mapping[str, int] | None = None) -> Path:
+                  counts: Mapping[str, int] | None = None, layout: bool = False) -> Path:
     """One panel per map (in :data:`PANELS` order, then any others), a shared colour scale 0..1 with one
-    colorbar, unvisited (NaN) cells blank. Writes a PDF when ``out`` ends in ``.pdf``, else a PNG;
-    returns ``out``."""
+    colorbar, unvisited (NaN) cells blank. Writes a PDF when ``out`` ends in ``.pdf``, else a PNG (with
+    ``layout``, its panel layout beside it as ``.layout.json``); returns ``out``."""
     plt = _pyplot()
     from matplotlib import colormaps
     names = [k for k in PANELS if k in maps] + [k for k in maps if k not in PANELS]
@@ -157,6 +157,10 @@ def plot_heatmaps(maps: Mapping[str, np.ndarray], out: Path, *, title: str | Non
     fig.savefig(out, dpi=120, format="pdf" if pdf else "png",
                 metadata={"CreationDate": None, "Creator": None} if pdf else {"Software": None})
     plt.close(fig)
+    if layout and not pdf:   # the panel layout beside the picture (report paper's figures all have one)
+        import json
+        out.with_suffix(".layout.json").write_text(json.dumps({"panels": len(names), "rows": 1, "cols": len(names)}),
+                                                   encoding="utf-8")
     return out
 
 
@@ -189,7 +193,7 @@ def _teacher_rows(store, teacher: dict) -> tuple[pd.DataFrame | None, tuple[int,
     return rows, grid_shape_of(teacher["recipe_text"], rows)
 
 
-def heatmap_for_run(store, run_ref, out: Path) -> Path:
+def heatmap_for_run(store, run_ref, out: Path, layout: bool = False) -> Path:
     """Draw the per-cell energy-quantile heatmaps of a transfer run with a teacher to ``out`` (PNG, or
     PDF for a ``.pdf`` path) and return the path. Raises ``ValueError`` with one line when the run cannot
     give them (no teacher, no step rows, no phi, recorded without agent cells, ...); an unknown run is
@@ -215,4 +219,4 @@ def heatmap_for_run(store, run_ref, out: Path) -> Path:
     source, source_shape = _teacher_rows(store, teacher)
     maps, counts = cell_quantiles_with_counts(steps, scores, shape, source=source, source_shape=source_shape)
     title = f"{run['name']} ({run['env']}): energy quantiles under teacher {teacher['name']}"
-    return plot_heatmaps(maps, out, title=title, counts=counts)
+    return plot_heatmaps(maps, out, title=title, counts=counts, layout=layout)

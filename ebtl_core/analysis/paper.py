@@ -86,13 +86,58 @@ def _panel_title(teacher: str) -> str:
     return textwrap.fill(f"teacher {teacher}", 60)
 
 
+#: the most panels a figure puts side by side (more wrap to the next row)
+MAX_COLS = 3
+
+
+def _panels(n: int, width: float = 5.2, height: float = 3.6, sharey: bool = False):
+    """A figure of ``n`` panels, at most ``MAX_COLS`` a row: (fig, the n axes in reading order)."""
+    plt = _plt()
+    cols = min(MAX_COLS, max(1, n))
+    rows = -(-max(1, n) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False, sharey=sharey)
+    flat = list(axes.flat)
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    fig._ebtl_layout = {"panels": n, "rows": rows, "cols": cols}
+    return fig, flat[:max(1, n)]
+
+
+def _legend_below(fig, axes, fontsize: float = 7, ncol: int | None = None) -> None:
+    """One legend for the whole figure, under its panels (never over a plot): every label of ``axes`` once."""
+    handles: dict[str, object] = {}
+    for ax in axes:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    if not handles:
+        return
+    ncol = ncol or min(len(handles), 2 * getattr(fig, "_ebtl_layout", {}).get("cols", 1) + 1)
+    fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
+               fontsize=fontsize, frameon=False)
+
+
+def _layout(fig) -> dict:
+    """Panels per row and rows of a figure: what ``_panels`` made, else its visible axes' positions
+    (colour bars aside)."""
+    if hasattr(fig, "_ebtl_layout"):
+        return fig._ebtl_layout
+    axes = [ax for ax in fig.axes if ax.get_visible() and ax.get_label() != "<colorbar>"]
+    xs = {round(ax.get_position().x0, 3) for ax in axes}
+    ys = {round(ax.get_position().y0, 3) for ax in axes}
+    return {"panels": len(axes), "rows": len(ys), "cols": len(xs)}
+
+
 def _save(fig, out_dir: Path, stem: str) -> Path:
+    """``stem``.png and .pdf (tight around every label and legend), and ``stem``.layout.json: how many
+    panels the figure has and how many a row (what tests/test_report_page.py checks)."""
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=130, metadata={"Software": None})            # no timestamps or versions:
-    fig.savefig(out_dir / f"{stem}.pdf", metadata={"CreationDate": None, "Creator": None})  # same runs, same bytes
+    fig.savefig(png, dpi=130, metadata={"Software": None}, bbox_inches="tight")   # no timestamps or versions:
+    fig.savefig(out_dir / f"{stem}.pdf", metadata={"CreationDate": None, "Creator": None},   # same runs, same bytes
+                bbox_inches="tight")
+    (out_dir / f"{stem}.layout.json").write_text(json.dumps(_layout(fig)), encoding="utf-8")
     plt.close(fig)
     return png
 
@@ -211,6 +256,7 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
     missing)."""
     table = table.copy()
     table["rtp"] = np.nan
+    table["dauc"] = np.nan
     table["none_auc"] = np.nan
     for _, g in table.groupby(["env", "steps", "teacher", "setting"], dropna=False):
         none = g[g["method"] == "none"].groupby("seed")["auc"].mean()
@@ -219,6 +265,7 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
         own = g["seed"].map(none)
         base = own.fillna(none.mean())
         table.loc[g.index, "rtp"] = 100.0 * (g["auc"] - base) / base.abs().where(base.abs() > 1e-9)
+        table.loc[g.index, "dauc"] = g["auc"] - base   # the seed-paired AUC difference
         table.loc[g.index, "none_auc"] = own   # the same seed's no-transfer AUC (NaN: none of that seed)
     return table
 
@@ -282,6 +329,14 @@ def _family(table: pd.DataFrame, env: str) -> str | None:
     return str(fams[0]) if len(fams) else None
 
 
+#: where q = -1 (guidance in every state: no threshold) is drawn, left of the q axis's 0
+EVERYWHERE_X = -0.2
+
+
+def _yerr(g: pd.DataFrame, value: str):
+    return np.nan_to_num([g[f"{value}_mean"] - g[f"{value}_mean_low"], g[f"{value}_mean_high"] - g[f"{value}_mean"]])
+
+
 def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     sec = Section("transfer-grid", f"Relative transfer performance over q and decay — {env}", "Fig. 3a/4a (top)",
                   command=cmd(["report", "transfer-grid"]))
@@ -300,42 +355,61 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     names = _teacher_names(store, grid)
     grid["teacher"] = grid["teacher"].map(names)
     by = _with_variant(grid, ["teacher", "decay", "q"])
-    rows = _summary_rows(grid, by, ["auc", "rtp"])
+    rows = _summary_rows(grid, by, ["auc", "rtp", "dauc"])
     for row, (_, g) in zip(rows, grid.groupby(by, dropna=False)):   # summarize's groups, in its order
+        row.pop("dauc IQM [95% CI]")
+        row["AUC − no transfer's, same seed, mean [95% CI]"] = row.pop("dauc mean [95% CI]")
         p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
         row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
     lines = [k for k in by if k != "q"]
     sec.verdicts = [v for v in (verdicts.mountain(grid, lines), verdicts.beats_none(grid, lines)) if v]
-    summ = stats.summarize(grid, by, ["rtp"], method=INTERVALS)
-    plt = _plt()
+    none_auc = t.loc[t["method"] == "none", "auc"]
+    small = bool((none_auc < SMALL_BASELINE_AUC).any())   # a ratio over ~0 explodes: plot the paired difference
+    value, ylabel = (("dauc", "AUC minus the same seed's no-transfer AUC") if small
+                     else ("rtp", "relative transfer performance (%)"))
+    summ = stats.summarize(grid, by, [value], method=INTERVALS)
     teachers = sorted(summ["teacher"].unique())
-    fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.6), squeeze=False, sharey=True)
-    for ax, teacher in zip(axes[0], teachers):
+    fig, axes = _panels(len(teachers), 5.2, 3.6, sharey=True)
+    everywhere = bool((summ["q"] < 0).any())
+    for ax, teacher in zip(axes, teachers):
         for line, g in summ[summ["teacher"] == teacher].groupby([k for k in by if k not in ("teacher", "q")]):
-            g = g.sort_values("q")
+            line = line if isinstance(line, tuple) else (line,)
             label = f"decays to 0 at {line[0]:.0%} of training" + (f", {line[1]}" if len(line) > 1 and line[1] else "")
-            (drawn,) = ax.plot(g["q"], g["rtp_mean"], marker="o", label=label)
-            if len(g) == 1:  # one q: a band over one point is invisible, so an error bar
-                ax.errorbar(g["q"], g["rtp_mean"], yerr=[g["rtp_mean"] - g["rtp_mean_low"], g["rtp_mean_high"] - g["rtp_mean"]],
-                            fmt="none", capsize=4, color=drawn.get_color())
+            g = g.sort_values("q")
+            num, every = g[g["q"] >= 0], g[g["q"] < 0]   # q = -1 is no threshold: its own marker, not on the q line
+            if len(num):
+                (drawn,) = ax.plot(num["q"], num[f"{value}_mean"], marker="o", label=label)
+                c = drawn.get_color()
+                if len(num) == 1:  # one q: a band over one point is invisible, so an error bar
+                    ax.errorbar(num["q"], num[f"{value}_mean"], yerr=_yerr(num, value), fmt="none", capsize=4, color=c)
+                else:
+                    ax.fill_between(num["q"], num[f"{value}_mean_low"], num[f"{value}_mean_high"], alpha=0.15, color=c)
             else:
-                ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
+                c = None
+            if len(every):
+                ax.errorbar([EVERYWHERE_X] * len(every), every[f"{value}_mean"], yerr=_yerr(every, value), fmt="D",
+                            mfc="white", capsize=4, color=c, label=None if len(num) else label)
         ax.axhline(0, color="k", lw=0.8)
-        ax.set_xlabel("energy threshold q (-1: guidance in every state)")
+        if everywhere:
+            qs = sorted(q for q in summ["q"].unique() if q >= 0)
+            ax.axvline(EVERYWHERE_X / 2, color="0.6", lw=0.8, ls=":")
+            ax.set_xticks([EVERYWHERE_X, *qs], ["every\nstate", *[f"{q:g}" for q in qs]], fontsize=7)
+        ax.set_xlabel("energy threshold q" + (" (left of the dotted line: q = -1, guidance in every state)" if everywhere else ""),
+                      fontsize=8)
         ax.set_title(_panel_title(teacher), fontsize=9)
-        ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("relative transfer performance (%)")
+    axes[0].set_ylabel(ylabel)
+    _legend_below(fig, axes)
     fig.suptitle(f"{env}: EBTL vs no transfer (mean, 95% CI; {int(summ['seeds'].min())}+ seeds per point)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"transfer_grid_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0])) + (
         f"\n{P_PAIRED}: AUC against the no-transfer run of the same seed, a two-sided paired permutation test "
         "(`scipy.stats.permutation_test`, seeds' pairs swapped, exact up to 9,999 arrangements); with n seeds "
         "it is at least 2 / 2^n (0.25 at 3 seeds, 0.0625 at 5).\n")
-    none_auc = t.loc[t["method"] == "none", "auc"]
-    if (none_auc < SMALL_BASELINE_AUC).any():  # a ratio over a near-zero baseline explodes; say so
+    if small:  # a ratio over a near-zero baseline explodes; say so
         sec.body += (f"\nNo transfer's AUC is below {SMALL_BASELINE_AUC} in {int((none_auc < SMALL_BASELINE_AUC).sum())} of "
                      f"{len(none_auc)} runs (lowest {none_auc.min():.4f}): relative performance divides by almost "
-                     "nothing there and its mean is dominated by those seeds; compare the AUC columns.\n")
+                     "nothing there and its mean is dominated by those seeds, so the figure shows the seed-paired AUC "
+                     "difference instead; compare the AUC columns.\n")
     sec.runs = sorted(grid["name"]) + sorted(t.loc[t["method"] == "none", "name"])
     return sec
 
@@ -357,22 +431,24 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     several_decays = t["decay"].nunique() > 1
     if "variant" not in summ:
         summ = summ.assign(variant="")
-    plt = _plt()
     teachers = sorted(summ["teacher"].unique())
-    fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.4), squeeze=False, sharey=True)
-    for ax, teacher in zip(axes[0], teachers):
+    bars = int(summ.groupby("teacher").size().max())
+    crowded = bars > 10   # many bars: labels turned upright, panels wider
+    fig, axes = _panels(len(teachers), max(5.2, 0.32 * bars + 1.5), 3.4 + (0.5 if crowded else 0), sharey=True)
+    for ax, teacher in zip(axes, teachers):
         g = summ[summ["teacher"] == teacher].sort_values(["q", "decay", "variant"])
         x = np.arange(len(g))
         for off, (v, label, c) in zip((-0.2, 0.2), (("correct_of_steps", "correct (familiar states)", "#2ca02c"),
                                                      ("incorrect_of_steps", "incorrect (unfamiliar states)", "#d62728"))):
-            err = np.nan_to_num([g[f"{v}_mean"] - g[f"{v}_mean_low"], g[f"{v}_mean_high"] - g[f"{v}_mean"]])
-            ax.bar(x + off, g[f"{v}_mean"], 0.4, label=label, color=c, alpha=0.8, yerr=err, capsize=2)
-        ax.set_xticks(x, [f"{q:g}" + (f"\n{d:.0%}" if several_decays else "") + (f"\n{v}" if v else "")
-                          for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7)
-        ax.set_xlabel("energy threshold q (-1: guidance in every state)" + (" / decay schedule" if several_decays else ""))
+            ax.bar(x + off, g[f"{v}_mean"], 0.4, label=label, color=c, alpha=0.8, yerr=_yerr(g, v), capsize=2)
+        ax.set_xticks(x, [("every" if q < 0 else f"{q:g}") + (f"{' ' if crowded else chr(10)}{d:.0%}" if several_decays else "")
+                          + (f"{' ' if crowded else chr(10)}{v}" if v else "")
+                          for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7, rotation=90 if crowded else 0)
+        ax.set_xlabel("energy threshold q (every: q = -1, guidance in every state)" + (" / decay schedule" if several_decays else ""),
+                      fontsize=8)
         ax.set_title(_panel_title(teacher), fontsize=9)
-        ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("teacher actions / all steps")
+    axes[0].set_ylabel("teacher actions / all steps")
+    _legend_below(fig, axes)
     fig.suptitle(f"{env}: guidance issued (mean, 95% CI)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"guidance_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
@@ -442,7 +518,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
         per_teacher[f"teacher {names[teacher]}" if teacher is not None else "all runs"] = pd.concat(labelled)
         if teacher is not None:
             axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
-        axes[ti][0].legend(fontsize=6)
+        axes[ti][-1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)   # beside, not over
     fig.suptitle(f"{env} (mean over seeds, 95% t band)", fontsize=9)
     sec.verdicts = [v for v in (verdicts.most_efficient(per_teacher, lambda c: c["configuration"].iloc[0],
                                                         ["method", "q", "decay", "variant"]),) if v]
@@ -477,10 +553,9 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         return sec
     flags = _teacher_flags(store, list(teachers))
     order = sorted(teachers, key=lambda tid: (flags[tid][1], flags[tid][0]))   # plain teachers first
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(order), figsize=(5.2 * len(order), 3.6), squeeze=False)
+    fig, axes = _panels(len(order), 5.2, 3.8)
     rows = []
-    for ax, tid in zip(axes[0], order):
+    for ax, tid in zip(axes, order):
         e = teachers[tid]
         src = store.energy_scores(tid)
         phi, fam = np.concatenate(e["phi"]), np.concatenate(e["fam"])
@@ -493,7 +568,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                 ax.hist(data, bins=bins, density=True, histtype="stepfilled", alpha=0.25, color=c)
                 ax.hist(data, bins=bins, density=True, histtype="step", lw=1.4, color=c, label=f"{label} (n={len(data):,})")
         name, regularised = flags[tid]
-        ax.set_title(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", fontsize=8)
+        ax.set_title(textwrap.fill(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", 60),
+                     fontsize=8)
         ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
         ax.set_ylabel("density")
         ax.legend(fontsize=6)
@@ -550,34 +626,30 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     summ = stats.summarize(t, by, ["auc"], method=INTERVALS)
     if "variant" not in summ:
         summ = summ.assign(variant="")
-    teachers = sorted(set(summ["teacher"]), key=lambda n: (bool(summ.loc[summ["teacher"] == n, "regularised"].iloc[0]), n))
-    markers = ["o", "s", "^", "D", "v", "P", "X"]
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    configs = sorted({(m, q, d, v) for m, q, d, v in zip(summ["method"], summ["q"], summ["decay"], summ["variant"])},
-                     key=lambda c: (method_order(c[0]), str(c[1:])))
-    width = 0.6 / max(1, len(teachers))
-    for i, (m, q, d, v) in enumerate(configs):
-        for k, teacher in enumerate(teachers):
-            r = summ[(summ["method"] == m) & (summ["q"].fillna(-9) == (q if q == q else -9))
-                     & (summ["decay"].fillna(-9) == (d if d == d else -9)) & (summ["variant"] == v)
-                     & (summ["teacher"] == teacher)]
-            if r.empty:
-                continue
-            r = r.iloc[0]
-            err = np.nan_to_num([[r["auc_mean"] - r["auc_mean_low"]], [r["auc_mean_high"] - r["auc_mean"]]])
-            ax.errorbar(i - 0.3 + width * (k + 0.5), r["auc_mean"], yerr=err, fmt=markers[k % len(markers)], color=color(m),
-                        capsize=3, mfc=color(m) if r["regularised"] else "white")
-    for k, teacher in enumerate(teachers):   # which marker is which teacher
-        reg = bool(summ.loc[summ["teacher"] == teacher, "regularised"].iloc[0])
-        ax.plot([], [], markers[k % len(markers)], color="k", mfc="k" if reg else "white",
-                label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
-    labels = [method_name(m) + _q_text(t, m, q, "\n") + (f"\n{v}" if v else "")
-              for m, q, _, v in configs]
-    ax.set_xticks(range(len(configs)), labels, fontsize=6)
-    ax.set_ylabel("AUC (mean evaluation return)")
-    ax.legend(fontsize=6)
-    ax.set_title(f"{env}: filled = energy-regularised teacher, open = plain (mean, 95% CI)", fontsize=9)
+    # the paper's Fig. 5a: learning curves with (solid) vs without (dashed) energy regularisation, one panel
+    # per configuration that asks its teacher (no transfer does not), one line per teacher
+    teachers = sorted(set(t["teacher"]), key=lambda n: (bool(t.loc[t["teacher"] == n, "regularised"].iloc[0]), n))
+    asks = t[t["method"] != "none"]
+    keys = [k for k in by if k not in ("teacher", "regularised")]
+    configs = sorted(asks.groupby(keys, dropna=False), key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
+    fig, axes = _panels(len(configs), 4.6, 3.2, sharey=True)
+    palette = {n: f"C{i % 10}" for i, n in enumerate(teachers)}
+    for ax, (key, g) in zip(axes, configs):
+        m, q, v = key[0], key[1], (key[3] if len(key) > 3 else "")
+        for teacher, runs_of in g.groupby("teacher", sort=False):
+            reg = bool(runs_of["regularised"].iloc[0])
+            grid_x, ys = _curves(store, runs_of)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            ax.plot(grid_x, mean, ls="-" if reg else "--", color=palette[teacher],
+                    label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
+            ax.fill_between(grid_x, low, high, alpha=0.08, color=palette[teacher])
+        title = method_name(m) + _q_text(t, m, q, " ") + (f", decay {key[2]:.0%}" if key[2] == key[2] and t["decay"].nunique() > 1 else "")
+        ax.set_title(textwrap.fill(title + (f", {v}" if v else ""), 50), fontsize=8)
+        _steps_axis(ax)
+    axes[0].set_ylabel("evaluation return")
+    _legend_below(fig, axes, ncol=min(len(teachers), 3))
+    fig.suptitle(f"{env}: solid = students of an energy-regularised teacher, dashed = of a plain one (mean, 95% t band)",
+                 fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"regularisation_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0])) + _regularisation_differences(t, by)
     sec.runs = sorted(t["name"])
@@ -616,7 +688,7 @@ def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
     chosen = runs[(runs["env"] == env) & (runs["quantile"] >= 0)]   # gated by an energy threshold (q >= 0)
     for run in chosen.to_dict("records"):
         try:
-            sec.figures.append(heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.png"))
+            sec.figures.append(heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.png", layout=True))
             heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.pdf")
             sec.runs = [run["name"]]
             sec.body = (f"Average energy quantile (under the teacher, relative to its own training states) of the "
@@ -794,12 +866,32 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
     return sec
 
 
+def item_envs(pictures: list[tuple[str, np.ndarray]], out_dir: Path) -> Section:
+    """The paper's Fig. 2: a picture of every env of the report (``ebtl_core.render.env_pictures``: the
+    env's own renderer after its first reset), at most ``MAX_COLS`` a row."""
+    sec = Section("envs", "The environments: source and target tasks", "Fig. 2", command="ebtl env show NAME")
+    if not pictures:
+        sec.missing = "no env of these runs renders a picture"
+        return sec
+    fig, axes = _panels(len(pictures), 3.4, 3.6)
+    for ax, (label, rgb) in zip(axes, pictures):
+        ax.imshow(rgb, interpolation="nearest")
+        ax.set_title(label, fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    sec.figures.append(_save(fig, out_dir, "envs"))
+    sec.body = ("Each env after its first reset (seed 0), drawn by its own renderer; `ebtl env show NAME` prints "
+                "its text picture with a legend.\n")
+    return sec
+
+
 # ---------------------------------------------------------------- the report
 
 def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                  pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None,
-                 db: str | None = None) -> list[Section]:
-    """Every paper item the selected runs can fill (per target env), in the paper's order.
+                 db: str | None = None, pictures: list[tuple[str, np.ndarray]] | None = None) -> list[Section]:
+    """Every paper item the selected runs can fill (per target env), in the paper's order; first, with
+    ``pictures`` (env label, RGB array), the environments (Fig. 2).
     ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
     ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes).
     ``db``: the database URL the items' commands name (``--db``). Each section's ``runs`` name every
@@ -817,7 +909,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     if not transfers.empty:
         say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
-    sections: list[Section] = []
+    sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
         family = _family(table, env)
         items = FAMILY_ITEMS.get(family, ())
@@ -973,7 +1065,10 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
             rel = fig.relative_to(out)
             md.append(f"![{text(s.title)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
             data = base64.b64encode(fig.read_bytes()).decode()
-            parts.append(f"<img alt='{html.escape(s.title)}' src='data:image/png;base64,{data}'>")
+            side = fig.with_suffix(".layout.json")
+            layout = json.loads(side.read_text(encoding="utf-8")) if side.is_file() else {}
+            attrs = "".join(f" data-{k}='{int(v)}'" for k, v in layout.items())   # panels, rows, cols
+            parts.append(f"<img alt='{html.escape(s.title)}'{attrs} src='data:image/png;base64,{data}'>")
         if s.body:
             md.append(text(s.body))
             parts.append(_md_to_html(s.body))
