@@ -74,3 +74,18 @@ def test_gate_rates():
     r = gate_rates([1.0, 2.0, 3.0, 4.0], [True, True, False, False], 2.0)
     # phi >= 2 lets through states 2-4: one of the two familiar, both unfamiliar
     assert r == pytest.approx({"familiar_in": 0.5, "unfamiliar_in": 1.0, "precision": 1 / 3, "base_rate": 0.5})
+
+
+def test_tables_of_a_teachers_only_study_name_no_transfer_horizon(tmp_path):
+    """energy_margins-like studies have teachers only: their training steps are the teachers', never a
+    "transfer horizon"; the hyperparameter table names normalize_advantage."""
+    import pandas as pd
+
+    from ebtl_core.analysis.paper import item_tables
+    from ebtl_core.store import Store
+    with Store.open(f"sqlite:///{tmp_path / 'f.db'}") as store:
+        _runs(store)
+        sec = item_tables(store, pd.DataFrame(), store.list_runs(kind="teacher"))
+    assert "Transfer horizons" not in sec.body and "No transfer runs in these studies" in sec.body
+    assert "| training steps |" in sec.body.replace("| seed | training steps |", "| training steps |")
+    assert "normalize_advantage" in sec.body

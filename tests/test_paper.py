@@ -325,6 +325,9 @@ grids:
     assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 4
     # transfer-grid: EBTL against no transfer paired by seed
     assert "p vs no transfer (paired by seed)" in md
+    # the appendix tables: normalize_advantage and the transfer settings as resolved
+    assert "normalize_advantage" in md and "**Transfer settings (as the runs resolved them)**" in md
+    assert "| ebtl | 0.5 | decay_fraction 0.5; delta0 1; q 0.5 |" in md
     # verdicts on the page: claim, measurement, verdict and its rule, the link to docs/results.md
     assert page.count("The paper claims</strong>") >= 4 and page.count("Verdict: ") >= 4 and "Rule: " in page
     assert "docs/results.md#the-papers-claims-measured" in page

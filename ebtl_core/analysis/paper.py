@@ -700,7 +700,38 @@ def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
     return sec
 
 
-def item_tables(store, runs: pd.DataFrame, teachers: pd.DataFrame) -> Section:
+#: the PPO, env and network settings of the hyperparameter table (the appendix's)
+HYPER_KEYS = ("ppo.lr", "ppo.gamma", "ppo.gae_lambda", "ppo.clip_epsilon", "ppo.vf_clip", "ppo.vf_coef", "ppo.entropy_coef",
+              "ppo.batch_size", "ppo.minibatch_size", "ppo.epochs", "ppo.normalize_advantage", "env.num_envs", "model.arch")
+
+
+def _values(values) -> str:
+    """The distinct values of a setting across runs, as one cell."""
+    return ", ".join(sorted({f"{v:g}" if isinstance(v, float) else str(v) for v in values}))
+
+
+def _transfer_settings(store, transfers: pd.DataFrame) -> list[dict]:
+    """Per env and method: the transfer settings as the runs resolved them: q (the runs' stored
+    quantile), the method's own section ``transfer.<method>.*`` (delta0, decay, KSRL's weight, JSRL's h,
+    ...), the energy score's temperature T, and the teachers' energy loss (lambda, margins)."""
+    rows = []
+    teacher_cfg = {int(t): flat_config(store.get_run(int(t))["recipe_text"]) for t in transfers["teacher_run_id"].dropna().unique()}
+    for (env, method), g in transfers.groupby(["env", "method"], sort=False):
+        cfgs = [flat_config(x) for x in g["recipe_text"]]
+        own = sorted({k for c in cfgs for k in c if k.startswith(f"transfer.{method}.")})
+        q = g["quantile"].dropna() if "quantile" in g else pd.Series(dtype=float)
+        teachers = [teacher_cfg[int(t)] for t in g["teacher_run_id"].dropna().unique()]
+        energy = "; ".join(sorted({f"lambda {c.get('energy.weight')}, margins ({c.get('energy.m_in')}, {c.get('energy.m_out')})"
+                                   if c.get("energy.regularize") else "none" for c in teachers})) or "–"
+        rows.append({"env": env, "method": method, "q (stored)": _values(q) or "–",
+                     "method settings": "; ".join(f"{k.split('.', 2)[2]} {_values(c.get(k) for c in cfgs)}" for k in own) or "–",
+                     "T (energy temperature)": _values(c.get("energy.temperature") for c in cfgs),
+                     "teacher energy loss": energy, "runs": len(g)})
+    rows.sort(key=lambda r: (r["env"], method_order(r["method"])))
+    return rows
+
+
+def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame) -> Section:
     sec = Section("tables", "Teacher checkpoints, transfer horizons, hyperparameters", "Appendix tables",
                   command="ebtl report tables")
     rows_t = []
@@ -708,22 +739,26 @@ def item_tables(store, runs: pd.DataFrame, teachers: pd.DataFrame) -> Section:
         ck = store.checkpoints(t["id"])
         ev = store.evaluations(t["id"])
         last = ev.sort_values("step").iloc[-1] if not ev.empty else None
-        rows_t.append({"teacher": t["name"], "env": t["env"], "seed": t["seed"],
+        rows_t.append({"teacher": t["name"], "env": t["env"], "seed": t["seed"], "training steps": f"{int(t['total_steps']):,}",
                        "final checkpoint step": int(ck["step"].max()) if not ck.empty else "–",
                        "final eval return": f"{last['mean_return']:.3f}" if last is not None else "–",
                        "energy-regularised": bool(flat_config(t["recipe_text"]).get("energy.regularize"))})
-    horizons = runs.groupby("env")["total_steps"].agg(lambda s: ", ".join(f"{v:,}" for v in sorted(set(s)))).reset_index()
-    keys = ["ppo.lr", "ppo.gamma", "ppo.gae_lambda", "ppo.clip_epsilon", "ppo.vf_clip", "ppo.vf_coef", "ppo.entropy_coef",
-            "ppo.batch_size", "ppo.minibatch_size", "ppo.epochs", "env.num_envs", "model.arch"]
+    body = "**Teachers**\n\n" + (_table(rows_t, list(rows_t[0])) if rows_t else "none\n")
+    if not transfers.empty:   # a horizon is a transfer run's budget; a teacher's training steps are its own column
+        horizons = transfers.groupby("env")["total_steps"].agg(lambda s: ", ".join(f"{v:,}" for v in sorted(set(s)))).reset_index()
+        body += ("\n**Transfer horizons (env steps)**\n\n"
+                 + _table(horizons.rename(columns={"total_steps": "steps"}).to_dict("records"), ["env", "steps"])
+                 + "\n**Transfer settings (as the runs resolved them)**\n\n")
+        settings = _transfer_settings(store, transfers)
+        body += _table(settings, list(settings[0]))
+    else:
+        body += "\nNo transfer runs in these studies: no transfer horizon (the teachers' training steps are above).\n"
     hyper = []
-    for env, g in pd.concat([runs, teachers]).groupby("env"):
+    for env, g in pd.concat([transfers, teachers]).groupby("env"):
         cfgs = [flat_config(x) for x in g["recipe_text"]]
-        hyper.append({"env": env, **{k.split(".")[-1]: ", ".join(sorted({str(c.get(k)) for c in cfgs})) for k in keys}})
+        hyper.append({"env": env, **{k.split(".")[-1]: ", ".join(sorted({str(c.get(k)) for c in cfgs})) for k in HYPER_KEYS}})
     sec.rows = rows_t
-    sec.body = ("**Teachers**\n\n" + (_table(rows_t, list(rows_t[0])) if rows_t else "none\n")
-                + "\n**Transfer horizons (env steps)**\n\n"
-                + _table(horizons.rename(columns={"total_steps": "steps"}).to_dict("records"), ["env", "steps"])
-                + "\n**Hyperparameters (as the runs resolved them)**\n\n" + (_table(hyper, list(hyper[0])) if hyper else ""))
+    sec.body = body + "\n**Hyperparameters (as the runs resolved them)**\n\n" + (_table(hyper, list(hyper[0])) if hyper else "")
     sec.runs = sorted(teachers["name"])
     return sec
 
@@ -927,7 +962,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     if not teachers.empty:
         say(f"teachers ({len(teachers)}), tables and sensitivity")
         sections.append(item_teachers(store, teachers, cmd))
-        sections.append(item_tables(store, transfers if not transfers.empty else teachers, teachers))
+        sections.append(item_tables(store, transfers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
     known = {r["name"]: r for r in [*runs.to_dict("records"), *teachers.to_dict("records")]}
     for sec in sections:
