@@ -682,6 +682,20 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
             + _table(rows, list(rows[0])))
 
 
+def _one_run_quantiles(store, run: dict) -> claims.Verdict:
+    """The heatmap's claim (C2, as a picture): one run's familiar and unfamiliar states' mean energy
+    quantile; one run has no interval over runs, so it tests nothing (the energy item does)."""
+    from ebtl_core.analysis.heatmap import energy_quantiles
+    st = store.steps(int(run["id"]), ["phi", "familiar"]).dropna(subset=["phi"])
+    quantile = energy_quantiles(st["phi"].to_numpy(float), store.energy_scores(int(run["teacher_run_id"])))
+    fam = st["familiar"].fillna(False).astype(bool).to_numpy()
+    mean = {k: float(np.mean(quantile[m])) if m.any() else float("nan") for k, m in (("familiar", fam), ("unfamiliar", ~fam))}
+    return claims.Verdict("C2", f"run {run['name']}: mean energy quantile {mean['familiar']:.3f} over its familiar states, "
+                                f"{mean['unfamiliar']:.3f} over its unfamiliar ones ({len(st):,} states).",
+                          "not tested", "one run's picture: no interval over runs; the energy-score item tests the "
+                                        "separation over every run")
+
+
 def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
     sec = Section("heatmap", f"Energy quantile per cell — {env}", "Fig. 5b", command=cmd(["report", "heatmap"]))
     from ebtl_core.analysis.heatmap import heatmap_for_run
@@ -693,6 +707,7 @@ def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
             sec.runs = [run["name"]]
             sec.body = (f"Average energy quantile (under the teacher, relative to its own training states) of the "
                         f"states of run {run['name']}, per agent cell.\n")
+            sec.verdicts = [_one_run_quantiles(store, run)]
             return sec
         except ValueError as exc:
             sec.missing = str(exc)
@@ -904,7 +919,8 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
 def item_envs(pictures: list[tuple[str, np.ndarray]], out_dir: Path) -> Section:
     """The paper's Fig. 2: a picture of every env of the report (``ebtl_core.render.env_pictures``: the
     env's own renderer after its first reset), at most ``MAX_COLS`` a row."""
-    sec = Section("envs", "The environments: source and target tasks", "Fig. 2", command="ebtl env show NAME")
+    sec = Section("envs", "The environments: source and target tasks", "Fig. 2",
+                  command="ebtl env show " + (pictures[0][0] if pictures else "NAME"))
     if not pictures:
         sec.missing = "no env of these runs renders a picture"
         return sec
