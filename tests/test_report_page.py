@@ -12,7 +12,6 @@ from pathlib import Path
 import pytest
 
 from test_paper import _cells_per_row, ebtl, small_study
-from test_ui import CHROMIUM, CHROMIUM_ARGS, _playwright_missing
 
 
 class _Text(HTMLParser):
@@ -77,6 +76,7 @@ def test_page_tables_markup_layout_and_provenance(report):
 
 
 def test_page_in_a_headless_browser(report, tmp_path):
+    from test_ui import CHROMIUM, CHROMIUM_ARGS, _playwright_missing   # (test_ui skips itself without Flask)
     missing = _playwright_missing()
     if missing:
         if os.environ.get("EBTL_REQUIRE_BROWSER") == "1":
