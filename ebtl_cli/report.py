@@ -297,7 +297,8 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                 err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
                                   soft_wrap=True)
             title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
-            from ebtl_core.analysis.paper import provenance, study_summary, _cmd
+            from ebtl_core.analysis.page import provenance, study_summary
+            from ebtl_core.analysis.paper import _cmd
             whole = _cmd(["report", "paper", *map(str, studies), "--out", str(out), "--db", store.display_url,
                           *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
             # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report

@@ -2,9 +2,11 @@
 
 Each item of the paper is a builder that takes the selected runs and returns a ``Section``: its
 markdown (tables with intervals and seed counts), its figures (PNG and PDF), the runs it used, the
-command that rebuilds it alone, or, when the studies cannot fill it, what to run. ``write_report``
-turns the sections into ``report.md`` (figures beside it) and a self-contained ``index.html``
-(figures embedded as data URIs: it needs no network and no other file).
+command that rebuilds it alone, its verdicts on the paper's claims (``verdicts``), or, when the
+studies cannot fill it, what to run. ``page.write_report`` turns the sections into ``report.md``
+(figures beside it) and a self-contained ``index.html`` (figures embedded as data URIs: it needs no
+network and no other file). The figures' shared pieces are ``figures.py``; the teacher items and the
+appendix tables ``teacher_items.py``.
 
 Definitions (docs/report.md says why):
 
@@ -24,13 +26,9 @@ Definitions (docs/report.md says why):
 """
 from __future__ import annotations
 
-import base64
-import html
-import json
 import shlex
 import textwrap
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -39,143 +37,16 @@ import pandas as pd
 from ebtl_core.analysis import claims, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
-from ebtl_core.analysis.frame import GUIDANCE, HEAD_SATURATION, run_frame, teacher_metric
+from ebtl_core.analysis.figures import _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
+from ebtl_core.analysis.frame import GUIDANCE, run_frame
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, run_ref
+from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
-from ebtl_core.methods.registry import BUILTIN, method_order
-
-#: the interval method of every aggregate of the report (``stats.METHODS``): "t" holds its 95% coverage
-#: with 3 to 10 seeds, where the percentile bootstrap covers 0.75 / 0.83 / 0.89 (tests/test_stats.py)
-INTERVALS = "t"
-INTERVALS_TEXT = ("95% t intervals (Student's t over the seeds' standard error; the IQM's from 2000 bootstrap "
-                  "resamples)")
+from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
+from ebtl_core.methods.registry import method_order
 
 #: the p-value column of a method against no transfer, paired by seed
 P_PAIRED = "p vs no transfer (paired by seed)"
-
-#: one colour per method, the same in every figure
-METHOD_COLORS = dict(zip(BUILTIN, ["#7f7f7f", "#1f77b4", "#9467bd", "#8c564b", "#2ca02c", "#d62728"]))
-METHOD_NAMES = {"none": "No transfer", "aa": "Action advising", "finetune": "Fine-tuning",
-                "ksrl": "Kickstarting", "jsrl": "JumpStart RL", "ebtl": "EBTL"}
-
-
-@dataclass
-class Section:
-    key: str
-    title: str
-    paper: str
-    body: str = ""
-    figures: list[Path] = field(default_factory=list)
-    runs: list[str] = field(default_factory=list)
-    command: str = ""
-    missing: str | None = None
-    rows: list[dict] = field(default_factory=list)   # the table, for --format json/csv
-    verdicts: list = field(default_factory=list)     # claims.Verdict: the paper's claim, what we measure, the verdict
-
-
-# ---------------------------------------------------------------- helpers
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _panel_title(teacher: str) -> str:
-    """A teacher panel's title, wrapped: pooled teachers' labels are longer than a panel is wide."""
-    return textwrap.fill(f"teacher {teacher}", 60)
-
-
-#: the most panels a figure puts side by side (more wrap to the next row)
-MAX_COLS = 3
-
-
-def _panels(n: int, width: float = 5.2, height: float = 3.6, sharey: bool = False):
-    """A figure of ``n`` panels, at most ``MAX_COLS`` a row: (fig, the n axes in reading order)."""
-    plt = _plt()
-    cols = min(MAX_COLS, max(1, n))
-    rows = -(-max(1, n) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False, sharey=sharey)
-    flat = list(axes.flat)
-    for ax in flat[n:]:
-        ax.set_visible(False)
-    fig._ebtl_layout = {"panels": n, "rows": rows, "cols": cols}
-    return fig, flat[:max(1, n)]
-
-
-def _legend_below(fig, axes, fontsize: float = 7, ncol: int | None = None) -> None:
-    """One legend for the whole figure, under its panels (never over a plot): every label of ``axes`` once."""
-    handles: dict[str, object] = {}
-    for ax in axes:
-        for h, label in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(label, h)
-    if not handles:
-        return
-    ncol = ncol or min(len(handles), 2 * getattr(fig, "_ebtl_layout", {}).get("cols", 1) + 1)
-    fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol,
-               fontsize=fontsize, frameon=False)
-
-
-def _layout(fig) -> dict:
-    """Panels per row and rows of a figure: what ``_panels`` made, else its visible axes' positions
-    (colour bars aside)."""
-    if hasattr(fig, "_ebtl_layout"):
-        return fig._ebtl_layout
-    axes = [ax for ax in fig.axes if ax.get_visible() and ax.get_label() != "<colorbar>"]
-    xs = {round(ax.get_position().x0, 3) for ax in axes}
-    ys = {round(ax.get_position().y0, 3) for ax in axes}
-    return {"panels": len(axes), "rows": len(ys), "cols": len(xs)}
-
-
-def _save(fig, out_dir: Path, stem: str) -> Path:
-    """``stem``.png and .pdf (tight around every label and legend), and ``stem``.layout.json: how many
-    panels the figure has and how many a row (what tests/test_report_page.py checks)."""
-    plt = _plt()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=130, metadata={"Software": None}, bbox_inches="tight")   # no timestamps or versions:
-    fig.savefig(out_dir / f"{stem}.pdf", metadata={"CreationDate": None, "Creator": None},   # same runs, same bytes
-                bbox_inches="tight")
-    (out_dir / f"{stem}.layout.json").write_text(json.dumps(_layout(fig)), encoding="utf-8")
-    plt.close(fig)
-    return png
-
-
-def _steps_axis(ax) -> None:
-    from matplotlib.ticker import FuncFormatter
-
-    def fmt(x, _):
-        return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}K" if abs(x) >= 1e3 else f"{x:g}"
-    ax.xaxis.set_major_formatter(FuncFormatter(fmt))
-    ax.set_xlabel("env steps")
-
-
-def method_name(method: str) -> str:
-    return METHOD_NAMES.get(method, method)
-
-
-def color(method: str):
-    return METHOD_COLORS.get(method, None)
-
-
-def _fmt_ci(point, low, high, digits=3) -> str:
-    if point is None or point != point:
-        return "–"
-    if low != low or high != high:
-        return f"{point:.{digits}f}"
-    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
-
-
-def _cell_text(value) -> str:
-    """A table cell's markdown: one line, its pipes escaped (``\\|``) so that a ``|`` in a header, a
-    value or a run name never splits the row."""
-    return " ".join(str(value).splitlines()).replace("\\", "\\\\").replace("|", "\\|")
-
-
-def _table(rows: list[dict], columns: list[str]) -> str:
-    head = "| " + " | ".join(map(_cell_text, columns)) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
-    return head + "".join("| " + " | ".join(_cell_text(r.get(c, "")) for c in columns) + " |\n" for r in rows)
 
 
 #: configuration keys the paper's items have columns of their own for (or that the env column names)
@@ -331,10 +202,6 @@ def _family(table: pd.DataFrame, env: str) -> str | None:
 
 #: where q = -1 (guidance in every state: no threshold) is drawn, left of the q axis's 0
 EVERYWHERE_X = -0.2
-
-
-def _yerr(g: pd.DataFrame, value: str):
-    return np.nan_to_num([g[f"{value}_mean"] - g[f"{value}_mean_low"], g[f"{value}_mean_high"] - g[f"{value}_mean"]])
 
 
 def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
@@ -713,207 +580,8 @@ def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
             sec.missing = str(exc)
     sec.missing = sec.missing or "needs an EBTL run with step records"
     return sec
-
-
-#: the PPO, env and network settings of the hyperparameter table (the appendix's)
-HYPER_KEYS = ("ppo.lr", "ppo.gamma", "ppo.gae_lambda", "ppo.clip_epsilon", "ppo.vf_clip", "ppo.vf_coef", "ppo.entropy_coef",
-              "ppo.batch_size", "ppo.minibatch_size", "ppo.epochs", "ppo.normalize_advantage", "env.num_envs", "model.arch")
-
-
-def _values(values) -> str:
-    """The distinct values of a setting across runs, as one cell."""
-    return ", ".join(sorted({f"{v:g}" if isinstance(v, float) else str(v) for v in values}))
-
-
-def _transfer_settings(store, transfers: pd.DataFrame) -> list[dict]:
-    """Per env and method: the transfer settings as the runs resolved them: q (the runs' stored
-    quantile), the method's own section ``transfer.<method>.*`` (delta0, decay, KSRL's weight, JSRL's h,
-    ...), the energy score's temperature T, and the teachers' energy loss (lambda, margins)."""
-    rows = []
-    teacher_cfg = {int(t): flat_config(store.get_run(int(t))["recipe_text"]) for t in transfers["teacher_run_id"].dropna().unique()}
-    for (env, method), g in transfers.groupby(["env", "method"], sort=False):
-        cfgs = [flat_config(x) for x in g["recipe_text"]]
-        own = sorted({k for c in cfgs for k in c if k.startswith(f"transfer.{method}.")})
-        q = g["quantile"].dropna() if "quantile" in g else pd.Series(dtype=float)
-        teachers = [teacher_cfg[int(t)] for t in g["teacher_run_id"].dropna().unique()]
-        energy = "; ".join(sorted({f"lambda {c.get('energy.weight')}, margins ({c.get('energy.m_in')}, {c.get('energy.m_out')})"
-                                   if c.get("energy.regularize") else "none" for c in teachers})) or "–"
-        rows.append({"env": env, "method": method, "q (stored)": _values(q) or "–",
-                     "method settings": "; ".join(f"{k.split('.', 2)[2]} {_values(c.get(k) for c in cfgs)}" for k in own) or "–",
-                     "T (energy temperature)": _values(c.get("energy.temperature") for c in cfgs),
-                     "teacher energy loss": energy, "runs": len(g)})
-    rows.sort(key=lambda r: (r["env"], method_order(r["method"])))
-    return rows
-
-
-def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame) -> Section:
-    sec = Section("tables", "Teacher checkpoints, transfer horizons, hyperparameters", "Appendix tables",
-                  command="ebtl report tables")
-    rows_t = []
-    for t in teachers.to_dict("records"):
-        ck = store.checkpoints(t["id"])
-        ev = store.evaluations(t["id"])
-        last = ev.sort_values("step").iloc[-1] if not ev.empty else None
-        rows_t.append({"teacher": t["name"], "env": t["env"], "seed": t["seed"], "training steps": f"{int(t['total_steps']):,}",
-                       "final checkpoint step": int(ck["step"].max()) if not ck.empty else "–",
-                       "final eval return": f"{last['mean_return']:.3f}" if last is not None else "–",
-                       "energy-regularised": bool(flat_config(t["recipe_text"]).get("energy.regularize"))})
-    body = "**Teachers**\n\n" + (_table(rows_t, list(rows_t[0])) if rows_t else "none\n")
-    if not transfers.empty:   # a horizon is a transfer run's budget; a teacher's training steps are its own column
-        horizons = transfers.groupby("env")["total_steps"].agg(lambda s: ", ".join(f"{v:,}" for v in sorted(set(s)))).reset_index()
-        body += ("\n**Transfer horizons (env steps)**\n\n"
-                 + _table(horizons.rename(columns={"total_steps": "steps"}).to_dict("records"), ["env", "steps"])
-                 + "\n**Transfer settings (as the runs resolved them)**\n\n")
-        settings = _transfer_settings(store, transfers)
-        body += _table(settings, list(settings[0]))
-    else:
-        body += "\nNo transfer runs in these studies: no transfer horizon (the teachers' training steps are above).\n"
-    hyper = []
-    for env, g in pd.concat([transfers, teachers]).groupby("env"):
-        cfgs = [flat_config(x) for x in g["recipe_text"]]
-        hyper.append({"env": env, **{k.split(".")[-1]: ", ".join(sorted({str(c.get(k)) for c in cfgs})) for k in HYPER_KEYS}})
-    sec.rows = rows_t
-    sec.body = body + "\n**Hyperparameters (as the runs resolved them)**\n\n" + (_table(hyper, list(hyper[0])) if hyper else "")
-    sec.runs = sorted(teachers["name"])
-    return sec
-
-
-def _network(cfg: dict) -> str:
-    """The network a run built: ``model.arch``, with ``auto`` resolved to its env family's default."""
-    from ebtl_core.envs import FAMILIES
-    arch = cfg.get("model.arch", "auto")
-    family = FAMILIES.get(cfg.get("env.family"))
-    return family.default_arch if arch == "auto" and family is not None else arch
-
-
-#: the policy-head saturation at which a teacher's policy head can (all but) no longer learn
-COLLAPSED = 0.99
 #: below this no-transfer AUC, relative transfer performance (a ratio over it) is flagged as unstable
 SMALL_BASELINE_AUC = 0.05
-
-
-def _nan_if_none(value) -> float:
-    return float("nan") if value is None else float(value)
-
-
-def _head_saturation(store, teacher: dict) -> float | None:
-    """The policy-head tanh saturation a teacher recorded when it finished (``HEAD_SATURATION``; NaN:
-    its network has no tanh head), None where its database predates the metric ("not recorded"):
-    analysis never rebuilds a network to measure it."""
-    return teacher_metric(store, int(teacher["id"]), HEAD_SATURATION)
-
-
-def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
-    """Teachers over seeds: source-task success and how well their energy separates familiar from
-    unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
-    sec = Section("teachers", "Teachers over seeds: source success and energy separation",
-                  "Sec. 5 (teachers), claim C2", command=cmd(["report", "teachers"]))
-    per = []
-    for t in teachers.to_dict("records"):
-        cfg = flat_config(t["recipe_text"])
-        ev = store.evaluations(t["id"])
-        ood = store.ood_scores(t["id"])
-        if ev.empty:
-            continue
-        ev = ev.sort_values("step")
-        succ = ev["success_rate"] if ev["success_rate"].notna().any() else None
-        first = ev.loc[succ >= 0.9, "step"] if succ is not None else pd.Series(dtype=float)
-        fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
-        phi = ood["phi"].to_numpy(float) if len(ood) else np.zeros(0)
-        regularised = bool(cfg.get("energy.regularize"))
-        saturation = _head_saturation(store, t)
-        per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
-                                                     f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
-                    "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
-                    "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
-                    "first_09": float(first.iloc[0]) if len(first) else float("nan"),
-                    "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _nan_if_none(saturation), "saturation_recorded": saturation is not None})
-    if not per:
-        sec.missing = "needs finished teacher runs with evaluations"
-        return sec
-    frame = pd.DataFrame(per)
-    rows = []
-    # teachers of different networks are different configurations, not seeds of one
-    by = ["env", "network", "energy loss", "steps"] if frame["network"].nunique() > 1 else ["env", "energy loss", "steps"]
-    sec.verdicts = [v for v in (verdicts.separates(
-        {", ".join(f"{k} {v}" for k, v in zip(by, keys) if k not in ("env", "steps")) or "teachers": g["auroc"].dropna().tolist()
-         for keys, g in frame.groupby(by, sort=True)}, "teacher(s), on their OOD sets"),) if v]
-    for keys, g in frame.groupby(by, sort=True):
-        row = dict(zip(by, keys))
-        row["steps"] = f"{int(row['steps']):,}"
-        for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
-            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
-        if frame["saturation"].notna().any() or not frame["saturation_recorded"].all():
-            # a network without a tanh head (towers) shows "–"; a teacher that predates the metric "not recorded"
-            recorded = g["saturation_recorded"].astype(bool)
-            measured = g.loc[recorded, "saturation"].dropna()
-            if not recorded.any():
-                row["policy-head tanh saturation [95% CI]"] = row["collapsed"] = "not recorded"
-            else:
-                row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
-                row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
-                if not recorded.all():
-                    row["collapsed"] += f" ({int((~recorded).sum())} not recorded)"
-        reached = g["first_09"].dropna()
-        row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
-        row["seeds"] = len(g)
-        rows.append(row)
-    sec.rows, sec.body = rows, (_table(rows, list(rows[0])) +
-                                "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
-                                "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
-                                "than an unfamiliar one, over the teacher's labelled random-policy target states "
-                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval. "
-                                "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
-                                "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
-                                f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
-                                "(a saturated tanh passes no gradient).\n")
-    sec.runs = sorted(teachers["name"])
-    return sec
-
-
-def _margin_aurocs(store, per: pd.DataFrame) -> dict[str, list[float]]:
-    """Per (m_in, m_out) group (and setting) of ``per`` (``sensitivity.separations``): its teachers'
-    OOD-set AUROCs (familiar vs unfamiliar)."""
-    out: dict[str, list[float]] = {}
-    for r in per.to_dict("records"):
-        ood = store.ood_scores(int(r["id"]))
-        fam = ood["familiar"].astype(bool).to_numpy()
-        phi = ood["phi"].to_numpy(float)
-        label = f"{r['env']} ({r['m_in']:g}, {r['m_out']:g})" + (f" {r['setting']}" if r.get("setting") else "")
-        out.setdefault(label, []).append(stats.auroc(phi[fam], phi[~fam]))
-    return out
-
-
-def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
-    from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
-    sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
-                  "Appendix: sensitivity table", command=cmd(["report", "sensitivity"]))
-    energy = [t for t in teachers.to_dict("records") if flat_config(t["recipe_text"]).get("energy.regularize")]
-    try:
-        per = separations(store, energy) if energy else pd.DataFrame()
-    except MissingScores as exc:
-        sec.missing = str(exc)
-        return sec
-    if per.empty or per.groupby("env").apply(lambda g: g[["m_in", "m_out"]].drop_duplicates().shape[0]).max() < 2:
-        sec.missing = "needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run studies/energy_margins.yaml`"
-        return sec
-    tests = margin_tests(per)
-    several = tests["setting"].ne("").any()
-    untested = tests[tests["untested"].ne("")].drop_duplicates(["env", "setting"])
-    tests = tests[tests["untested"].eq("")]
-    if tests.empty:
-        sec.missing = "no setting has two or more (m_in, m_out) groups of two or more teachers each"
-        return sec
-    rows = [{"env": r["env"], **({"setting": r["setting"]} if several else {}), "metric": r["metric"], "groups": r["groups"],
-             "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
-            for r in tests.to_dict("records")]
-    sec.rows, sec.body = rows, _table(rows, list(rows[0]))
-    sec.verdicts = [verdicts.margins(tests, _margin_aurocs(store, per))]
-    if not untested.empty:  # a setting the test cannot compare is named, not printed as NaN rows
-        sec.body = sec.body.rstrip("\n") + "\n\nNot tested: " + "; ".join(
-            f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + ".\n"
-    sec.runs = sorted(per["name"])
-    return sec
 
 
 def item_envs(pictures: list[tuple[str, np.ndarray]], out_dir: Path) -> Section:
@@ -986,12 +654,6 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     return sections
 
 
-def run_ref(run: dict) -> str:
-    """``name (#id, recipe <hash>)``: a run as the page lists it, findable by id and recipe."""
-    digest = str(run.get("recipe_hash") or "")[:12]
-    return f"{run['name']} (#{run['id']}" + (f", recipe {digest})" if digest else ")")
-
-
 def seed_note(store, runs: pd.DataFrame, pool_teacher_seeds: bool) -> str:
     """What the students' intervals cover: student seeds only where every row's students share one
     teacher run (one teacher seed), student and teacher seeds where rows pool teacher seeds."""
@@ -1008,144 +670,3 @@ def seed_note(store, runs: pd.DataFrame, pool_teacher_seeds: bool) -> str:
     return ("Rows whose teacher label names several teacher seeds (`--pool-teacher-seeds`) cover student and "
             "teacher seeds together; every other row's students share one teacher run, and its interval covers "
             "student seeds only.")
-
-
-def _code(text: str) -> str:
-    """``text`` as a markdown code span (a longer fence where it holds backticks)."""
-    fence = "``" if "`" in text else "`"
-    return f"{fence} {text} {fence}" if fence == "``" else f"`{text}`"
-
-
-def provenance(store, runs: pd.DataFrame, command: str, pool_teacher_seeds: bool = False,
-               generated: str | None = None) -> str:
-    """The page's provenance, as a markdown list: ebtl's version and git revision, the database (its
-    password masked), the machine (``provenance.platform_summary``), the date, the one command that
-    rebuilds the whole page, what the intervals are, and what they cover."""
-    import datetime
-
-    from ebtl_core.provenance import git_revision, numeric_platform, platform_summary, version_text
-    rev = git_revision()
-    when = generated or datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [f"- version and git revision: {version_text()}" + ("" if rev else " (not a git checkout: no revision)"),
-             f"- database: {_code(store.display_url)}" + (" (password masked)" if ":***@" in store.display_url else ""),
-             f"- machine: {platform_summary(numeric_platform())}",
-             f"- generated: {when}",
-             f"- rebuild this page: {_code(command)}",
-             f"- intervals: {INTERVALS_TEXT}; p-values: permutation tests (`scipy.stats.permutation_test`)"]
-    note = seed_note(store, runs, pool_teacher_seeds)
-    if note:
-        lines.append(f"- {note}")
-    return "**Provenance**\n\n" + "\n".join(lines) + "\n"
-
-
-def _yaml_value(v) -> str:
-    return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
-
-
-def _description(text: str) -> str:
-    """A study file's leading comment, up to its first command line (``#   ebtl ...``) or key."""
-    lines = []
-    for line in text.splitlines():
-        if not line.startswith("#") or line.startswith("#  "):
-            break
-        lines.append(line[1:].strip())
-    return " ".join(lines)
-
-
-def study_summary(paths: list[str]) -> str:
-    """What the studies run, as markdown: per study file its leading comment, what it changes from its
-    recipes (``set:`` of every run, the teacher's ``set:``) and what its grids vary. An ablation's
-    page says what was ablated by the file's own settings, not by a word on the page."""
-    import yaml
-
-    from ebtl_core.shipped import resolve
-    out = ["**What these studies run** (from the study files)\n"]
-    for arg in paths:
-        try:
-            path = resolve(arg, "study")
-            text = path.read_text(encoding="utf-8")
-            spec = yaml.safe_load(text) or {}
-        except Exception:  # noqa: BLE001 - the page still builds; it says the file could not be read
-            out.append(f"- {_code(str(arg))}: the study file could not be read again")
-            continue
-        teacher = spec.get("teacher") if isinstance(spec.get("teacher"), dict) else {}
-        changes = [f"{k}={_yaml_value(v)}" for k, v in (spec.get("set") or {}).items()]
-        changes += [f"teacher {k}={_yaml_value(v)}" for k, v in (teacher.get("set") or {}).items()]
-        axes: dict[str, list] = {}
-        for grid in spec.get("grids") or []:
-            for k, values in grid.items():
-                axes.setdefault(k, [])
-                axes[k] += [v for v in values if v not in axes[k]]
-        line = f"- {_code(str(arg))} ({spec.get('name', '?')})"
-        desc = _description(text)
-        if desc:
-            line += f": {desc}"
-        line += ("\n  - changes from its recipes: " + (", ".join(map(_code, changes)) if changes else "nothing (the recipes as shipped)"))
-        if axes:
-            line += "\n  - varies: " + "; ".join(f"{_code(k)} over {', '.join(_yaml_value(v) for v in vs)}" for k, vs in axes.items())
-        out.append(line)
-    return "\n".join(out) + "\n"
-
-
-def write_report(sections: list[Section], out: Path, title: str, definitions: str,
-                 provenance: str = "") -> tuple[Path, Path]:
-    """``report.md`` and ``index.html`` of ``sections``; ``provenance`` (markdown, see :func:`provenance`)
-    under the title. The HTML is the markdown rendered by markdown-it-py (CommonMark and its tables,
-    raw HTML off: a name from the database is text)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    def text(value: str) -> str:   # names come from the database: no raw HTML in the markdown either
-        return html.escape(value, quote=False)
-    md = [f"# {text(title)}\n", *([provenance] if provenance else []), definitions, ""]
-    parts = [f"<h1>{html.escape(title)}</h1>",
-             *([f"<div class='provenance'>{_md_to_html(provenance)}</div>"] if provenance else []),
-             f"<div class='defs'>{_md_to_html(definitions)}</div>"]
-    for s in sections:
-        md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
-        parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
-                     f"<code>{html.escape(s.command)}</code>.</em></p>")
-        block = claims.markdown(s.verdicts)
-        if block:
-            md.append(text(block))
-            parts.append(f"<div class='verdict'>{_md_to_html(block)}</div>")
-        if s.missing and not s.figures:
-            md.append(f"> Not filled by these studies: {text(s.missing)}\n")
-            parts.append(f"<p class='missing'>Not filled by these studies: {_md_inline(s.missing)}</p>")
-            continue
-        for fig in s.figures:
-            rel = fig.relative_to(out)
-            md.append(f"![{text(s.title)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
-            data = base64.b64encode(fig.read_bytes()).decode()
-            side = fig.with_suffix(".layout.json")
-            layout = json.loads(side.read_text(encoding="utf-8")) if side.is_file() else {}
-            attrs = "".join(f" data-{k}='{int(v)}'" for k, v in layout.items())   # panels, rows, cols
-            parts.append(f"<img alt='{html.escape(s.title)}'{attrs} src='data:image/png;base64,{data}'>")
-        if s.body:
-            md.append(text(s.body))
-            parts.append(_md_to_html(s.body))
-        if s.runs:
-            md.append(f"<details><summary>{len(s.runs)} runs</summary>\n\n{text(', '.join(s.runs))}\n\n</details>\n")
-            parts.append(f"<details><summary>{len(s.runs)} runs</summary><p>{html.escape(', '.join(s.runs))}</p></details>")
-    (out / "report.md").write_text("\n".join(md), encoding="utf-8")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}img{max-width:100%}"
-             "table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:2px 6px}"
-             ".missing{color:#a40}code{background:#f4f4f4}th{background:#f4f4f4}"
-             ".provenance{font-size:.85em;background:#fafafa;border:1px solid #ddd;padding:0 1em}"
-             "table{display:block;overflow-x:auto}"
-             ".verdict{background:#f3f7fc;border-left:4px solid #4a7ab5;padding:0 1em;margin:.5em 0}")
-    (out / "index.html").write_text(encoding="utf-8", data=f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-                                    f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
-    return out / "index.html", out / "report.md"
-
-
-def _md_inline(text: str) -> str:
-    """One line of the report's markdown (code spans, emphasis) as inline HTML, raw HTML escaped."""
-    from markdown_it import MarkdownIt
-    return MarkdownIt("commonmark", {"html": False}).renderInline(text)
-
-
-def _md_to_html(text: str) -> str:
-    """The report's markdown as HTML: markdown-it-py's CommonMark with GFM tables (``\\|`` in a cell is
-    a pipe, not a column), raw HTML off (escaped as text)."""
-    from markdown_it import MarkdownIt
-    return MarkdownIt("commonmark", {"html": False}).enable("table").render(text)
