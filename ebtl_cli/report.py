@@ -90,7 +90,7 @@ def compare(
 ):
     """Compare transfer runs: area under the evaluation-return curve (mean return over training),
     final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95%
-    stratified-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
+    percentile-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
     interval). One row per configuration (everything but the seed): q, decay, teacher and budget are
     never pooled. A row of fewer than 5 seeds is warned about: its interval is too narrow to trust."""
     with user_errors():
@@ -204,13 +204,12 @@ def energy(
                 raise UserError(f"--q: {exc}") from None
         else:
             tau = info.get("tau")  # the run's own threshold (a run-level field; None without a gate)
-        fam = steps["familiar"].fillna(False).astype(bool).to_numpy()
-        phi = steps["phi"].to_numpy(dtype=float)
         if tau is not None and np.isfinite(tau):
-            ind = phi >= tau
-            console.print(f"tau = {tau:.3f}: in-distribution for {ind[fam].mean():.1%} of familiar and "
-                          f"{ind[~fam].mean():.1%} of unfamiliar target states; familiar share of in-distribution "
-                          f"states {fam[ind].mean():.1%} (base rate {fam.mean():.1%})", highlight=False)
+            from ebtl_core.analysis.metrics import gate_rates
+            r = gate_rates(steps["phi"], steps["familiar"].fillna(False).astype(bool), tau)
+            console.print(f"tau = {tau:.3f}: in-distribution for {r['familiar_in']:.1%} of familiar and "
+                          f"{r['unfamiliar_in']:.1%} of unfamiliar target states; familiar share of in-distribution "
+                          f"states {r['precision']:.1%} (base rate {r['base_rate']:.1%})", highlight=False)
         console.print(f"wrote {saving(lambda: plot_energy(scores, steps, tau, out, title=info['name']), out)}")
 
 
@@ -298,15 +297,20 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                 err_console.print(f"report [{duration(time.monotonic() - t0)}]: {message}", highlight=False, markup=False,
                                   soft_wrap=True)
             title = "EBTL: the paper's figures and tables rebuilt from " + ", ".join(s.name for s in studies)
-            from ebtl_core.analysis.paper import provenance, _cmd
+            from ebtl_core.analysis.page import provenance, study_summary
+            from ebtl_core.analysis.paper import _cmd
             whole = _cmd(["report", "paper", *map(str, studies), "--out", str(out), "--db", store.display_url,
                           *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
             # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report
             with replaced_dir(out) as building:
+                from ebtl_core.render import env_pictures
+                progress("pictures of the environments")
+                teachers_first = runs.sort_values("kind", ascending=True).to_dict("records")   # source tasks first
                 sections = build_report(store, runs, building, [str(s) for s in studies], pool_teacher_seeds,
-                                        on_progress=progress, db=store.display_url)
+                                        on_progress=progress, db=store.display_url, pictures=env_pictures(teachers_first))
                 write_report(sections, building, title, PAPER_DEFINITIONS,
-                             provenance=provenance(store, runs, whole, pool_teacher_seeds))
+                             provenance=provenance(store, runs, whole, pool_teacher_seeds) + "\n" +
+                             study_summary([str(s) for s in studies]))
         index, md = out / "index.html", out / "report.md"
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
         console.print(f"wrote {index} and {md}: {filled} of {len(sections)} items filled", highlight=False)

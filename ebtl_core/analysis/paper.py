@@ -2,9 +2,11 @@
 
 Each item of the paper is a builder that takes the selected runs and returns a ``Section``: its
 markdown (tables with intervals and seed counts), its figures (PNG and PDF), the runs it used, the
-command that rebuilds it alone, or, when the studies cannot fill it, what to run. ``write_report``
-turns the sections into ``report.md`` (figures beside it) and a self-contained ``index.html``
-(figures embedded as data URIs: it needs no network and no other file).
+command that rebuilds it alone, its verdicts on the paper's claims (``verdicts``), or, when the
+studies cannot fill it, what to run. ``page.write_report`` turns the sections into ``report.md``
+(figures beside it) and a self-contained ``index.html`` (figures embedded as data URIs: it needs no
+network and no other file). The figures' shared pieces are ``figures.py``; the teacher items and the
+appendix tables ``teacher_items.py``.
 
 Definitions (docs/report.md says why):
 
@@ -24,111 +26,27 @@ Definitions (docs/report.md says why):
 """
 from __future__ import annotations
 
-import base64
-import html
 import shlex
 import textwrap
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import stats
+from ebtl_core.analysis import claims, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
-from ebtl_core.analysis.metrics import curve_auc, final_return, guidance_summary_of_counts
+from ebtl_core.analysis.figures import _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
+from ebtl_core.analysis.frame import GUIDANCE, run_frame
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, run_ref
+from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
-from ebtl_core.methods.registry import BUILTIN, method_order
-
-#: the interval method of every aggregate of the report (``stats.METHODS``): "t" holds its 95% coverage
-#: with 3 to 10 seeds, where the percentile bootstrap covers 0.75 / 0.83 / 0.89 (tests/test_stats.py)
-INTERVALS = "t"
-INTERVALS_TEXT = ("95% t intervals (Student's t over the seeds' standard error; the IQM's from 2000 bootstrap "
-                  "resamples)")
+from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
+from ebtl_core.methods.registry import method_order
 
 #: the p-value column of a method against no transfer, paired by seed
 P_PAIRED = "p vs no transfer (paired by seed)"
-
-#: one colour per method, the same in every figure
-METHOD_COLORS = dict(zip(BUILTIN, ["#7f7f7f", "#1f77b4", "#9467bd", "#8c564b", "#2ca02c", "#d62728"]))
-METHOD_NAMES = {"none": "No transfer", "aa": "Action advising", "finetune": "Fine-tuning",
-                "ksrl": "Kickstarting", "jsrl": "JumpStart RL", "ebtl": "EBTL"}
-
-
-@dataclass
-class Section:
-    key: str
-    title: str
-    paper: str
-    body: str = ""
-    figures: list[Path] = field(default_factory=list)
-    runs: list[str] = field(default_factory=list)
-    command: str = ""
-    missing: str | None = None
-    rows: list[dict] = field(default_factory=list)   # the table, for --format json/csv
-
-
-# ---------------------------------------------------------------- helpers
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _panel_title(teacher: str) -> str:
-    """A teacher panel's title, wrapped: pooled teachers' labels are longer than a panel is wide."""
-    return textwrap.fill(f"teacher {teacher}", 60)
-
-
-def _save(fig, out_dir: Path, stem: str) -> Path:
-    plt = _plt()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=130, metadata={"Software": None})            # no timestamps or versions:
-    fig.savefig(out_dir / f"{stem}.pdf", metadata={"CreationDate": None, "Creator": None})  # same runs, same bytes
-    plt.close(fig)
-    return png
-
-
-def _steps_axis(ax) -> None:
-    from matplotlib.ticker import FuncFormatter
-
-    def fmt(x, _):
-        return f"{x / 1e6:g}M" if abs(x) >= 1e6 else f"{x / 1e3:g}K" if abs(x) >= 1e3 else f"{x:g}"
-    ax.xaxis.set_major_formatter(FuncFormatter(fmt))
-    ax.set_xlabel("env steps")
-
-
-def method_name(method: str) -> str:
-    return METHOD_NAMES.get(method, method)
-
-
-def color(method: str):
-    return METHOD_COLORS.get(method, None)
-
-
-def _fmt_ci(point, low, high, digits=3) -> str:
-    if point is None or point != point:
-        return "–"
-    if low != low or high != high:
-        return f"{point:.{digits}f}"
-    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
-
-
-def _cell_text(value) -> str:
-    """A table cell's markdown: one line, its pipes escaped (``\\|``) so that a ``|`` in a header, a
-    value or a run name never splits the row."""
-    return " ".join(str(value).splitlines()).replace("\\", "\\\\").replace("|", "\\|")
-
-
-def _table(rows: list[dict], columns: list[str]) -> str:
-    head = "| " + " | ".join(map(_cell_text, columns)) + " |\n|" + "|".join("---" for _ in columns) + "|\n"
-    return head + "".join("| " + " | ".join(_cell_text(r.get(c, "")) for c in columns) + " |\n" for r in rows)
 
 
 #: configuration keys the paper's items have columns of their own for (or that the env column names)
@@ -172,17 +90,12 @@ def run_table(store, runs: pd.DataFrame, pool_teacher_seeds: bool = False) -> pd
     teachers = (_pooled_teachers(store, ids) if pool_teacher_seeds       # teacher id -> (its row's id, label)
                 else {t: (t, store.get_run(t)["name"]) for t in ids})
     variants, settings = _variants(runs)
-    for run, variant, setting in zip(runs.to_dict("records"), variants, settings):
-        cfg = flat_config(run["recipe_text"])
-        evals = store.evaluations(run["id"])
-        row = {"id": run["id"], "name": run["name"], "env": run["env"], "method": run["method"], "seed": run["seed"],
-               "teacher": run.get("teacher_run_id"), "steps": run["current_step"],
-               "q": cfg.get("transfer.ebtl.q") if run["method"] == "ebtl" else (-1.0 if run["method"] == "aa" else None),
-               "decay": cfg.get(f"transfer.{run['method']}.decay_fraction"), "variant": variant, "setting": setting,
-               "auc": curve_auc(evals), "final_return": final_return(evals)}
-        if run["method"] != "none":   # its "steps" counts step records; the run's budget stays the run's
-            row.update({k: v for k, v in guidance_summary_of_counts(store.guidance_counts(run["id"])).items() if k != "steps"})
-        if pd.notna(row["teacher"]):
+    frame = run_frame(store, runs)   # the per-run fields, read one way (q: the run's stored quantile)
+    for row, variant, setting in zip(frame.to_dict("records"), variants, settings):
+        row = {**row, "variant": variant, "setting": setting}
+        if row["method"] == "none":   # no teacher acts: no guidance figures (NaN, not 0)
+            row.update({k: float("nan") for k in GUIDANCE})
+        if row["teacher"] is not None:
             row["teacher"], row["teacher_label"] = teachers[int(row["teacher"])]
         rows.append(row)
     return pd.DataFrame(rows)
@@ -214,6 +127,7 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
     missing)."""
     table = table.copy()
     table["rtp"] = np.nan
+    table["dauc"] = np.nan
     table["none_auc"] = np.nan
     for _, g in table.groupby(["env", "steps", "teacher", "setting"], dropna=False):
         none = g[g["method"] == "none"].groupby("seed")["auc"].mean()
@@ -222,6 +136,7 @@ def _with_none_baseline(table: pd.DataFrame) -> pd.DataFrame:
         own = g["seed"].map(none)
         base = own.fillna(none.mean())
         table.loc[g.index, "rtp"] = 100.0 * (g["auc"] - base) / base.abs().where(base.abs() > 1e-9)
+        table.loc[g.index, "dauc"] = g["auc"] - base   # the seed-paired AUC difference
         table.loc[g.index, "none_auc"] = own   # the same seed's no-transfer AUC (NaN: none of that seed)
     return table
 
@@ -257,20 +172,43 @@ SHIPPED_STUDIES = {
 }
 
 
-def _study_to_run(env: str, item: str) -> str:
+def _study_to_run(env: str, item: str, family: str | None = None) -> str:
     """`ebtl study run studies/<the shipped study for this env and item>.yaml` (Overcooked: its setups)."""
     for task, studies in SHIPPED_STUDIES.items():
         if f"-{task}-" in f"{env}-":
             return f"`ebtl study run studies/{studies[item]}.yaml`"
-    return "`ebtl study run studies/overcooked/<setup>.yaml`" if env.startswith("overcooked") else "a study with such runs"
+    return "`ebtl study run studies/overcooked/<setup>.yaml`" if family == "overcooked" else "a study with such runs"
+
+
+def _q_text(table: pd.DataFrame, method: str, q, sep: str) -> str:
+    """`` q=0.2`` for a legend: a run's stored quantile, left out where every run of its method in
+    ``table`` has the same one (action advising's -1: the method's name says it)."""
+    if q is None or q != q:
+        return ""
+    own = table.loc[table["method"] == method, "q"].dropna().unique()
+    return "" if len(own) == 1 and q == -1 else f"{sep}q={q:g}"
+
+
+#: the report items an env family's runs fill beyond the curves and energy items (an env family's
+#: record declares no report items yet: docs/architecture.md); a family not named gets only those two
+FAMILY_ITEMS = {"minigrid": ("transfer-grid", "guidance", "regularisation", "heatmap")}
+
+
+def _family(table: pd.DataFrame, env: str) -> str | None:
+    """The env family (the runs' stored ``env.family``) of ``env``'s runs."""
+    fams = table.loc[table["env"] == env, "family"].dropna().unique()
+    return str(fams[0]) if len(fams) else None
+
+
+#: where q = -1 (guidance in every state: no threshold) is drawn, left of the q axis's 0
+EVERYWHERE_X = -0.2
 
 
 def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     sec = Section("transfer-grid", f"Relative transfer performance over q and decay — {env}", "Fig. 3a/4a (top)",
                   command=cmd(["report", "transfer-grid"]))
     t = _with_none_baseline(table[table["env"] == env])
-    grid = t[t["method"].isin(["ebtl", "aa"]) & t["rtp"].notna()].copy()
-    grid.loc[grid["method"] == "aa", "q"] = -1.0
+    grid = t[t["q"].notna() & t["rtp"].notna()].copy()   # runs gated by a stored quantile (EBTL; AA: q = -1)
     if (t["method"] == "none").any() and t.loc[t["method"] == "none", "auc"].abs().max() <= 1e-9:
         sec.missing = ("the no-transfer runs never scored (AUC 0), so performance relative to them is undefined; "
                        "train longer (the paper's Locked Room budget is 1M steps)")
@@ -284,40 +222,61 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     names = _teacher_names(store, grid)
     grid["teacher"] = grid["teacher"].map(names)
     by = _with_variant(grid, ["teacher", "decay", "q"])
-    rows = _summary_rows(grid, by, ["auc", "rtp"])
+    rows = _summary_rows(grid, by, ["auc", "rtp", "dauc"])
     for row, (_, g) in zip(rows, grid.groupby(by, dropna=False)):   # summarize's groups, in its order
+        row.pop("dauc IQM [95% CI]")
+        row["AUC − no transfer's, same seed, mean [95% CI]"] = row.pop("dauc mean [95% CI]")
         p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
         row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
-    summ = stats.summarize(grid, by, ["rtp"], method=INTERVALS)
-    plt = _plt()
+    lines = [k for k in by if k != "q"]
+    sec.verdicts = [v for v in (verdicts.mountain(grid, lines), verdicts.beats_none(grid, lines)) if v]
+    none_auc = t.loc[t["method"] == "none", "auc"]
+    small = bool((none_auc < SMALL_BASELINE_AUC).any())   # a ratio over ~0 explodes: plot the paired difference
+    value, ylabel = (("dauc", "AUC minus the same seed's no-transfer AUC") if small
+                     else ("rtp", "relative transfer performance (%)"))
+    summ = stats.summarize(grid, by, [value], method=INTERVALS)
     teachers = sorted(summ["teacher"].unique())
-    fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.6), squeeze=False, sharey=True)
-    for ax, teacher in zip(axes[0], teachers):
+    fig, axes = _panels(len(teachers), 5.2, 3.6, sharey=True)
+    everywhere = bool((summ["q"] < 0).any())
+    for ax, teacher in zip(axes, teachers):
         for line, g in summ[summ["teacher"] == teacher].groupby([k for k in by if k not in ("teacher", "q")]):
-            g = g.sort_values("q")
+            line = line if isinstance(line, tuple) else (line,)
             label = f"decays to 0 at {line[0]:.0%} of training" + (f", {line[1]}" if len(line) > 1 and line[1] else "")
-            (drawn,) = ax.plot(g["q"], g["rtp_mean"], marker="o", label=label)
-            if len(g) == 1:  # one q: a band over one point is invisible, so an error bar
-                ax.errorbar(g["q"], g["rtp_mean"], yerr=[g["rtp_mean"] - g["rtp_mean_low"], g["rtp_mean_high"] - g["rtp_mean"]],
-                            fmt="none", capsize=4, color=drawn.get_color())
+            g = g.sort_values("q")
+            num, every = g[g["q"] >= 0], g[g["q"] < 0]   # q = -1 is no threshold: its own marker, not on the q line
+            if len(num):
+                (drawn,) = ax.plot(num["q"], num[f"{value}_mean"], marker="o", label=label)
+                c = drawn.get_color()
+                if len(num) == 1:  # one q: a band over one point is invisible, so an error bar
+                    ax.errorbar(num["q"], num[f"{value}_mean"], yerr=_yerr(num, value), fmt="none", capsize=4, color=c)
+                else:
+                    ax.fill_between(num["q"], num[f"{value}_mean_low"], num[f"{value}_mean_high"], alpha=0.15, color=c)
             else:
-                ax.fill_between(g["q"], g["rtp_mean_low"], g["rtp_mean_high"], alpha=0.15)
+                c = None
+            if len(every):
+                ax.errorbar([EVERYWHERE_X] * len(every), every[f"{value}_mean"], yerr=_yerr(every, value), fmt="D",
+                            mfc="white", capsize=4, color=c, label=None if len(num) else label)
         ax.axhline(0, color="k", lw=0.8)
-        ax.set_xlabel("energy threshold q (-1: guidance in every state)")
+        if everywhere:
+            qs = sorted(q for q in summ["q"].unique() if q >= 0)
+            ax.axvline(EVERYWHERE_X / 2, color="0.6", lw=0.8, ls=":")
+            ax.set_xticks([EVERYWHERE_X, *qs], ["every\nstate", *[f"{q:g}" for q in qs]], fontsize=7)
+        ax.set_xlabel("energy threshold q" + (" (left of the dotted line: q = -1, guidance in every state)" if everywhere else ""),
+                      fontsize=8)
         ax.set_title(_panel_title(teacher), fontsize=9)
-        ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("relative transfer performance (%)")
+    axes[0].set_ylabel(ylabel)
+    _legend_below(fig, axes)
     fig.suptitle(f"{env}: EBTL vs no transfer (mean, 95% CI; {int(summ['seeds'].min())}+ seeds per point)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"transfer_grid_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0])) + (
         f"\n{P_PAIRED}: AUC against the no-transfer run of the same seed, a two-sided paired permutation test "
         "(`scipy.stats.permutation_test`, seeds' pairs swapped, exact up to 9,999 arrangements); with n seeds "
         "it is at least 2 / 2^n (0.25 at 3 seeds, 0.0625 at 5).\n")
-    none_auc = t.loc[t["method"] == "none", "auc"]
-    if (none_auc < SMALL_BASELINE_AUC).any():  # a ratio over a near-zero baseline explodes; say so
+    if small:  # a ratio over a near-zero baseline explodes; say so
         sec.body += (f"\nNo transfer's AUC is below {SMALL_BASELINE_AUC} in {int((none_auc < SMALL_BASELINE_AUC).sum())} of "
                      f"{len(none_auc)} runs (lowest {none_auc.min():.4f}): relative performance divides by almost "
-                     "nothing there and its mean is dominated by those seeds; compare the AUC columns.\n")
+                     "nothing there and its mean is dominated by those seeds, so the figure shows the seed-paired AUC "
+                     "difference instead; compare the AUC columns.\n")
     sec.runs = sorted(grid["name"]) + sorted(t.loc[t["method"] == "none", "name"])
     return sec
 
@@ -325,36 +284,38 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
 def item_guidance(store, table, env, out_dir, cmd) -> Section:
     sec = Section("guidance", f"Correct and incorrect guidance per q — {env}", "Fig. 3a/4a (bottom)",
                   command=cmd(["report", "guidance"]))
-    t = table[(table["env"] == env) & table["method"].isin(["ebtl", "aa"])].copy()
+    t = table[(table["env"] == env) & table["q"].notna()].copy()   # runs gated by a stored quantile (AA: q = -1)
     if t.empty or "correct_of_steps" not in t:
         sec.missing = "needs EBTL or action-advising runs with step records (train.record_steps: true)"
         return sec
-    t.loc[t["method"] == "aa", "q"] = -1.0
     t["teacher"] = t["teacher"].map(_teacher_names(store, t))
     values = ["correct_of_steps", "incorrect_of_steps", "correct_rate"]
     t["decay"] = t["decay"].astype(float)
     by = _with_variant(t, ["teacher", "q", "decay"])   # decay schedules (and other variants) are never pooled either
     rows = _summary_rows(t, by, values)
+    sec.verdicts = [v for v in (verdicts.correct_guidance(t, [k for k in by if k != "q"]),) if v]
     summ = stats.summarize(t, by, values, method=INTERVALS)
     several_decays = t["decay"].nunique() > 1
     if "variant" not in summ:
         summ = summ.assign(variant="")
-    plt = _plt()
     teachers = sorted(summ["teacher"].unique())
-    fig, axes = plt.subplots(1, len(teachers), figsize=(5.5 * len(teachers), 3.4), squeeze=False, sharey=True)
-    for ax, teacher in zip(axes[0], teachers):
+    bars = int(summ.groupby("teacher").size().max())
+    crowded = bars > 10   # many bars: labels turned upright, panels wider
+    fig, axes = _panels(len(teachers), max(5.2, 0.32 * bars + 1.5), 3.4 + (0.5 if crowded else 0), sharey=True)
+    for ax, teacher in zip(axes, teachers):
         g = summ[summ["teacher"] == teacher].sort_values(["q", "decay", "variant"])
         x = np.arange(len(g))
         for off, (v, label, c) in zip((-0.2, 0.2), (("correct_of_steps", "correct (familiar states)", "#2ca02c"),
                                                      ("incorrect_of_steps", "incorrect (unfamiliar states)", "#d62728"))):
-            err = np.nan_to_num([g[f"{v}_mean"] - g[f"{v}_mean_low"], g[f"{v}_mean_high"] - g[f"{v}_mean"]])
-            ax.bar(x + off, g[f"{v}_mean"], 0.4, label=label, color=c, alpha=0.8, yerr=err, capsize=2)
-        ax.set_xticks(x, [f"{q:g}" + (f"\n{d:.0%}" if several_decays else "") + (f"\n{v}" if v else "")
-                          for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7)
-        ax.set_xlabel("energy threshold q (-1: guidance in every state)" + (" / decay schedule" if several_decays else ""))
+            ax.bar(x + off, g[f"{v}_mean"], 0.4, label=label, color=c, alpha=0.8, yerr=_yerr(g, v), capsize=2)
+        ax.set_xticks(x, [("every" if q < 0 else f"{q:g}") + (f"{' ' if crowded else chr(10)}{d:.0%}" if several_decays else "")
+                          + (f"{' ' if crowded else chr(10)}{v}" if v else "")
+                          for q, d, v in zip(g["q"], g["decay"], g["variant"])], fontsize=7, rotation=90 if crowded else 0)
+        ax.set_xlabel("energy threshold q (every: q = -1, guidance in every state)" + (" / decay schedule" if several_decays else ""),
+                      fontsize=8)
         ax.set_title(_panel_title(teacher), fontsize=9)
-        ax.legend(fontsize=7)
-    axes[0][0].set_ylabel("teacher actions / all steps")
+    axes[0].set_ylabel("teacher actions / all steps")
+    _legend_below(fig, axes)
     fig.suptitle(f"{env}: guidance issued (mean, 95% CI)", fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"guidance_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
@@ -379,7 +340,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                   command=cmd(["report", "curves"]))
     t = table[table["env"] == env]
     if t["method"].nunique() < 2:
-        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main')}"
+        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main', family)}"
         return sec
     keys = [("mean_return", "shaped return" if family == "overcooked" else "evaluation return (success reward)")]
     if family == "overcooked":
@@ -389,16 +350,18 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     names = _teacher_names(store, t)
     fig, axes = plt.subplots(len(teachers), len(keys), figsize=(5.4 * len(keys), 3.6 * len(teachers)), squeeze=False)
     rows = []
+    per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
     styles = ["-", "--", ":", "-."]
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else t[(t["teacher"] == teacher) | t["teacher"].isna()]
+        labelled = []
         # one curve per (method, q, decay): never pooled across configurations
         groups = sorted(tt.groupby(["method", "q", "decay", "variant"], dropna=False),
                         key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
         seen: dict[str, int] = {}
         for (method, q, decay, variant), g in groups:
             sub = runs[runs["id"].isin(g["id"])]
-            label = method_name(method) + (f" q={q:g}" if method == "ebtl" and q == q and q is not None else "")
+            label = method_name(method) + _q_text(table, method, q, " ")
             if len({str(d) for (m, _, d, _), _ in groups if m == method}) > 1 and decay == decay and decay is not None:
                 label += f", decay {decay:.0%}"
             label += f", {variant}" if variant else ""
@@ -415,13 +378,17 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
             one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"])[0]
+            labelled.append(g.assign(configuration=label))
             if teacher is not None:
                 one = {"teacher": names[teacher], **one}
             rows.append(one)
+        per_teacher[f"teacher {names[teacher]}" if teacher is not None else "all runs"] = pd.concat(labelled)
         if teacher is not None:
             axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
-        axes[ti][0].legend(fontsize=6)
+        axes[ti][-1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)   # beside, not over
     fig.suptitle(f"{env} (mean over seeds, 95% t band)", fontsize=9)
+    sec.verdicts = [v for v in (verdicts.most_efficient(per_teacher, lambda c: c["configuration"].iloc[0],
+                                                        ["method", "q", "decay", "variant"]),) if v]
     sec.figures.append(_save(fig, out_dir, f"curves_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     sec.runs = sorted(t["name"])
@@ -453,10 +420,9 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         return sec
     flags = _teacher_flags(store, list(teachers))
     order = sorted(teachers, key=lambda tid: (flags[tid][1], flags[tid][0]))   # plain teachers first
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(order), figsize=(5.2 * len(order), 3.6), squeeze=False)
+    fig, axes = _panels(len(order), 5.2, 3.8)
     rows = []
-    for ax, tid in zip(axes[0], order):
+    for ax, tid in zip(axes, order):
         e = teachers[tid]
         src = store.energy_scores(tid)
         phi, fam = np.concatenate(e["phi"]), np.concatenate(e["fam"])
@@ -469,7 +435,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                 ax.hist(data, bins=bins, density=True, histtype="stepfilled", alpha=0.25, color=c)
                 ax.hist(data, bins=bins, density=True, histtype="step", lw=1.4, color=c, label=f"{label} (n={len(data):,})")
         name, regularised = flags[tid]
-        ax.set_title(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", fontsize=8)
+        ax.set_title(textwrap.fill(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", 60),
+                     fontsize=8)
         ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
         ax.set_ylabel("density")
         ax.legend(fontsize=6)
@@ -488,6 +455,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                      "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
                      "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",
                      "states": f"{len(phi):,}"})
+    sec.verdicts = [v for v in (verdicts.separates({f"teacher {flags[tid][0]}": teachers[tid]["auroc"] for tid in order},
+                                                   "student run(s)' states"),) if v]
     fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
     fig.tight_layout()
     sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
@@ -520,37 +489,34 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     # EBTL's q / decay variants stay apart, and so does every teacher (its energy settings, its run)
     by = _with_variant(t, ["method", "q", "decay"]) + ["teacher", "regularised"]
     rows = _summary_rows(t, by, ["auc"])
+    sec.verdicts = [v for v in (verdicts.regularisation(t, [k for k in by if k not in ("teacher", "regularised")]),) if v]
     summ = stats.summarize(t, by, ["auc"], method=INTERVALS)
     if "variant" not in summ:
         summ = summ.assign(variant="")
-    teachers = sorted(set(summ["teacher"]), key=lambda n: (bool(summ.loc[summ["teacher"] == n, "regularised"].iloc[0]), n))
-    markers = ["o", "s", "^", "D", "v", "P", "X"]
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    configs = sorted({(m, q, d, v) for m, q, d, v in zip(summ["method"], summ["q"], summ["decay"], summ["variant"])},
-                     key=lambda c: (method_order(c[0]), str(c[1:])))
-    width = 0.6 / max(1, len(teachers))
-    for i, (m, q, d, v) in enumerate(configs):
-        for k, teacher in enumerate(teachers):
-            r = summ[(summ["method"] == m) & (summ["q"].fillna(-9) == (q if q == q else -9))
-                     & (summ["decay"].fillna(-9) == (d if d == d else -9)) & (summ["variant"] == v)
-                     & (summ["teacher"] == teacher)]
-            if r.empty:
-                continue
-            r = r.iloc[0]
-            err = np.nan_to_num([[r["auc_mean"] - r["auc_mean_low"]], [r["auc_mean_high"] - r["auc_mean"]]])
-            ax.errorbar(i - 0.3 + width * (k + 0.5), r["auc_mean"], yerr=err, fmt=markers[k % len(markers)], color=color(m),
-                        capsize=3, mfc=color(m) if r["regularised"] else "white")
-    for k, teacher in enumerate(teachers):   # which marker is which teacher
-        reg = bool(summ.loc[summ["teacher"] == teacher, "regularised"].iloc[0])
-        ax.plot([], [], markers[k % len(markers)], color="k", mfc="k" if reg else "white",
-                label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
-    labels = [method_name(m) + (f"\nq={q:g}" if m == "ebtl" and q == q else "") + (f"\n{v}" if v else "")
-              for m, q, _, v in configs]
-    ax.set_xticks(range(len(configs)), labels, fontsize=6)
-    ax.set_ylabel("AUC (mean evaluation return)")
-    ax.legend(fontsize=6)
-    ax.set_title(f"{env}: filled = energy-regularised teacher, open = plain (mean, 95% CI)", fontsize=9)
+    # the paper's Fig. 5a: learning curves with (solid) vs without (dashed) energy regularisation, one panel
+    # per configuration that asks its teacher (no transfer does not), one line per teacher
+    teachers = sorted(set(t["teacher"]), key=lambda n: (bool(t.loc[t["teacher"] == n, "regularised"].iloc[0]), n))
+    asks = t[t["method"] != "none"]
+    keys = [k for k in by if k not in ("teacher", "regularised")]
+    configs = sorted(asks.groupby(keys, dropna=False), key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
+    fig, axes = _panels(len(configs), 4.6, 3.2, sharey=True)
+    palette = {n: f"C{i % 10}" for i, n in enumerate(teachers)}
+    for ax, (key, g) in zip(axes, configs):
+        m, q, v = key[0], key[1], (key[3] if len(key) > 3 else "")
+        for teacher, runs_of in g.groupby("teacher", sort=False):
+            reg = bool(runs_of["regularised"].iloc[0])
+            grid_x, ys = _curves(store, runs_of)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            ax.plot(grid_x, mean, ls="-" if reg else "--", color=palette[teacher],
+                    label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
+            ax.fill_between(grid_x, low, high, alpha=0.08, color=palette[teacher])
+        title = method_name(m) + _q_text(t, m, q, " ") + (f", decay {key[2]:.0%}" if key[2] == key[2] and t["decay"].nunique() > 1 else "")
+        ax.set_title(textwrap.fill(title + (f", {v}" if v else ""), 50), fontsize=8)
+        _steps_axis(ax)
+    axes[0].set_ylabel("evaluation return")
+    _legend_below(fig, axes, ncol=min(len(teachers), 3))
+    fig.suptitle(f"{env}: solid = students of an energy-regularised teacher, dashed = of a plain one (mean, 95% t band)",
+                 fontsize=9)
     sec.figures.append(_save(fig, out_dir, f"regularisation_{env}"))
     sec.rows, sec.body = rows, _table(rows, list(rows[0])) + _regularisation_differences(t, by)
     sec.runs = sorted(t["name"])
@@ -583,163 +549,58 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
             + _table(rows, list(rows[0])))
 
 
+def _one_run_quantiles(store, run: dict) -> claims.Verdict:
+    """The heatmap's claim (C2, as a picture): one run's familiar and unfamiliar states' mean energy
+    quantile; one run has no interval over runs, so it tests nothing (the energy item does)."""
+    from ebtl_core.analysis.heatmap import energy_quantiles
+    st = store.steps(int(run["id"]), ["phi", "familiar"]).dropna(subset=["phi"])
+    quantile = energy_quantiles(st["phi"].to_numpy(float), store.energy_scores(int(run["teacher_run_id"])))
+    fam = st["familiar"].fillna(False).astype(bool).to_numpy()
+    mean = {k: float(np.mean(quantile[m])) if m.any() else float("nan") for k, m in (("familiar", fam), ("unfamiliar", ~fam))}
+    return claims.Verdict("C2", f"run {run['name']}: mean energy quantile {mean['familiar']:.3f} over its familiar states, "
+                                f"{mean['unfamiliar']:.3f} over its unfamiliar ones ({len(st):,} states).",
+                          "not tested", "one run's picture: no interval over runs; the energy-score item tests the "
+                                        "separation over every run")
+
+
 def item_heatmap(store, runs, env, out_dir, cmd) -> Section:
     sec = Section("heatmap", f"Energy quantile per cell — {env}", "Fig. 5b", command=cmd(["report", "heatmap"]))
     from ebtl_core.analysis.heatmap import heatmap_for_run
-    chosen = runs[(runs["env"] == env) & (runs["method"] == "ebtl")]
+    chosen = runs[(runs["env"] == env) & (runs["quantile"] >= 0)]   # gated by an energy threshold (q >= 0)
     for run in chosen.to_dict("records"):
         try:
-            sec.figures.append(heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.png"))
+            sec.figures.append(heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.png", layout=True))
             heatmap_for_run(store, run["id"], out_dir / f"heatmap_{env}.pdf")
             sec.runs = [run["name"]]
             sec.body = (f"Average energy quantile (under the teacher, relative to its own training states) of the "
                         f"states of run {run['name']}, per agent cell.\n")
+            sec.verdicts = [_one_run_quantiles(store, run)]
             return sec
         except ValueError as exc:
             sec.missing = str(exc)
     sec.missing = sec.missing or "needs an EBTL run with step records"
     return sec
-
-
-def item_tables(store, runs: pd.DataFrame, teachers: pd.DataFrame) -> Section:
-    sec = Section("tables", "Teacher checkpoints, transfer horizons, hyperparameters", "Appendix tables",
-                  command="ebtl report tables")
-    rows_t = []
-    for t in teachers.to_dict("records"):
-        ck = store.checkpoints(t["id"])
-        ev = store.evaluations(t["id"])
-        last = ev.sort_values("step").iloc[-1] if not ev.empty else None
-        rows_t.append({"teacher": t["name"], "env": t["env"], "seed": t["seed"],
-                       "final checkpoint step": int(ck["step"].max()) if not ck.empty else "–",
-                       "final eval return": f"{last['mean_return']:.3f}" if last is not None else "–",
-                       "energy-regularised": bool(flat_config(t["recipe_text"]).get("energy.regularize"))})
-    horizons = runs.groupby("env")["total_steps"].agg(lambda s: ", ".join(f"{v:,}" for v in sorted(set(s)))).reset_index()
-    keys = ["ppo.lr", "ppo.gamma", "ppo.gae_lambda", "ppo.clip_epsilon", "ppo.vf_clip", "ppo.vf_coef", "ppo.entropy_coef",
-            "ppo.batch_size", "ppo.minibatch_size", "ppo.epochs", "env.num_envs", "model.arch"]
-    hyper = []
-    for env, g in pd.concat([runs, teachers]).groupby("env"):
-        cfgs = [flat_config(x) for x in g["recipe_text"]]
-        hyper.append({"env": env, **{k.split(".")[-1]: ", ".join(sorted({str(c.get(k)) for c in cfgs})) for k in keys}})
-    sec.rows = rows_t
-    sec.body = ("**Teachers**\n\n" + (_table(rows_t, list(rows_t[0])) if rows_t else "none\n")
-                + "\n**Transfer horizons (env steps)**\n\n"
-                + _table(horizons.rename(columns={"total_steps": "steps"}).to_dict("records"), ["env", "steps"])
-                + "\n**Hyperparameters (as the runs resolved them)**\n\n" + (_table(hyper, list(hyper[0])) if hyper else ""))
-    sec.runs = sorted(teachers["name"])
-    return sec
-
-
-def _network(cfg: dict) -> str:
-    """The network a run built: ``model.arch``, with ``auto`` resolved to its env family's default."""
-    from ebtl_core.envs import FAMILIES
-    arch = cfg.get("model.arch", "auto")
-    family = FAMILIES.get(cfg.get("env.family"))
-    return family.default_arch if arch == "auto" and family is not None else arch
-
-
-#: the policy-head saturation at which a teacher's policy head can (all but) no longer learn
-COLLAPSED = 0.99
 #: below this no-transfer AUC, relative transfer performance (a ratio over it) is flagged as unstable
 SMALL_BASELINE_AUC = 0.05
 
 
-def _head_saturation(store, teacher: dict) -> float:
-    """``runs.policy_head_saturation`` of a teacher, NaN where its checkpoint cannot be read (the
-    analysis itself stays torch-free: this item alone loads the teachers' networks)."""
-    from ebtl_core.errors import RunError
-    from ebtl_core.runs import policy_head_saturation
-    from ebtl_core.store import StoreError
-    try:
-        return policy_head_saturation(store, int(teacher["id"]))
-    except (RunError, StoreError, OSError):
-        return float("nan")
-
-
-def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
-    """Teachers over seeds: source-task success and how well their energy separates familiar from
-    unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
-    sec = Section("teachers", "Teachers over seeds: source success and energy separation",
-                  "Sec. 5 (teachers), claim C2", command=cmd(["report", "teachers"]))
-    per = []
-    for t in teachers.to_dict("records"):
-        cfg = flat_config(t["recipe_text"])
-        ev = store.evaluations(t["id"])
-        ood = store.ood_scores(t["id"])
-        if ev.empty:
-            continue
-        ev = ev.sort_values("step")
-        succ = ev["success_rate"] if ev["success_rate"].notna().any() else None
-        first = ev.loc[succ >= 0.9, "step"] if succ is not None else pd.Series(dtype=float)
-        fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
-        phi = ood["phi"].to_numpy(float) if len(ood) else np.zeros(0)
-        regularised = bool(cfg.get("energy.regularize"))
-        per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
-                                                     f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
-                    "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
-                    "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
-                    "first_09": float(first.iloc[0]) if len(first) else float("nan"),
-                    "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _head_saturation(store, t)})
-    if not per:
-        sec.missing = "needs finished teacher runs with evaluations"
+def item_envs(pictures: list[tuple[str, np.ndarray]], out_dir: Path) -> Section:
+    """The paper's Fig. 2: a picture of every env of the report (``ebtl_core.render.env_pictures``: the
+    env's own renderer after its first reset), at most ``MAX_COLS`` a row."""
+    sec = Section("envs", "The environments: source and target tasks", "Fig. 2",
+                  command="ebtl env show " + (pictures[0][0] if pictures else "NAME"))
+    if not pictures:
+        sec.missing = "no env of these runs renders a picture"
         return sec
-    frame = pd.DataFrame(per)
-    rows = []
-    # teachers of different networks are different configurations, not seeds of one
-    by = ["env", "network", "energy loss", "steps"] if frame["network"].nunique() > 1 else ["env", "energy loss", "steps"]
-    for keys, g in frame.groupby(by, sort=True):
-        row = dict(zip(by, keys))
-        row["steps"] = f"{int(row['steps']):,}"
-        for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
-            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
-        if frame["saturation"].notna().any():   # a network without a tanh head (towers) shows "–"
-            measured = g["saturation"].dropna()
-            row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
-            row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
-        reached = g["first_09"].dropna()
-        row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
-        row["seeds"] = len(g)
-        rows.append(row)
-    sec.rows, sec.body = rows, (_table(rows, list(rows[0])) +
-                                "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
-                                "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
-                                "than an unfamiliar one, over the teacher's labelled random-policy target states "
-                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval. "
-                                "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
-                                "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
-                                f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
-                                "(a saturated tanh passes no gradient).\n")
-    sec.runs = sorted(teachers["name"])
-    return sec
-
-
-def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
-    from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
-    sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
-                  "Appendix: sensitivity table", command=cmd(["report", "sensitivity"]))
-    energy = [t for t in teachers.to_dict("records") if flat_config(t["recipe_text"]).get("energy.regularize")]
-    try:
-        per = separations(store, energy) if energy else pd.DataFrame()
-    except MissingScores as exc:
-        sec.missing = str(exc)
-        return sec
-    if per.empty or per.groupby("env").apply(lambda g: g[["m_in", "m_out"]].drop_duplicates().shape[0]).max() < 2:
-        sec.missing = "needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run studies/energy_margins.yaml`"
-        return sec
-    tests = margin_tests(per)
-    several = tests["setting"].ne("").any()
-    untested = tests[tests["untested"].ne("")].drop_duplicates(["env", "setting"])
-    tests = tests[tests["untested"].eq("")]
-    if tests.empty:
-        sec.missing = "no setting has two or more (m_in, m_out) groups of two or more teachers each"
-        return sec
-    rows = [{"env": r["env"], **({"setting": r["setting"]} if several else {}), "metric": r["metric"], "groups": r["groups"],
-             "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
-            for r in tests.to_dict("records")]
-    sec.rows, sec.body = rows, _table(rows, list(rows[0]))
-    if not untested.empty:  # a setting the test cannot compare is named, not printed as NaN rows
-        sec.body = sec.body.rstrip("\n") + "\n\nNot tested: " + "; ".join(
-            f"{r['env']}{' ' + r['setting'] if r['setting'] else ''} ({r['untested']})" for r in untested.to_dict("records")) + ".\n"
-    sec.runs = sorted(per["name"])
+    fig, axes = _panels(len(pictures), 3.4, 3.6)
+    for ax, (label, rgb) in zip(axes, pictures):
+        ax.imshow(rgb, interpolation="nearest")
+        ax.set_title(label, fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    sec.figures.append(_save(fig, out_dir, "envs"))
+    sec.body = ("Each env after its first reset (seed 0), drawn by its own renderer; `ebtl env show NAME` prints "
+                "its text picture with a legend.\n")
     return sec
 
 
@@ -747,8 +608,9 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
 
 def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                  pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None,
-                 db: str | None = None) -> list[Section]:
-    """Every paper item the selected runs can fill (per target env), in the paper's order.
+                 db: str | None = None, pictures: list[tuple[str, np.ndarray]] | None = None) -> list[Section]:
+    """Every paper item the selected runs can fill (per target env), in the paper's order; first, with
+    ``pictures`` (env label, RGB array), the environments (Fig. 2).
     ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
     ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes).
     ``db``: the database URL the items' commands name (``--db``). Each section's ``runs`` name every
@@ -766,35 +628,30 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     if not transfers.empty:
         say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
-    sections: list[Section] = []
+    sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
-        family = "overcooked" if env.startswith("overcooked") else "minigrid"
+        family = _family(table, env)
+        items = FAMILY_ITEMS.get(family, ())
         n = int((transfers["env"] == env).sum())
-        if family == "minigrid":
+        if "transfer-grid" in items:
             say(f"{env}: relative transfer performance and guidance")
             sections += [item_transfer_grid(store, table, env, figs, cmd), item_guidance(store, table, env, figs, cmd)]
         say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
         sections.append(item_energy(store, transfers, env, figs, cmd))
-        if family == "minigrid":
+        if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
     if not teachers.empty:
         say(f"teachers ({len(teachers)}), tables and sensitivity")
         sections.append(item_teachers(store, teachers, cmd))
-        sections.append(item_tables(store, transfers if not transfers.empty else teachers, teachers))
+        sections.append(item_tables(store, transfers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
     known = {r["name"]: r for r in [*runs.to_dict("records"), *teachers.to_dict("records")]}
     for sec in sections:
         sec.runs = [run_ref(known[n]) if n in known else n for n in sec.runs]
     return sections
-
-
-def run_ref(run: dict) -> str:
-    """``name (#id, recipe <hash>)``: a run as the page lists it, findable by id and recipe."""
-    digest = str(run.get("recipe_hash") or "")[:12]
-    return f"{run['name']} (#{run['id']}" + (f", recipe {digest})" if digest else ")")
 
 
 def seed_note(store, runs: pd.DataFrame, pool_teacher_seeds: bool) -> str:
@@ -813,87 +670,3 @@ def seed_note(store, runs: pd.DataFrame, pool_teacher_seeds: bool) -> str:
     return ("Rows whose teacher label names several teacher seeds (`--pool-teacher-seeds`) cover student and "
             "teacher seeds together; every other row's students share one teacher run, and its interval covers "
             "student seeds only.")
-
-
-def _code(text: str) -> str:
-    """``text`` as a markdown code span (a longer fence where it holds backticks)."""
-    fence = "``" if "`" in text else "`"
-    return f"{fence} {text} {fence}" if fence == "``" else f"`{text}`"
-
-
-def provenance(store, runs: pd.DataFrame, command: str, pool_teacher_seeds: bool = False,
-               generated: str | None = None) -> str:
-    """The page's provenance, as a markdown list: ebtl's version and git revision, the database (its
-    password masked), the machine (``provenance.platform_summary``), the date, the one command that
-    rebuilds the whole page, what the intervals are, and what they cover."""
-    import datetime
-
-    from ebtl_core.provenance import git_revision, numeric_platform, platform_summary, version_text
-    rev = git_revision()
-    when = generated or datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    lines = [f"- version and git revision: {version_text()}" + ("" if rev else " (not a git checkout: no revision)"),
-             f"- database: {_code(store.display_url)}" + (" (password masked)" if ":***@" in store.display_url else ""),
-             f"- machine: {platform_summary(numeric_platform())}",
-             f"- generated: {when}",
-             f"- rebuild this page: {_code(command)}",
-             f"- intervals: {INTERVALS_TEXT}; p-values: permutation tests (`scipy.stats.permutation_test`)"]
-    note = seed_note(store, runs, pool_teacher_seeds)
-    if note:
-        lines.append(f"- {note}")
-    return "**Provenance**\n\n" + "\n".join(lines) + "\n"
-
-
-def write_report(sections: list[Section], out: Path, title: str, definitions: str,
-                 provenance: str = "") -> tuple[Path, Path]:
-    """``report.md`` and ``index.html`` of ``sections``; ``provenance`` (markdown, see :func:`provenance`)
-    under the title. The HTML is the markdown rendered by markdown-it-py (CommonMark and its tables,
-    raw HTML off: a name from the database is text)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    def text(value: str) -> str:   # names come from the database: no raw HTML in the markdown either
-        return html.escape(value, quote=False)
-    md = [f"# {text(title)}\n", *([provenance] if provenance else []), definitions, ""]
-    parts = [f"<h1>{html.escape(title)}</h1>",
-             *([f"<div class='provenance'>{_md_to_html(provenance)}</div>"] if provenance else []),
-             f"<div class='defs'>{_md_to_html(definitions)}</div>"]
-    for s in sections:
-        md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
-        parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
-                     f"<code>{html.escape(s.command)}</code>.</em></p>")
-        if s.missing and not s.figures:
-            md.append(f"> Not filled by these studies: {text(s.missing)}\n")
-            parts.append(f"<p class='missing'>Not filled by these studies: {_md_inline(s.missing)}</p>")
-            continue
-        for fig in s.figures:
-            rel = fig.relative_to(out)
-            md.append(f"![{text(s.title)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
-            data = base64.b64encode(fig.read_bytes()).decode()
-            parts.append(f"<img alt='{html.escape(s.title)}' src='data:image/png;base64,{data}'>")
-        if s.body:
-            md.append(text(s.body))
-            parts.append(_md_to_html(s.body))
-        if s.runs:
-            md.append(f"<details><summary>{len(s.runs)} runs</summary>\n\n{text(', '.join(s.runs))}\n\n</details>\n")
-            parts.append(f"<details><summary>{len(s.runs)} runs</summary><p>{html.escape(', '.join(s.runs))}</p></details>")
-    (out / "report.md").write_text("\n".join(md), encoding="utf-8")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;line-height:1.4}img{max-width:100%}"
-             "table{border-collapse:collapse;font-size:.85em}td,th{border:1px solid #ccc;padding:2px 6px}"
-             ".missing{color:#a40}code{background:#f4f4f4}th{background:#f4f4f4}"
-             ".provenance{font-size:.85em;background:#fafafa;border:1px solid #ddd;padding:0 1em}"
-             "table{display:block;overflow-x:auto}")
-    (out / "index.html").write_text(encoding="utf-8", data=f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-                                    f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
-    return out / "index.html", out / "report.md"
-
-
-def _md_inline(text: str) -> str:
-    """One line of the report's markdown (code spans, emphasis) as inline HTML, raw HTML escaped."""
-    from markdown_it import MarkdownIt
-    return MarkdownIt("commonmark", {"html": False}).renderInline(text)
-
-
-def _md_to_html(text: str) -> str:
-    """The report's markdown as HTML: markdown-it-py's CommonMark with GFM tables (``\\|`` in a cell is
-    a pipe, not a column), raw HTML off (escaped as text)."""
-    from markdown_it import MarkdownIt
-    return MarkdownIt("commonmark", {"html": False}).enable("table").render(text)
