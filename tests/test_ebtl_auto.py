@@ -126,3 +126,15 @@ def test_every_ebtl_family_run_records_the_separation_of_each_rollouts_scores(tm
         for step, value in zip(sep["step"], sep["value"]):
             rollout = phi[(phi["global_step"] >= step - 256) & (phi["global_step"] < step)]["phi"]
             assert len(rollout) == 256 and value == separation(rollout.to_numpy(np.float32))
+
+
+def test_separation_over_training_puts_each_step_and_update_in_its_window():
+    from ebtl_core.analysis.separation import over_training
+    step = np.repeat(np.arange(0, 1000, 10), 2)                # 100 steps x 2 copies, up to 1000
+    fam = np.tile([True, False], 100)
+    phi = np.where(fam, 1.0, 0.0)
+    phi[step >= 500] = 0.5                                      # second half: no separation
+    out = over_training(step, phi, fam, [250, 500, 750, 1000], [4.0, 3.0, 1.0, 0.5], 1000, windows=2)
+    assert list(out["fraction"]) == [0.5, 1.0]
+    assert list(out["auroc"]) == [1.0, 0.5]
+    assert list(out["separation"]) == [3.5, 0.75]              # updates at 250, 500 end in the first window
