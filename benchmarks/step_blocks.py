@@ -55,7 +55,7 @@ def _downgrade(src: Path, dst: Path, revision: str = "0005") -> None:
     import sqlalchemy as sa
     from alembic import command
 
-    from ebtl_core.store.store import alembic_config
+    from ebtl_core.store import alembic_config
     shutil.copy(src, dst)
     engine = sa.create_engine(f"sqlite:///{dst}")
     with engine.begin() as conn:

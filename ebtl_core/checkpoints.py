@@ -14,8 +14,7 @@ import torch
 
 from ebtl_core.errors import CheckpointError
 from ebtl_core.safe_state import from_safe, to_safe
-from ebtl_core.store import StoreError
-from ebtl_core.store.store import sha256_file
+from ebtl_core.store import StoreError, sha256_file
 
 FORMAT = "ebtl-checkpoint-2"
 

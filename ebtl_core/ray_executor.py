@@ -50,13 +50,10 @@ def is_local_address(address: str | None) -> bool:
     return host in LOCAL_HOSTS or host.startswith("127.")
 
 
-def _is_sqlite(db_url: str) -> bool:
-    return db_url.strip().lower().startswith("sqlite")
-
-
 def check_database(db_url: str, address: str | None) -> None:
     """Refuse a SQLite database for a cluster that is not on this machine (one line)."""
-    if _is_sqlite(db_url) and not is_local_address(address):
+    from ebtl_core.store.urls import is_sqlite_url
+    if is_sqlite_url(db_url) and not is_local_address(address):
         raise RunError(f"--executor ray with the cluster at {address} needs a server database (PostgreSQL) that "
                        f"every node reaches, not the SQLite file {db_url.split(':///', 1)[-1]}; pass "
                        f"--db postgresql+psycopg://..., or run without --address for a local cluster")
@@ -84,24 +81,19 @@ def _runtime_env(artifacts: str | None) -> dict:
 def _shared_url(db_url: str) -> str:
     """``db_url`` as every worker must see it: a SQLite file by its absolute path (a worker's working
     directory is not this one's); an in-memory SQLite database, which no two processes share, is refused."""
-    if not _is_sqlite(db_url):
-        return db_url
-    from sqlalchemy.engine import make_url
-
-    from ebtl_core.store.store import _sqlite_file
-    path = _sqlite_file(make_url(db_url))
-    if path is None:
+    from ebtl_core.store.urls import absolute_url
+    url = absolute_url(db_url)
+    if url is None:
         raise RunError(f"--executor ray cannot use the in-memory database {db_url}: its workers are other processes; "
                        f"give --db a SQLite file or a PostgreSQL URL")
-    url = make_url(db_url)
-    return db_url if str(url.database).startswith("file:") else url.set(database=str(path)).render_as_string(hide_password=False)
+    return url
 
 
 def _artifacts(db_url: str, address: str | None) -> str | None:
     """EBTL_ARTIFACTS for the workers: the user's, absolute; for a local cluster, where this process
     would put them (ebtl-artifacts/ next to the SQLite file, else ./ebtl-artifacts here), whatever the
     workers' own working directory; for a remote cluster without it, each node's own (a warning)."""
-    from ebtl_core.store.store import artifacts_base_dir
+    from ebtl_core.store.urls import artifacts_base_dir
     if os.environ.get("EBTL_ARTIFACTS", "").strip() or is_local_address(address):
         return str(artifacts_base_dir(db_url))
     warnings.warn("EBTL_ARTIFACTS is not set: each Ray node keeps checkpoints in its own ./ebtl-artifacts, so a "

@@ -18,7 +18,7 @@ from ebtl_core.methods import Method
 from ebtl_core.nets import build_actor_critic
 from ebtl_core.rollout import EnvCursor, collect
 from ebtl_core.store import Store, models
-from ebtl_core.store.store import _script_info
+from ebtl_core.store.migrate import script_info as _script_info
 
 #: BatchedEnv facing codes of the direction names (0 right, 1 down, 2 left, 3 up)
 DIR_CODE = {"right": 0, "down": 1, "left": 2, "up": 3}

@@ -400,7 +400,7 @@ os._exit(0)
     subprocess.run([sys.executable, "-c", coordinator], env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=240)
     pid = int(pidfile.read_text())
     deadline = time.monotonic() + 120
-    from ebtl_core.store.store import _pid_alive   # a zombie (nobody reaps an orphan here) counts as gone
+    from ebtl_core.store.liveness import pid_alive as _pid_alive  # a zombie (nobody reaps an orphan here) counts as gone
     while time.monotonic() < deadline:
         if not _pid_alive(pid):
             break

@@ -15,8 +15,8 @@ import pandas as pd
 import pytest
 import sqlalchemy as sa
 
-from ebtl_core.store import Store, StoreError, models
-from ebtl_core.store import store as store_module
+from ebtl_core.store import Store, StoreError, make_engine, models
+from ebtl_core.store import migrate as store_module
 
 from _pg import BACKENDS, backend_url
 
@@ -91,25 +91,25 @@ def test_schema_revisions_are_read_without_alembic_as_alembic_reads_them(tmp_pat
     from alembic.script import ScriptDirectory
 
     script = ScriptDirectory.from_config(store_module.alembic_config())
-    assert store_module._parse_versions(store_module.DB_DIR / "versions") == (
+    assert store_module.parse_versions(store_module.DB_DIR / "versions") == (
         script.get_current_head(), frozenset(r.revision for r in script.walk_revisions()))
     db = tmp_path / "r.db"
-    engine = store_module.make_engine(f"sqlite:///{db}")
+    engine = make_engine(f"sqlite:///{db}")
     with engine.connect() as conn:
-        assert store_module._current_revisions(conn) == set()  # no alembic_version table yet
+        assert store_module.current_revisions(conn) == set()  # no alembic_version table yet
     engine.dispose()
     with Store.open(str(db)) as s:
         with s.engine.connect() as conn:
-            assert store_module._current_revisions(conn) == set(MigrationContext.configure(conn).get_current_heads())
-            assert store_module._current_revisions(conn) == {script.get_current_head()}
+            assert store_module.current_revisions(conn) == set(MigrationContext.configure(conn).get_current_heads())
+            assert store_module.current_revisions(conn) == {script.get_current_head()}
 
 
 def test_parse_versions_leaves_branches_to_alembic(tmp_path):
     for rev, down in (("a", None), ("b", '"a"'), ("c", '"a"')):
         (tmp_path / f"{rev}.py").write_text(f'revision: str = "{rev}"\ndown_revision = {down}\n')
-    assert store_module._parse_versions(tmp_path) is None  # two heads
+    assert store_module.parse_versions(tmp_path) is None  # two heads
     (tmp_path / "c.py").write_text('revision = "c"\ndown_revision: tuple = ("b",)\n')
-    assert store_module._parse_versions(tmp_path) == ("c", frozenset("abc"))
+    assert store_module.parse_versions(tmp_path) == ("c", frozenset("abc"))
 
 
 def _imports(args: list[str], env: dict) -> tuple[subprocess.CompletedProcess, set[str]]:

@@ -46,7 +46,7 @@ def db(tmp_path_factory):
 
 
 def _point_checkpoint_at(url, run, step, path):
-    from ebtl_core.store.store import sha256_file
+    from ebtl_core.store import sha256_file
     with Store.open(url) as store:
         rid = store.get_run(run)["id"]
         with store.engine.begin() as conn:

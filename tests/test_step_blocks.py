@@ -152,7 +152,7 @@ def test_a_row_layout_database_converts_to_blocks_and_back_with_the_same_frames(
     every frame and guidance count equal to the last bit."""
     from alembic import command
 
-    from ebtl_core.store.store import alembic_config
+    from ebtl_core.store import alembic_config
     monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
     url = f"sqlite:///{tmp_path / 'm.db'}"
     cli = CliRunner()

@@ -19,7 +19,7 @@ import sqlalchemy as sa
 
 from ebtl_core.store import Store, StoreError, artifacts_base_dir, default_artifacts_dir, models, resolve_db_url
 from ebtl_core.store.bench import make_batch, measure
-from ebtl_core.store.store import _script_info
+from ebtl_core.store.migrate import script_info as _script_info
 
 from _pg import BACKENDS, backend_url
 
@@ -134,7 +134,7 @@ def test_migrated_schema_matches_models(store):
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
 
-    from ebtl_core.store.store import _script_info
+    from ebtl_core.store.migrate import script_info as _script_info
 
     with store.engine.connect() as conn:
         ctx = MigrationContext.configure(conn, opts={"compare_type": True})
@@ -851,7 +851,7 @@ def test_concurrent_wal_conversions_of_fresh_files_all_succeed(tmp_path):
     import sqlite3
     import threading
 
-    from ebtl_core.store.store import _set_wal
+    from ebtl_core.store.engine import set_wal as _set_wal
 
     errors = []
     for i in range(100):

@@ -28,7 +28,7 @@ _PG_LOCK_KEY = 0x6562746C
 
 
 def _url() -> str:
-    from ebtl_core.store.store import resolve_db_url
+    from ebtl_core.store.urls import resolve_db_url
 
     return resolve_db_url(context.get_x_argument(as_dictionary=True).get("db"))
 
@@ -64,7 +64,7 @@ def run_migrations_online() -> None:
     if connection is not None:
         _configure_and_run(connection)
         return
-    from ebtl_core.store.store import make_engine
+    from ebtl_core.store.engine import make_engine
 
     engine = make_engine(_url())
     try:
