@@ -169,7 +169,7 @@ class Population:
             if interrupted:
                 m.mark_interrupted()
             else:
-                m._fail("failed", error)
+                m.mark_stopped("failed", error)
 
     def _run(self, resume: bool) -> list[dict]:
         started: list[Runner] = []
@@ -190,9 +190,9 @@ class Population:
                 if m is failing:
                     continue
                 if interrupted:
-                    m._fail("interrupted", f"run {m.run_id} {interrupted_reason()} before it started")
+                    m.mark_stopped("interrupted", f"run {m.run_id} {interrupted_reason()} before it started")
                 else:
-                    m._fail("failed", f"run {failing.run_id} of its population could not start: {type(exc).__name__}: {exc}")
+                    m.mark_stopped("failed", f"run {failing.run_id} of its population could not start: {type(exc).__name__}: {exc}")
             raise
         steps = {m.step for m in self.members}
         if len(steps) > 1:

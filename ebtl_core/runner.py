@@ -257,7 +257,7 @@ class Runner:
         with stop_signals(self):
             return self._run(resume)
 
-    def _fail(self, status: str, error: str) -> None:
+    def mark_stopped(self, status: str, error: str) -> None:
         """Record why the run stopped; if the database itself is what failed, leave the run to stale
         detection rather than hide the original error behind this one (the caller re-raises it)."""
         self.store.try_set_status(self.run_id, status, error=error)
@@ -279,10 +279,10 @@ class Runner:
             self.store.add_segment(self.run_id, self.step, numeric_platform(str(self.device)), git_revision(), git_dirty())
             self.store.set_status(self.run_id, "running")
         except KeyboardInterrupt:
-            self._fail("interrupted", f"run {self.run_id} {interrupted_reason()} before it started")
+            self.mark_stopped("interrupted", f"run {self.run_id} {interrupted_reason()} before it started")
             raise
         except Exception as exc:
-            self._fail("failed", f"{type(exc).__name__}: {exc}")
+            self.mark_stopped("failed", f"{type(exc).__name__}: {exc}")
             raise
         self.horizon = r.ppo.batch_size // r.env.num_envs
         self.recent: list[float] = []
@@ -307,7 +307,7 @@ class Runner:
             self.mark_interrupted()
             raise
         except Exception as exc:
-            self._fail("failed", f"{type(exc).__name__}: {exc}")
+            self.mark_stopped("failed", f"{type(exc).__name__}: {exc}")
             raise
         finally:
             self.env.close()
@@ -371,7 +371,7 @@ class Runner:
         self.store.set_status(self.run_id, "finished")
 
     def mark_interrupted(self) -> None:
-        self._fail("interrupted", f"run {self.run_id} {interrupted_reason()}; resume with `ebtl resume {self.run_id}`")
+        self.mark_stopped("interrupted", f"run {self.run_id} {interrupted_reason()}; resume with `ebtl resume {self.run_id}`")
 
     def summary(self) -> dict:
         elapsed = time.perf_counter() - self.t0
