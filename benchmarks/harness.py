@@ -32,8 +32,10 @@ if str(ROOT) not in sys.path:
 
 #: ebtl files on the measured path of a MiniGrid training run (``conditions.code_sha256``).
 TRAINING_CODE_FILES = ("ebtl_core/ppo.py", "ebtl_core/rollout.py", "ebtl_core/runner.py", "ebtl_core/nets.py",
-                       "ebtl_core/energy.py", "ebtl_core/envs/fourrooms.py", "ebtl_core/envs/fourrooms_native.py",
-                       "ebtl_core/store/store.py")
+                       "ebtl_core/energy.py", "ebtl_core/envs/fourrooms/reference.py",
+                       "ebtl_core/envs/fourrooms/native.py", "ebtl_core/envs/fourrooms/geometry.py",
+                       "ebtl_core/envs/fourrooms/draws.py", "ebtl_core/store/store.py", "ebtl_core/store/records.py",
+                       "ebtl_core/store/convert.py")
 #: the Overcooked modules a training step runs through
 OVERCOOKED_CODE_FILES = tuple(f"ebtl_core/envs/overcooked/{m}.py" for m in ("engine", "rules", "layouts", "config"))
 

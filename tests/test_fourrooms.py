@@ -1,4 +1,4 @@
-"""Tests of the MiniGrid four-room tasks (ebtl_core/envs/fourrooms.py)."""
+"""Tests of the MiniGrid four-room tasks (ebtl_core/envs/fourrooms/)."""
 from __future__ import annotations
 
 from collections import Counter, deque

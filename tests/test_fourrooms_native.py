@@ -1,4 +1,4 @@
-"""The native four-room engine (ebtl_core/envs/fourrooms_native.py) against the minigrid reference.
+"""The native four-room engine (ebtl_core/envs/fourrooms/native.py) against the minigrid reference.
 
 Both engines are driven with the same seeds and the same actions, and everything they return is
 compared at every step: observations (dtype and values), rewards, terminated, truncated and the
@@ -11,16 +11,16 @@ every room size.
 """
 from __future__ import annotations
 
+import functools
 import io
 
 import numpy as np
 import pytest
 import torch
 
-from ebtl_core.envs import fourrooms_native as native_mod
 from ebtl_core.envs.base import BatchedEnv
-from ebtl_core.envs.fourrooms import FourRoomsBatched, FourRoomsConfig, FourRoomsEnv, make_batched
-from ebtl_core.envs.fourrooms_native import FourRoomsNative
+from ebtl_core.envs.fourrooms import FourRoomsBatched, FourRoomsConfig, FourRoomsEnv, FourRoomsNative, FourRoomsTorch, make_batched
+from ebtl_core.envs.fourrooms import draws
 from ebtl_core.recipe import identity_dump
 from ebtl_core.safe_state import check_plain, from_safe, to_safe
 
@@ -197,11 +197,11 @@ def test_parity_other_start_rooms_and_single_copy():
 
 def test_parity_with_integers_draws(monkeypatch):
     """The engine's fallback draws (Generator.integers itself) give the same episodes."""
-    monkeypatch.setattr(native_mod, "_fast_draws_exact", lambda: False)
+    monkeypatch.setattr(draws, "fast_draws_exact", lambda: False)
     cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=4, max_steps=40)
     env = FourRoomsNative(cfg, seed=0)
     env.reset()
-    assert all(isinstance(d, native_mod.functools.partial) and d.func is native_mod._integers for d in env._draw)
+    assert all(isinstance(d, functools.partial) and d.func is draws.integers for d in env._draw)
     drive(cfg, seed=0, steps=400)
 
 
@@ -226,16 +226,16 @@ def test_parity_long(task, variant, observation, room_size):
 
 
 def test_bounded_draws_are_generator_integers():
-    """_bounded(k) == Generator.integers(k), values and generator state, including numpy's rejection
+    """draws.bounded(k) == Generator.integers(k), values and generator state, including numpy's rejection
     (forced by a buffered 32-bit value of 0 with k = 3) and k = 1 (no draw). If this fails, numpy
     changed integers(); the engine then calls integers() itself (slower, still exact)."""
-    assert native_mod._fast_draws_exact()
+    assert draws.fast_draws_exact()
     ks = [1, 2, 3, 4, 8, 9, 12, 16, 18, 25, 63, 64, 100, 128, 2**20 + 3, 2**31, 2**32 - 5]
     for seed in range(20):
         a, b = np.random.default_rng(seed), np.random.default_rng(seed)
         c = b.bit_generator.ctypes
         for k in ks * 3:
-            assert int(a.integers(k)) == native_mod._bounded(c.next_uint32, c.state, k), (seed, k)
+            assert int(a.integers(k)) == draws.bounded(c.next_uint32, c.state, k), (seed, k)
         assert a.bit_generator.state == b.bit_generator.state
     a, b = np.random.default_rng(1), np.random.default_rng(1)
     for g in (a, b):
@@ -243,7 +243,7 @@ def test_bounded_draws_are_generator_integers():
         st["has_uint32"], st["uinteger"] = 1, 0
         g.bit_generator.state = st
     c = b.bit_generator.ctypes
-    assert int(a.integers(3)) == native_mod._bounded(c.next_uint32, c.state, 3)
+    assert int(a.integers(3)) == draws.bounded(c.next_uint32, c.state, 3)
     assert a.bit_generator.state == b.bit_generator.state
 
 
@@ -450,7 +450,7 @@ DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.i
 def drive_torch(cfg: FourRoomsConfig, seed: int, steps: int, device: str = "cpu") -> int:
     """Step the numpy and the torch engine with the same actions (the torch one gets them as tensors
     on every other step); compare everything, as numpy, at every step. Returns the episode ends."""
-    ref, tor = FourRoomsNative(cfg, seed=seed), native_mod.FourRoomsTorch(cfg, seed=seed, device=device)
+    ref, tor = FourRoomsNative(cfg, seed=seed), FourRoomsTorch(cfg, seed=seed, device=device)
     assert_same(ref.state_dict(), tor.state_dict(), "state before reset")
     out = ref.reset()
     mine = tor.reset()
@@ -483,7 +483,7 @@ def test_torch_engine_many_copies(device):
 
 def test_torch_engine_checkpoints_with_the_other_engines():
     cfg = FourRoomsConfig(task="locked_room", variant="target", num_envs=4, max_steps=50)
-    tor = native_mod.FourRoomsTorch(cfg, seed=1)
+    tor = FourRoomsTorch(cfg, seed=1)
     ref = FourRoomsBatched(cfg, seed=1)
     _, info = ref.reset()
     tor.reset()
@@ -493,7 +493,7 @@ def test_torch_engine_checkpoints_with_the_other_engines():
         _, _, _, _, info = ref.step(a)
         tor.step(a)
     assert_same(tor.state_dict(), ref.state_dict())
-    resumed = native_mod.FourRoomsTorch(cfg, seed=9)
+    resumed = FourRoomsTorch(cfg, seed=9)
     resumed.load_state_dict(save_load(ref.state_dict()))  # minigrid -> torch
     back = FourRoomsBatched(cfg, seed=9)
     back.load_state_dict(save_load(tor.state_dict()))  # torch -> minigrid
@@ -507,7 +507,7 @@ def test_torch_engine_checkpoints_with_the_other_engines():
 
 
 def test_torch_engine_errors():
-    env = native_mod.FourRoomsTorch(FourRoomsConfig(task="alt_goal", num_envs=2), seed=0)
+    env = FourRoomsTorch(FourRoomsConfig(task="alt_goal", num_envs=2), seed=0)
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(2, dtype=np.int64))
     env.reset()

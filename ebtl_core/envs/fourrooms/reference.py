@@ -1,42 +1,11 @@
-"""The paper's two MiniGrid four-room transfer tasks: Alternating Goal and Locked Room.
-
-Geometry (``room_size`` r, default 3; grid side 2r+3, 9x9 by default)::
-
-    x ->  0 1 2 3 4 5 6 7 8
-    y=0   # # # # # # # # #      rooms: 1 upper-left, 2 upper-right,
-      1   # 1 1 1 # 2 2 2 #             3 lower-right, 4 lower-left
-      2   # 1 1 1 . 2 2 2 #      doorways ('.'), fixed, at the centre of
-      3   # 1 1 1 # 2 2 2 #      each wall segment: 1-2 (4,2), 2-3 (6,4),
-      4   # # . # # # . # #                         3-4 (4,6), 4-1 (2,4)
-      5   # 4 4 4 # 3 3 3 #
-      6   # 4 4 4 . 3 3 3 #
-      7   # 4 4 4 # 3 3 3 #
-      8   # # # # # # # # #
-
-For an even ``room_size`` the centre of a wall segment is between two cells; the doorway takes the
-upper/left one (offset ``(r - 1) // 2`` from the segment's first cell).
-
-Coordinates are minigrid's ``(x, y)`` = (column, row); ``grid.encode()`` and therefore the full-grid
-observation are indexed ``[x, y, channel]`` (shape ``(W, H, 3)``, as minigrid's FullyObsWrapper).
-
-Three layers:
-
-* :class:`FourRoomsConfig` -- the validated recipe section (pydantic, unknown keys rejected);
-* :class:`FourRoomsEnv` -- one gymnasium/minigrid env (the reference implementation), registered by
-  ``ebtl_core.envs`` under the canonical task names, e.g. ``EBTL/minigrid-alt_goal-target-v0``;
-* :class:`FourRoomsBatched` -- the :class:`ebtl_core.envs.base.BatchedEnv` over N copies (a plain loop
-  with same-step autoreset), the reference of the native engine
-  (:class:`ebtl_core.envs.fourrooms_native.FourRoomsNative`, array operations over all copies, the
-  same data for the same seed); :func:`make_batched` builds the one ``config.engine`` names.
-
-See docs/envs_minigrid.md for the task definitions, the mask rules, the familiarity labels and the
-measured throughput.
-"""
+"""The minigrid reference of the four-room tasks: :class:`FourRoomsEnv`, one gymnasium/minigrid env
+(registered by ``ebtl_core.envs`` under the canonical task names, e.g. ``EBTL/minigrid-alt_goal-target-v0``),
+and :class:`FourRoomsBatched`, the :class:`ebtl_core.envs.base.BatchedEnv` over N copies (a plain loop
+with same-step autoreset): the reference the native engine (``native.py``) agrees with step for step."""
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
@@ -44,209 +13,11 @@ from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Goal, Key, Wall, WorldObj
 from minigrid.minigrid_env import MiniGridEnv
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-__all__ = [
-    "ACTION_NAMES",
-    "DOOR_COLOR",
-    "ENV_IDS",
-    "NUM_ACTIONS",
-    "FourRoomsBatched",
-    "FourRoomsConfig",
-    "FourRoomsEnv",
-    "doorways",
-    "grid_side",
-    "make_batched",
-    "register_envs",
-    "room_bounds",
-    "room_cells",
-    "room_of",
-]
-
-#: minigrid's action set, in index order.
-ACTION_NAMES: tuple[str, ...] = ("left", "right", "forward", "pickup", "drop", "toggle", "done")
-NUM_ACTIONS = len(ACTION_NAMES)
-
-#: Colour of the locked door and of its key (fixed, as in minigrid's DoorKey).
-DOOR_COLOR = "yellow"
-
-#: Start rooms used when ``FourRoomsConfig.start_rooms`` is None.
-DEFAULT_START_ROOMS: dict[str, tuple[int, ...]] = {"alt_goal": (1, 2, 3, 4), "locked_room": (1, 2)}
-
-#: canonical names of the four (task, variant) pairs (env list, run labels, gymnasium ids)
-TASK_NAMES: dict[tuple[str, str], str] = {
-    (task, variant): f"minigrid-{task}-{variant}" for task in ("alt_goal", "locked_room") for variant in ("source", "target")
-}
-#: gymnasium ids of the four (task, variant) pairs.
-ENV_IDS: dict[tuple[str, str], str] = {key: f"EBTL/{name}-v0" for key, name in TASK_NAMES.items()}
-
-_AGENT_CODE = (OBJECT_TO_IDX["agent"], COLOR_TO_IDX["red"])
-# (dx, dy) per minigrid direction 0 right, 1 down, 2 left, 3 up (minigrid's DIR_TO_VEC, as ints).
-_DIRS = ((1, 0), (0, 1), (-1, 0), (0, -1))
-
-# Action-mask rows indexed by what the agent faces (appendix A.1.1, rules 1-5):
-# forward masked iff facing a Wall; pickup only facing a Key; toggle only facing a Door;
-# drop and done always masked; left/right always valid.
-_FACING_OTHER, _FACING_WALL, _FACING_KEY, _FACING_DOOR = 0, 1, 2, 3
-_MASKS = np.array(
-    [
-        # left  right  fwd    pickup drop   toggle done
-        [True, True, True, False, False, False, False],  # empty / goal / anything else
-        [True, True, False, False, False, False, False],  # wall
-        [True, True, True, True, False, False, False],  # key
-        [True, True, True, False, False, True, False],  # door (any state)
-    ],
-    dtype=bool,
-)
-_FACING_KIND = {"wall": _FACING_WALL, "key": _FACING_KEY, "door": _FACING_DOOR}
-
-
-# --------------------------------------------------------------------------------------------------
-# Geometry (pure functions of room_size)
-# --------------------------------------------------------------------------------------------------
-
-
-def grid_side(room_size: int) -> int:
-    """Side of the square grid: 1-cell outer wall, two rooms and one wall per axis."""
-    return 2 * room_size + 3
-
-
-def room_bounds(room: int, room_size: int) -> tuple[int, int, int, int]:
-    """Inclusive interior bounds ``(x0, y0, x1, y1)`` of room 1 (upper-left), 2 (upper-right),
-    3 (lower-right) or 4 (lower-left)."""
-    if room not in (1, 2, 3, 4):
-        raise ValueError(f"room must be 1, 2, 3 or 4, got {room!r}")
-    x0 = 1 if room in (1, 4) else room_size + 2
-    y0 = 1 if room in (1, 2) else room_size + 2
-    return x0, y0, x0 + room_size - 1, y0 + room_size - 1
-
-
-def room_cells(room: int, room_size: int) -> list[tuple[int, int]]:
-    """The interior cells of a room, row by row (y, then x)."""
-    x0, y0, x1, y1 = room_bounds(room, room_size)
-    return [(x, y) for y in range(y0, y1 + 1) for x in range(x0, x1 + 1)]
-
-
-def doorways(room_size: int) -> dict[str, tuple[int, int]]:
-    """The four fixed doorway cells, keyed by the rooms they join: ``"1-2"``, ``"2-3"``, ``"3-4"``,
-    ``"4-1"``. Each sits at the centre of its wall segment (upper/left cell of the two central ones
-    when ``room_size`` is even)."""
-    c = room_size + 1  # the central wall row / column
-    d = (room_size - 1) // 2
-    return {
-        "1-2": (c, 1 + d),
-        "2-3": (c + 1 + d, c),
-        "3-4": (c, c + 1 + d),
-        "4-1": (1 + d, c),
-    }
-
-
-def room_of(x: int, y: int, room_size: int) -> int | None:
-    """Room number of an interior cell, None for walls and doorways."""
-    c = room_size + 1
-    side = grid_side(room_size)
-    if not (0 < x < side - 1 and 0 < y < side - 1) or x == c or y == c:
-        return None
-    if y < c:
-        return 1 if x < c else 2
-    return 4 if x < c else 3
-
-
-# --------------------------------------------------------------------------------------------------
-# Config
-# --------------------------------------------------------------------------------------------------
-
-
-class FourRoomsConfig(BaseModel):
-    """Recipe section ``env:`` for the MiniGrid four-room tasks."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    family: Literal["minigrid"] = Field(
-        "minigrid", description="Environment family discriminator; always 'minigrid' here."
-    )
-    task: Literal["alt_goal", "locked_room"] = Field(
-        ...,
-        description="'alt_goal': Alternating Goal Room; 'locked_room': unlocked-to-locked Locked Room.",
-    )
-    variant: Literal["source", "target"] = Field(
-        "source", description="'source' is the teacher's task, 'target' the student's."
-    )
-    num_envs: int = Field(8, ge=1, description="Number of env copies stepped together (batched env).")
-    room_size: int = Field(
-        3,
-        ge=2,
-        le=8,
-        description="Interior cells per side of each square room; grid side is 2*room_size+3.",
-    )
-    max_steps: int = Field(
-        100, ge=1, description="Episode step limit; reaching it ends the episode as truncated."
-    )
-    observation: Literal["full", "agent_view"] = Field(
-        "full",
-        description=(
-            "'full': the whole grid encoded as minigrid's FullyObsWrapper does, uint8 (W, H, 3); "
-            "'agent_view': minigrid's egocentric 7x7x3 view."
-        ),
-    )
-    start_rooms: list[Literal[1, 2, 3, 4]] | None = Field(
-        None,
-        description=(
-            "Rooms the agent may start in (room chosen uniformly, then a cell). None = task default: "
-            "alt_goal any of 1-4, locked_room the upper rooms 1 and 2."
-        ),
-    )
-    # keys added after runs existed: at their default they stay out of the recipe hash (recipe.ADDED_LATER)
-    reward: Literal["constant", "minigrid"] = Field(
-        "constant",
-        description=(
-            "Reward on reaching the goal: 'constant' exactly 1.0; 'minigrid' MiniGrid's own "
-            "1 - 0.9 * step_count / max_steps (0 elsewhere either way)."
-        ),
-        json_schema_extra={"added_later": True},
-    )
-    engine: Literal["native", "minigrid"] = Field(
-        "native",
-        description=(
-            "Batched implementation used for training: 'native' array operations over all copies "
-            "(FourRoomsNative), 'minigrid' a loop over minigrid env copies (FourRoomsBatched, the "
-            "reference). Both return identical data for the same seed."
-        ),
-        json_schema_extra={"added_later": True},
-    )
-
-    @field_validator("start_rooms")
-    @classmethod
-    def _check_start_rooms(cls, v: list[int] | None) -> list[int] | None:
-        if v is None:
-            return v
-        if not v:
-            raise ValueError("start_rooms must name at least one room (or be null for the default)")
-        if len(set(v)) != len(v):
-            raise ValueError(f"start_rooms has duplicates: {v}")
-        return v
-
-    def resolved_start_rooms(self) -> tuple[int, ...]:
-        """``start_rooms``, or the task default when it is None."""
-        return tuple(self.start_rooms) if self.start_rooms is not None else DEFAULT_START_ROOMS[self.task]
-
-    @property
-    def env_id(self) -> str:
-        """The gymnasium id of this (task, variant)."""
-        return ENV_IDS[(self.task, self.variant)]
-
-
-# --------------------------------------------------------------------------------------------------
-# Single env
-# --------------------------------------------------------------------------------------------------
-
-
-def _mission_alt_goal() -> str:
-    return "get to the green goal square"
-
-
-def _mission_locked_room() -> str:
-    return "find the key, unlock the door and get to the green goal square"
+from .config import FourRoomsConfig
+from .draws import generator
+from .geometry import (AGENT_CODE, DIRS, DOOR_COLOR, FACING_KIND, FACING_OTHER, MASKS, NUM_ACTIONS, doorways,
+                       grid_side, mission_alt_goal, mission_locked_room, room_cells, room_of)
 
 
 class FourRoomsEnv(MiniGridEnv):
@@ -290,7 +61,7 @@ class FourRoomsEnv(MiniGridEnv):
         self._full_obs = config.observation == "full"
         self._minigrid_reward = config.reward == "minigrid"
         side = grid_side(config.room_size)
-        mission_func = _mission_alt_goal if config.task == "alt_goal" else _mission_locked_room
+        mission_func = mission_alt_goal if config.task == "alt_goal" else mission_locked_room
         super().__init__(
             mission_space=MissionSpace(mission_func=mission_func),
             grid_size=side,
@@ -391,7 +162,7 @@ class FourRoomsEnv(MiniGridEnv):
             return super().gen_obs()["image"]
         obs = self._encoding().copy()
         ax, ay = self.agent_pos
-        obs[ax, ay] = (_AGENT_CODE[0], _AGENT_CODE[1], self.agent_dir)
+        obs[ax, ay] = (AGENT_CODE[0], AGENT_CODE[1], self.agent_dir)
         return obs
 
     def _write_obs(self, out: np.ndarray) -> None:
@@ -401,20 +172,20 @@ class FourRoomsEnv(MiniGridEnv):
             return
         out[...] = self._encoding()
         ax, ay = self.agent_pos
-        out[ax, ay] = (_AGENT_CODE[0], _AGENT_CODE[1], self.agent_dir)
+        out[ax, ay] = (AGENT_CODE[0], AGENT_CODE[1], self.agent_dir)
 
     def _facing_kind(self) -> int:
         ax, ay = self.agent_pos
-        dx, dy = _DIRS[self.agent_dir]
+        dx, dy = DIRS[self.agent_dir]
         grid = self.grid
         fwd = grid.grid[(ay + dy) * grid.width + ax + dx]
         if fwd is None:
-            return _FACING_OTHER
-        return _FACING_KIND.get(fwd.type, _FACING_OTHER)
+            return FACING_OTHER
+        return FACING_KIND.get(fwd.type, FACING_OTHER)
 
     def action_mask(self) -> np.ndarray:
         """Valid actions (bool (7,)) in the current state, appendix A.1.1 rules 1-5."""
-        return _MASKS[self._facing_kind()].copy()
+        return MASKS[self._facing_kind()].copy()
 
     def is_familiar(self) -> bool:
         """Ground-truth familiarity of the current state to the source task.
@@ -440,7 +211,7 @@ class FourRoomsEnv(MiniGridEnv):
         reward = 0.0
         terminated = False
         ax, ay = self.agent_pos
-        dx, dy = _DIRS[self.agent_dir]
+        dx, dy = DIRS[self.agent_dir]
         fx, fy = ax + dx, ay + dy
         grid = self.grid
         fwd = grid.grid[fy * grid.width + fx]
@@ -542,7 +313,7 @@ class FourRoomsEnv(MiniGridEnv):
         self.goal_room = state["goal_room"]
         self.key_pos = None if state["key_pos"] is None else tuple(state["key_pos"])
         self._enc = None if state["enc_cache"] is None else np.array(state["enc_cache"], dtype=np.uint8)
-        self._np_random = None if state["np_random"] is None else _generator(state["np_random"])
+        self._np_random = None if state["np_random"] is None else generator(state["np_random"])
         self._np_random_seed = state["np_random_seed"]
 
 
@@ -577,13 +348,6 @@ def _obj_from_state(state: dict[str, Any]) -> WorldObj:
     return obj
 
 
-def _generator(state: dict[str, Any]) -> np.random.Generator:
-    """A numpy Generator whose ``bit_generator.state`` is ``state`` (e.g. ``{"bit_generator": "PCG64", ...}``)."""
-    bit_generator = getattr(np.random, state["bit_generator"])()
-    bit_generator.state = state
-    return np.random.Generator(bit_generator)
-
-
 # --------------------------------------------------------------------------------------------------
 # Batched env
 # --------------------------------------------------------------------------------------------------
@@ -616,8 +380,8 @@ class FourRoomsBatched:
             obs = np.stack([e._encoding() for e in envs])
             xs, ys, ds = zip(*[(e.agent_pos[0], e.agent_pos[1], e.agent_dir) for e in envs])
             idx = self._idx
-            obs[idx, xs, ys, 0] = _AGENT_CODE[0]
-            obs[idx, xs, ys, 1] = _AGENT_CODE[1]
+            obs[idx, xs, ys, 0] = AGENT_CODE[0]
+            obs[idx, xs, ys, 1] = AGENT_CODE[1]
             obs[idx, xs, ys, 2] = ds
             return obs
         return np.stack([e.gen_obs() for e in envs])
@@ -625,7 +389,7 @@ class FourRoomsBatched:
     def _state_info(self) -> dict[str, Any]:
         envs = self.envs
         return {
-            "action_mask": _MASKS[[e._facing_kind() for e in envs]],
+            "action_mask": MASKS[[e._facing_kind() for e in envs]],
             "familiar": np.array([e.is_familiar() for e in envs], dtype=bool),
             "episode_step": np.array([e.step_count for e in envs], dtype=np.int64),
             # the agent's (x, y) cell and facing (0 right, 1 down, 2 left, 3 up): per-cell heatmaps
@@ -707,103 +471,3 @@ class FourRoomsBatched:
         self._returns = returns.copy()
         for env, st in zip(self.envs, state["envs"]):
             env.load_state_dict(st)
-
-
-def make_batched(config: FourRoomsConfig, seed: int):
-    """The batched env for ``config`` (``config.engine``: :class:`FourRoomsNative` or
-    :class:`FourRoomsBatched`); its first ``reset()`` seeds copy i with ``seed + i``."""
-    if config.engine == "minigrid":
-        return FourRoomsBatched(config, seed=seed)
-    from ebtl_core.envs.fourrooms_native import FourRoomsNative  # imports this module
-    return FourRoomsNative(config, seed=seed)
-
-
-def make_on_device(config: FourRoomsConfig, seed: int, device):
-    """The native engine on torch tensors on ``device`` (:class:`FourRoomsTorch`: the same data as
-    :class:`FourRoomsNative`, bit for bit), or None for the minigrid reference engine."""
-    if config.engine == "minigrid":
-        return None
-    from ebtl_core.envs.fourrooms_native import FourRoomsTorch
-    return FourRoomsTorch(config, seed=seed, device=device)
-
-
-# --------------------------------------------------------------------------------------------------
-# Registration
-# --------------------------------------------------------------------------------------------------
-
-
-def register_envs() -> None:
-    """Register the four gymnasium ids (idempotent; importing ``ebtl_core.envs`` does it)."""
-    from ebtl_core.envs import register_family
-    register_family(FAMILY)
-
-
-def label(config: FourRoomsConfig) -> str:
-    """Canonical name: ``minigrid-<task>-<variant>``, plus what differs from the paper's geometry."""
-    name = TASK_NAMES[(config.task, config.variant)]
-    if config.room_size != 3:
-        name += f"-r{config.room_size}"
-    if config.observation != "full":
-        name += f"-{config.observation}"
-    return name
-
-
-_ARROWS = ">v<^"
-
-
-def render_text(env: FourRoomsEnv) -> str:
-    """A compact ASCII picture: # wall, G goal, k key, L locked door, D closed door, / open door,
-    the agent as an arrow of its facing, and a status line."""
-    from minigrid.core.world_object import Door, Goal, Key, Wall
-
-    rows = []
-    for y in range(env.height):
-        row = []
-        for x in range(env.width):
-            if (x, y) == tuple(env.agent_pos):
-                row.append(_ARROWS[env.agent_dir])
-                continue
-            cell = env.grid.get(x, y)
-            if isinstance(cell, Wall):
-                row.append("#")
-            elif isinstance(cell, Goal):
-                row.append("G")
-            elif isinstance(cell, Key):
-                row.append("k")
-            elif isinstance(cell, Door):
-                row.append("L" if cell.is_locked else "/" if cell.is_open else "D")
-            else:
-                row.append(".")
-        rows.append(" ".join(row))
-    carrying = type(env.carrying).__name__.lower() if env.carrying is not None else "nothing"
-    rows.append(f"task: {env.config.task}/{env.config.variant}   goal room: {getattr(env, 'goal_room', None)}   "
-                f"carrying: {carrying}   familiar: {env.is_familiar()}   step: {env.step_count}/{env.max_steps}")
-    return "\n".join(rows)
-
-
-LEGEND = "# wall  . floor  G goal  k key  L locked door  D closed door  / open door  > v < ^ the agent, facing right/down/left/up"
-
-_TASK_TEXT = {
-    ("alt_goal", "source"): "Alternating Goal, the teacher's task: the goal is in room 1 (upper left)",
-    ("alt_goal", "target"): "Alternating Goal, the student's task: the goal is in room 1 or room 3 (lower right), 1/2 each",
-    ("locked_room", "source"): "Locked Room, the teacher's task: from an upper room to the goal in a lower one, doorways open",
-    ("locked_room", "target"): "Locked Room, the student's task: the only way down is a locked door; fetch the key first",
-}
-
-
-def describe(fields: dict) -> str:
-    """One line of what a named task is (`ebtl env list`)."""
-    return _TASK_TEXT[(fields["task"], fields["variant"])]
-
-
-def _family():
-    from ebtl_core.envs import EnvFamily
-    return EnvFamily(
-        name="minigrid", config=FourRoomsConfig, make_batched=make_batched, episode_limit_field="max_steps",
-        label=label, tasks={name: {"task": t, "variant": v} for (t, v), name in TASK_NAMES.items()},
-        gym_entry_point="ebtl_core.envs.fourrooms:FourRoomsEnv", render_text=render_text, default_arch="grid_conv",
-        make_on_device=make_on_device, legend=LEGEND, describe=describe,
-    )
-
-
-FAMILY = _family()

@@ -1,5 +1,5 @@
 """The four-room tasks as a native batched engine: one step is a few dozen numpy operations over all
-N copies, and it returns exactly what :class:`~ebtl_core.envs.fourrooms.FourRoomsBatched` (the
+N copies, and it returns exactly what :class:`~ebtl_core.envs.fourrooms.reference.FourRoomsBatched` (the
 minigrid reference) returns for the same config and seed.
 
 State, per copy (leading dimension N; a cell is the flat index ``x * side + y``, i.e. the x-major
@@ -33,31 +33,18 @@ import numpy as np
 from gymnasium.utils import seeding
 from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
 
-from ebtl_core.envs.fourrooms import (
-    _AGENT_CODE,
-    _FACING_DOOR,
-    _FACING_KEY,
-    _FACING_OTHER,
-    _FACING_WALL,
-    _MASKS,
-    DOOR_COLOR,
-    NUM_ACTIONS,
-    FourRoomsConfig,
-    FourRoomsEnv,
-    _generator,
-    _mission_alt_goal,
-    _mission_locked_room,
-    doorways,
-    grid_side,
-    room_cells,
-)
+from . import draws
+from .config import FourRoomsConfig
+from .geometry import (AGENT_CODE, DOOR_COLOR, FACING_DOOR, FACING_KEY, FACING_OTHER, FACING_WALL, MASKS, NUM_ACTIONS,
+                       doorways, grid_side, mission_alt_goal, mission_locked_room, room_cells)
+from .reference import FourRoomsEnv
 
-__all__ = ["FourRoomsNative", "FourRoomsTorch"]
+__all__ = ["FourRoomsNative"]
 
 # cell kinds (_kind); a door's three states are three kinds
 EMPTY, WALL, GOAL, KEY, DOOR_OPEN, DOOR_CLOSED, DOOR_LOCKED = range(7)
 #: grid.encode() of each kind (type, colour, state)
-_KIND_ENC = np.array(
+KIND_ENC = np.array(
     [
         (OBJECT_TO_IDX["empty"], 0, 0),
         (OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0),
@@ -70,29 +57,29 @@ _KIND_ENC = np.array(
     dtype=np.uint8,
 )
 #: the action-mask row of the kind in front of the agent (appendix A.1.1)
-_KIND_MASK = _MASKS[[_FACING_OTHER, _FACING_WALL, _FACING_OTHER, _FACING_KEY, _FACING_DOOR, _FACING_DOOR,
-                     _FACING_DOOR]]
+KIND_MASK = MASKS[[FACING_OTHER, FACING_WALL, FACING_OTHER, FACING_KEY, FACING_DOOR, FACING_DOOR,
+                     FACING_DOOR]]
 #: minigrid's can_overlap: forward moves onto empty cells, the goal and open doors
-_CAN_OVERLAP = np.array([True, False, True, False, True, False, False])
+CAN_OVERLAP = np.array([True, False, True, False, True, False, False])
 #: [action * 8 + kind in front]: 0 stay, 1 move (forward, can_overlap), 2 move onto the goal (terminates)
-_MOVE = np.zeros(NUM_ACTIONS * 8, dtype=np.int64)
-_MOVE[2 * 8:2 * 8 + 7] = _CAN_OVERLAP
-_MOVE[2 * 8 + GOAL] = 2
+MOVE = np.zeros(NUM_ACTIONS * 8, dtype=np.int64)
+MOVE[2 * 8:2 * 8 + 7] = CAN_OVERLAP
+MOVE[2 * 8 + GOAL] = 2
 # small rows as single items: gathering them beats fancy-indexing [k, width] rows
 _V3, _V16 = np.dtype((np.void, 3)), np.dtype((np.void, 16))
-_KIND_MASK_V7 = np.ascontiguousarray(_KIND_MASK).view(np.dtype((np.void, NUM_ACTIONS))).reshape(-1)
+_KIND_MASK_V7 = np.ascontiguousarray(KIND_MASK).view(np.dtype((np.void, NUM_ACTIONS))).reshape(-1)
 #: Door.toggle: [kind, carrying the key] -> kind (locked opens only with the key; others flip)
-_TOGGLED = np.array([[k, k] for k in range(7)], dtype=np.uint8)
-_TOGGLED[DOOR_OPEN] = DOOR_CLOSED
-_TOGGLED[DOOR_CLOSED] = DOOR_OPEN
-_TOGGLED[DOOR_LOCKED] = (DOOR_LOCKED, DOOR_OPEN)
+TOGGLED = np.array([[k, k] for k in range(7)], dtype=np.uint8)
+TOGGLED[DOOR_OPEN] = DOOR_CLOSED
+TOGGLED[DOOR_CLOSED] = DOOR_OPEN
+TOGGLED[DOOR_LOCKED] = (DOOR_LOCKED, DOOR_OPEN)
 #: direction change of each action (left -1, right +1, the rest 0)
-_TURN = np.array([-1, 1, 0, 0, 0, 0, 0], dtype=np.int64)
+TURN = np.array([-1, 1, 0, 0, 0, 0, 0], dtype=np.int64)
 #: the full observation's agent cell per direction: (agent, red, direction)
-_AGENT_ENC = np.array([(_AGENT_CODE[0], _AGENT_CODE[1], d) for d in range(4)], dtype=np.uint8)
-_AGENT_V3 = _AGENT_ENC.view(_V3).reshape(4)
-_VIEW = 7  # minigrid's agent_view_size (FourRoomsEnv uses the default)
-_VIEW_AGENT = (_VIEW // 2) * _VIEW + _VIEW - 1  # flat index of the agent's own cell (x 3, y 6) in the view
+AGENT_ENC = np.array([(AGENT_CODE[0], AGENT_CODE[1], d) for d in range(4)], dtype=np.uint8)
+_AGENT_V3 = AGENT_ENC.view(_V3).reshape(4)
+VIEW = 7  # minigrid's agent_view_size (FourRoomsEnv uses the default)
+VIEW_AGENT = (VIEW // 2) * VIEW + VIEW - 1  # flat index of the agent's own cell (x 3, y 6) in the view
 
 
 def _template(room_size: int, locked: bool) -> np.ndarray:
@@ -130,7 +117,7 @@ def _view_table(room_size: int, locked: bool) -> np.ndarray:
     kind = _template(room_size, locked)
     env = FourRoomsEnv(task="locked_room" if locked else "alt_goal", variant="target" if locked else "source",
                        room_size=room_size, observation="agent_view")
-    table = np.full((wh * 4 * 2, _VIEW * _VIEW), wh + 1, dtype=np.int64)
+    table = np.full((wh * 4 * 2, VIEW * VIEW), wh + 1, dtype=np.int64)
     for door_open in (0, 1):
         grid = Grid(side, side)
         where: dict[int, int] = {}
@@ -152,16 +139,16 @@ def _view_table(room_size: int, locked: bool) -> np.ndarray:
                 env.agent_pos, env.agent_dir = divmod(cell, side), d
                 view, vis = env.gen_obs_grid()
                 row = table[(cell * 4 + d) * 2 + door_open]
-                for i in range(_VIEW):
-                    for j in range(_VIEW):
+                for i in range(VIEW):
+                    for j in range(VIEW):
                         if not vis[i, j]:
                             continue  # stays "unseen"
                         obj = view.get(i, j)
                         if obj is None:  # the agent's own cell (what it carries goes there)
-                            row[i * _VIEW + j] = wh + 2
+                            row[i * VIEW + j] = wh + 2
                         else:
-                            row[i * _VIEW + j] = where.get(id(obj), wh)  # unknown: a wall outside the grid
-                assert row[_VIEW_AGENT] == wh + 2
+                            row[i * VIEW + j] = where.get(id(obj), wh)  # unknown: a wall outside the grid
+                assert row[VIEW_AGENT] == wh + 2
     return table
 
 
@@ -186,13 +173,13 @@ class FourRoomsNative:
         self._full = config.observation == "full"
         self._minigrid_reward = config.reward == "minigrid"
         self._max_steps = int(config.max_steps)
-        self.obs_shape: tuple[int, ...] = (side, side, 3) if self._full else (_VIEW, _VIEW, 3)
+        self.obs_shape: tuple[int, ...] = (side, side, 3) if self._full else (VIEW, VIEW, 3)
         self.obs_dtype: np.dtype = np.dtype(np.uint8)
         self.num_actions: int = NUM_ACTIONS
         self._seed = seed
         self._seeded = False
         self._ready = False  # every copy has an episode (after the first reset)
-        self._mission = _mission_alt_goal() if config.task == "alt_goal" else _mission_locked_room()
+        self._mission = mission_alt_goal() if config.task == "alt_goal" else mission_locked_room()
 
         # geometry: the layout's kinds and encoding, plus the view's constant slots
         self._template_kind = _template(r, self._locked)
@@ -200,11 +187,11 @@ class FourRoomsNative:
         kind = np.full(stride, WALL, dtype=np.uint8)
         kind[:wh] = self._template_kind
         enc = np.zeros((stride, 3), dtype=np.uint8)
-        enc[:wh] = _KIND_ENC[self._template_kind]
+        enc[:wh] = KIND_ENC[self._template_kind]
         if not self._full:
-            enc[wh] = _KIND_ENC[WALL]  # outside the grid
-            enc[wh + 2] = _KIND_ENC[EMPTY]  # the agent's own cell, empty-handed
-            enc[wh + 3] = _KIND_ENC[KEY]  # ... carrying the key (unseen, wh + 1, stays 0)
+            enc[wh] = KIND_ENC[WALL]  # outside the grid
+            enc[wh + 2] = KIND_ENC[EMPTY]  # the agent's own cell, empty-handed
+            enc[wh + 3] = KIND_ENC[KEY]  # ... carrying the key (unseen, wh + 1, stays 0)
             self._view = _view_table(r, self._locked)
         self._row_kind, self._row_enc = kind, enc
         self._kind = np.tile(kind, n)  # [N * stride]
@@ -237,7 +224,7 @@ class FourRoomsNative:
         self._returns = np.zeros(n, dtype=np.float64)
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._rng_seeds: list[int | None] = [None] * n
-        self._draw: list[Any] = [None] * n  # draw(k) == int(copy's generator.integers(k)) (see _bounded)
+        self._draw: list[Any] = [None] * n  # draw(k) == int(copy's generator.integers(k)) (see draws.bounded)
 
     # ---- episodes ---------------------------------------------------------------------------------
 
@@ -245,11 +232,11 @@ class FourRoomsNative:
         self._rngs[i], self._rng_seeds[i] = rng, seed
         if rng is None:
             self._draw[i] = None
-        elif _fast_draws_exact():
+        elif draws.fast_draws_exact():
             c = rng.bit_generator.ctypes
-            self._draw[i] = functools.partial(_bounded, c.next_uint32, c.state)
+            self._draw[i] = functools.partial(draws.bounded, c.next_uint32, c.state)
         else:
-            self._draw[i] = functools.partial(_integers, rng.integers)
+            self._draw[i] = functools.partial(draws.integers, rng.integers)
 
     def _start_episodes(self, rows: list[int]) -> None:
         """New episodes in the copies ``rows`` (drawn by :meth:`_draw_episodes`, written into the state)."""
@@ -295,10 +282,10 @@ class FourRoomsNative:
                 self._kind[lo:lo + s] = self._row_kind
                 self._enc[i] = self._row_enc
                 self._kind[lo + goals[j]] = GOAL
-                self._enc[i, goals[j]] = _KIND_ENC[GOAL]
+                self._enc[i, goals[j]] = KIND_ENC[GOAL]
                 if locked:
                     self._kind[lo + keys[j]] = KEY
-                    self._enc[i, keys[j]] = _KIND_ENC[KEY]
+                    self._enc[i, keys[j]] = KIND_ENC[KEY]
                     self._key_pos[i] = keys[j]
                 self._goal[i], self._goal_room[i] = goals[j], goal_rooms[j]
                 self._cell[i], self._dir[i] = cells[j], dirs[j]
@@ -311,11 +298,11 @@ class FourRoomsNative:
         kind2[rows] = self._row_kind
         self._enc[rows] = self._row_enc
         kind2[rows, goal] = GOAL
-        self._enc[rows, goal] = _KIND_ENC[GOAL]
+        self._enc[rows, goal] = KIND_ENC[GOAL]
         if locked:
             key = np.array(keys, dtype=np.int64)
             kind2[rows, key] = KEY
-            self._enc[rows, key] = _KIND_ENC[KEY]
+            self._enc[rows, key] = KIND_ENC[KEY]
             self._key_pos[rows] = key
         self._goal[rows], self._goal_room[rows] = goal, goal_room
         self._cell[rows], self._dir[rows] = cell, direction
@@ -358,10 +345,10 @@ class FourRoomsNative:
         front = cell + self._delta[d]
         gfront = self._base + front
         fk = self._kind[gfront]
-        move = _MOVE[a * 8 + fk]  # 0 stay, 1 forward onto a cell it may enter, 2 ... that is the goal
+        move = MOVE[a * 8 + fk]  # 0 stay, 1 forward onto a cell it may enter, 2 ... that is the goal
         self._cell = np.where(move, front, cell)
         terminated = move == 2
-        self._dir = (d + _TURN[a]) & 3
+        self._dir = (d + TURN[a]) & 3
         if self._locked:
             self._act_on_objects(a, fk, gfront)
         truncated = steps >= self._max_steps
@@ -404,11 +391,11 @@ class FourRoomsNative:
             self._carrying[drop] = False
         if toggle.any():
             g = gfront[rows[toggle]]
-            self._set_cells(g, _TOGGLED[fk[toggle], carrying[toggle].view(np.uint8)])
+            self._set_cells(g, TOGGLED[fk[toggle], carrying[toggle].view(np.uint8)])
 
     def _set_cells(self, g: np.ndarray, kinds) -> None:
         self._kind[g] = kinds
-        self._enc2[g] = _KIND_ENC[kinds]
+        self._enc2[g] = KIND_ENC[kinds]
 
     # ---- observation and info -----------------------------------------------------------------------
 
@@ -428,9 +415,9 @@ class FourRoomsNative:
             t += self._kind[base + self._door] == DOOR_OPEN
         idx = np.take(self._view, t, axis=0)
         if self._locked:
-            idx[:, _VIEW_AGENT] += self._carrying if rows is None else self._carrying[rows]  # the key slot
+            idx[:, VIEW_AGENT] += self._carrying if rows is None else self._carrying[rows]  # the key slot
         idx += base[:, None]
-        return np.take(self._enc2v, idx).view(np.uint8).reshape(k, _VIEW, _VIEW, 3)  # take: 2x fancy's speed here
+        return np.take(self._enc2v, idx).view(np.uint8).reshape(k, VIEW, VIEW, 3)  # take: 2x fancy's speed here
 
     def _familiar(self) -> np.ndarray:
         if self._task == "alt_goal":
@@ -536,13 +523,13 @@ class FourRoomsNative:
         self._seed, self._seeded, self._ready = state["seed"], bool(state["seeded"]), ready
         self._returns = returns.copy()
         for i, (st, p) in enumerate(zip(state["envs"], parsed)):
-            self._set_rng(i, None if st["np_random"] is None else _generator(st["np_random"]), st["np_random_seed"])
+            self._set_rng(i, None if st["np_random"] is None else draws.generator(st["np_random"]), st["np_random_seed"])
             if p is None:
                 continue
             kind, cell, direction, steps, carrying, goal, goal_room, key_pos = p
             lo = i * self._stride
             self._kind[lo:lo + self._wh] = kind
-            self._enc[i, :self._wh] = _KIND_ENC[kind]
+            self._enc[i, :self._wh] = KIND_ENC[kind]
             self._cell[i], self._dir[i], self._steps[i], self._carrying[i] = cell, direction, steps, carrying
             self._goal[i], self._goal_room[i], self._key_pos[i] = goal, goal_room, key_pos
 
@@ -552,7 +539,7 @@ class FourRoomsNative:
         if enc.shape != (side, side, 3):
             raise ValueError(f"grid state of shape {enc.shape} does not fit this {side}x{side} env")
         enc = enc.reshape(-1, 3)
-        codes = {tuple(int(v) for v in e): k for k, e in enumerate(_KIND_ENC)}
+        codes = {tuple(int(v) for v in e): k for k, e in enumerate(KIND_ENC)}
         kind = np.empty(len(enc), dtype=np.uint8)
         for cell, e in enumerate(enc.tolist()):
             k = codes.get(tuple(e))
@@ -596,272 +583,3 @@ def _unreset_state(config: FourRoomsConfig) -> dict[str, Any]:
     """``FourRoomsEnv.state_dict()`` of a copy never reset (a fresh copy of it)."""
     import copy
     return copy.deepcopy(_unreset_template(config.model_dump_json()))
-
-
-# --------------------------------------------------------------------------------------------------
-# Draws: Generator.integers(k), without its per-call overhead
-# --------------------------------------------------------------------------------------------------
-
-
-def _integers(integers, k: int) -> int:
-    return int(integers(k))
-
-
-def _bounded(next32, state, k: int) -> int:
-    """What ``Generator.integers(k)`` returns for ``1 <= k < 2**32``, drawn through the bit generator's
-    own C ``next_uint32`` (``bit_generator.ctypes``): numpy's Lemire rejection
-    (``buffered_bounded_lemire_uint32``), one 32-bit draw per try; k == 1 draws nothing. A reset
-    makes five or six draws, and ``integers`` costs a few microseconds a call, ``next_uint32`` one:
-    this is most of the time of a reset."""
-    if k == 1:
-        return 0
-    m = next32(state) * k
-    low = m & 0xFFFFFFFF
-    if low < k:
-        threshold = (0x100000000 - k) % k
-        while low < threshold:
-            m = next32(state) * k
-            low = m & 0xFFFFFFFF
-    return m >> 32
-
-
-@functools.lru_cache(maxsize=None)
-def _fast_draws_exact() -> bool:
-    """Whether :func:`_bounded` reproduces ``Generator.integers`` in this numpy (values and the
-    generator's state afterwards), checked once per process on random ranges, on a range of 1 and on
-    a forced rejection; if not, the engine calls ``integers`` itself."""
-    try:
-        for seed in range(3):
-            a, b = np.random.default_rng(seed), np.random.default_rng(seed)
-            c = b.bit_generator.ctypes
-            ks = [1, 2, 3, 4, 9, 16, 17, 64, 127, 128, 1000, 2**31 + 7] + list(range(2, 40))
-            if [int(a.integers(k)) for k in ks] != [_bounded(c.next_uint32, c.state, k) for k in ks]:
-                return False
-            if a.bit_generator.state != b.bit_generator.state:
-                return False
-        for g in (a, b):  # a buffered 32-bit value of 0 is rejected for k = 3
-            st = g.bit_generator.state
-            st["has_uint32"], st["uinteger"] = 1, 0
-            g.bit_generator.state = st
-        return int(a.integers(3)) == _bounded(c.next_uint32, c.state, 3) and a.bit_generator.state == b.bit_generator.state
-    except Exception:  # no ctypes interface, another bit generator layout: use integers
-        return False
-
-
-# --------------------------------------------------------------------------------------------------
-# The same engine on torch tensors, on a device
-# --------------------------------------------------------------------------------------------------
-
-
-class FourRoomsTorch(FourRoomsNative):
-    """:class:`FourRoomsNative` with its state and its step on torch tensors on ``device``
-    (``FourRoomsTorch(config, seed, device="cuda")``): the same transitions, observations, infos and
-    episodes, bit for bit (tested on CPU tensors against the numpy engine), returned as tensors on the
-    device (obs uint8, reward float32, terminated/truncated/masks bool, cells and steps int64, the
-    episode statistics float32). Actions may be a tensor (any device) or an array.
-
-    Episode generation stays on the host: the copies that finish a step get their draws from their
-    own numpy generators, as in the numpy engine, and the new episodes are written to the device, so
-    a step waits for the device once (to learn which copies finished). ``state_dict()`` /
-    ``load_state_dict()`` go through the numpy engine's arrays: the same format, interchangeable
-    with both other engines. Training uses it on a non-CPU device (``Runner(device="cuda")``:
-    ``envs.make_env(..., device=...)``), and on CPU tensors where a Runner is asked to
-    (``env_on_device=True``, what the tests use)."""
-
-    def __init__(self, config: FourRoomsConfig, seed: int | None = None, device: Any = "cpu"):
-        import torch
-
-        super().__init__(config, seed)  # geometry, tables, generators; its arrays mirror the state for checkpoints
-        self._torch = torch
-        self.device = torch.device(device)
-
-        def t(a: np.ndarray) -> Any:
-            return torch.as_tensor(np.ascontiguousarray(a), device=self.device)
-
-        n, s = self.num_envs, self._stride
-        self._T = {  # tables (kinds index them as int64: a uint8 index would be a boolean mask in torch)
-            "delta": t(self._delta), "move": t(_MOVE), "turn": t(_TURN), "mask": t(_KIND_MASK),
-            "enc": t(_KIND_ENC), "toggled": t(_TOGGLED.astype(np.int64)), "agent": t(_AGENT_ENC),
-            "xy": t(np.ascontiguousarray(self._xy_v16).view(np.int64).reshape(s, 2)),
-            "row_kind": t(self._row_kind.astype(np.int64)), "row_enc": t(self._row_enc),
-            "base": t(self._base), "rows_wh": t(self._rows_wh),
-        }
-        if not self._full:
-            self._T["view"] = t(self._view)
-        self._to_device()
-
-    # ---- host <-> device ----------------------------------------------------------------------------
-
-    _MIRRORED = ("_kind", "_enc", "_cell", "_dir", "_steps", "_carrying", "_goal", "_goal_room", "_key_pos",
-                 "_returns")
-
-    def _to_device(self) -> None:
-        """The numpy arrays -> the device state."""
-        torch = self._torch
-        for name in self._MIRRORED:
-            a = getattr(self, name)
-            setattr(self, "_t" + name, torch.as_tensor(a.astype(np.int64) if name == "_kind" else a.copy(),
-                                                      device=self.device))
-        self._t_enc2 = self._t_enc.view(self.num_envs * self._stride, 3)
-
-    def _to_host(self) -> None:
-        """The device state -> the numpy arrays (what state_dict and envs read)."""
-        for name in self._MIRRORED:
-            a = getattr(self, "_t" + name).cpu().numpy()
-            getattr(self, name)[...] = a.astype(np.uint8) if name == "_kind" else a
-
-    def state_dict(self) -> dict[str, Any]:
-        self._to_host()
-        return super().state_dict()
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self._to_device()
-
-    @property
-    def envs(self) -> list[FourRoomsEnv]:
-        self._to_host()
-        return super().envs
-
-    # ---- episodes -----------------------------------------------------------------------------------
-
-    def reset(self, seed: int | None = None) -> tuple[Any, dict[str, Any]]:
-        out = super().reset(seed)  # seeds and draws on the host, writes through _write_episodes
-        self._t_returns.zero_()
-        return out
-
-    def _write_episodes(self, rows, goals, goal_rooms, cells, dirs, keys) -> None:
-        torch, dev, T = self._torch, self.device, self._T
-        r = torch.as_tensor(list(rows), dtype=torch.int64, device=dev)
-        goal, goal_room, cell, direction = torch.tensor([goals, goal_rooms, cells, dirs], dtype=torch.int64,
-                                                        device=dev)
-        kind2 = self._t_kind.view(self.num_envs, self._stride)
-        kind2[r] = T["row_kind"]
-        self._t_enc[r] = T["row_enc"]
-        kind2[r, goal] = GOAL
-        self._t_enc[r, goal] = T["enc"][GOAL]
-        if self._locked:
-            key = torch.tensor(keys, dtype=torch.int64, device=dev)
-            kind2[r, key] = KEY
-            self._t_enc[r, key] = T["enc"][KEY]
-            self._t_key_pos[r] = key
-        self._t_goal[r], self._t_goal_room[r] = goal, goal_room
-        self._t_cell[r], self._t_dir[r] = cell, direction
-        self._t_steps[r] = 0
-        self._t_carrying[r] = False
-
-    # ---- step ---------------------------------------------------------------------------------------
-
-    def _actions(self, actions) -> Any:
-        torch = self._torch
-        try:
-            a = torch.as_tensor(actions, device=self.device).reshape(self.num_envs)
-        except (TypeError, ValueError, RuntimeError) as e:  # torch says RuntimeError for a wrong size
-            raise ValueError(f"actions must be integers 0..6, one per copy: {e}") from None
-        if a.dtype != torch.int64:
-            a = a.to(torch.int64)
-        bad = (a < 0) | (a >= NUM_ACTIONS)
-        if bool(bad.any()):
-            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1} (minigrid's actions), got {a[bad][:5].tolist()}")
-        return a
-
-    def step(self, actions) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
-        if not self._ready:
-            raise RuntimeError("FourRoomsTorch.step() before reset(): call reset() first")
-        torch, T, n = self._torch, self._T, self.num_envs
-        a = self._actions(actions)
-        steps = self._t_steps
-        steps += 1
-        cell, d = self._t_cell, self._t_dir
-        front = cell + T["delta"][d]
-        gfront = T["base"] + front
-        fk = self._t_kind[gfront]
-        move = T["move"][a * 8 + fk]
-        self._t_cell = torch.where(move != 0, front, cell)
-        terminated = move == 2
-        self._t_dir = (d + T["turn"][a]) & 3
-        if self._locked:
-            self._act_on_objects(a, fk, gfront)
-        truncated = steps >= self._max_steps
-        done = terminated | truncated
-        final_obs = torch.zeros((n, *self.obs_shape), dtype=torch.uint8, device=self.device)
-        episode = torch.zeros((3, n), dtype=torch.float32, device=self.device)
-        if self._minigrid_reward:  # MiniGridEnv._reward in float64, as the numpy engine computes it
-            reward64 = torch.where(terminated, 1 - 0.9 * (steps.to(torch.float64) / self._max_steps), 0.0)
-        else:
-            reward64 = terminated.to(torch.float64)
-        reward = reward64.to(torch.float32)
-        rows = torch.nonzero(done).flatten()
-        if rows.numel():  # the one wait for the device: which copies start an episode
-            final_obs[rows] = self._observe(rows)
-            returns = self._t_returns
-            returns[rows] += reward64[rows]
-            episode[0, rows] = returns[rows].to(torch.float32)
-            episode[1, rows] = steps[rows].to(torch.float32)
-            episode[2, rows] = terminated[rows].to(torch.float32)
-            returns[rows] = 0.0
-            self._start_episodes(rows.tolist())
-        info = self._state_info()
-        info["final_obs"] = final_obs
-        info["success"] = terminated
-        info["episode"] = {"return": episode[0], "length": episode[1], "success": episode[2]}
-        return self._observe(), reward, terminated.clone(), truncated, info
-
-    def _act_on_objects(self, a, fk, gfront) -> None:
-        rows = self._torch.nonzero(a >= 3).flatten()
-        if not rows.numel():
-            return
-        a, fk, carrying = a[rows], fk[rows], self._t_carrying[rows]
-        pickup = rows[(a == 3) & (fk == KEY) & ~carrying]
-        drop = rows[(a == 4) & (fk == EMPTY) & carrying]
-        toggle = (a == 5) & (fk >= DOOR_OPEN)
-        if pickup.numel():
-            self._set_cells(gfront[pickup], EMPTY)
-            self._t_carrying[pickup] = True
-        if drop.numel():
-            self._set_cells(gfront[drop], KEY)
-            self._t_carrying[drop] = False
-        if bool(toggle.any()):
-            self._set_cells(gfront[rows[toggle]], self._T["toggled"][fk[toggle], carrying[toggle].to(self._torch.int64)])
-
-    def _set_cells(self, g, kinds) -> None:
-        self._t_kind[g] = kinds
-        self._t_enc2[g] = self._T["enc"][kinds]
-
-    # ---- observation and info -----------------------------------------------------------------------
-
-    def _observe(self, rows=None) -> Any:
-        T = self._T
-        cell, d = (self._t_cell, self._t_dir) if rows is None else (self._t_cell[rows], self._t_dir[rows])
-        k = len(cell)
-        if self._full:
-            obs = self._t_enc.clone() if rows is None else self._t_enc[rows]
-            obs.view(-1, 3)[T["rows_wh"][:k] + cell] = T["agent"][d]
-            return obs.view(k, self._side, self._side, 3)
-        base = T["base"] if rows is None else T["base"][rows]
-        t = (cell * 4 + d) * 2
-        if self._locked:
-            t = t + (self._t_kind[base + self._door] == DOOR_OPEN).to(self._torch.int64)
-        idx = T["view"][t]
-        if self._locked:
-            carrying = self._t_carrying if rows is None else self._t_carrying[rows]
-            idx[:, _VIEW_AGENT] += carrying.to(self._torch.int64)
-        idx = idx + base[:, None]
-        return self._t_enc2[idx.view(-1)].view(k, _VIEW, _VIEW, 3)
-
-    def _state_info(self) -> dict[str, Any]:
-        torch, T = self._torch, self._T
-        cell, d = self._t_cell, self._t_dir
-        if self._task == "alt_goal":
-            familiar = self._t_goal_room == 1
-        elif self._locked:
-            familiar = self._t_carrying.clone()
-        else:
-            familiar = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        return {
-            "action_mask": T["mask"][self._t_kind[T["base"] + cell + T["delta"][d]]],
-            "familiar": familiar,
-            "episode_step": self._t_steps.clone(),
-            "agent_cell": T["xy"][cell],
-            "agent_dir": d.clone(),
-        }
