@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=2"]
+TINY = tiny(eval_episodes=2, eval_every=None)
 #: a run name with HTML and shell metacharacters: every page must show it escaped
 TEACHER_NAME = 'tiny <b>teacher</b> & "q" \'s'
 STUDENT_NAME = "ebtl-student"

@@ -8,11 +8,11 @@ import pytest
 from typer.testing import CliRunner
 
 from ebtl_cli.main import app
+from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256"]
 
 runner = CliRunner()
 

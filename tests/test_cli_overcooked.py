@@ -5,13 +5,13 @@ import pytest
 from typer.testing import CliRunner
 
 from ebtl_cli.main import app
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/overcooked/simple/teacher_o.yaml")
 TRANSFER = str(ROOT / "recipes/overcooked/simple/recipe_1to3.yaml")
 # 4 kitchens x 100 steps per update, 2 updates; evaluation episodes keep the 400-step length
-TINY = ["--steps", "800", "--set", "env.num_envs=4", "--set", "ppo.batch_size=400", "--set", "ppo.minibatch_size=200",
-        "--set", "ppo.epochs=1", "--set", "train.eval_episodes=2", "--set", "train.eval_every=400"]
+TINY = tiny(800, overcooked=True, eval_episodes=2, eval_every=400)
 runner = CliRunner()
 
 

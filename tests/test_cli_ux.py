@@ -6,11 +6,12 @@ import pytest
 from typer.testing import CliRunner
 
 from ebtl_cli.main import app
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256"]
+TINY = tiny(eval_episodes=2)
 
 runner = CliRunner()
 

@@ -15,13 +15,13 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 MG = ROOT / "recipes/minigrid/alt_goal"
 TEACHER = str(MG / "teacher.yaml")
 TRANSFER = str(MG / "transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256"]
+TINY = tiny(eval_episodes=2, checkpoint_every=256)
 runner = CliRunner()
 
 

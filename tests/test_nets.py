@@ -17,12 +17,12 @@ from ebtl_core.methods.finetune import FineTuneConfig
 from ebtl_core.nets import (ActorCritic, TowersActorCritic, build_actor_critic, masked_log_probs, tanh_saturation,
                              weights_mismatch)
 from ebtl_core.recipe import load_recipe
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = ROOT / "recipes/minigrid/alt_goal/teacher.yaml"
 TRANSFER = ROOT / "recipes/minigrid/alt_goal/transfer.yaml"
-TINY = ["--steps", "768", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=512"]
+TINY = tiny(768, checkpoint_every=512)
 TOWERS = ["--set", "model.arch=towers"]
 OBS = (9, 9, 3)   # the MiniGrid full-grid observation of the shipped recipes (room_size 3)
 

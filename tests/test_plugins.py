@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.methods import Method, MethodConfig, methods
+from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256"]
 
 
 class CoinConfig(MethodConfig):

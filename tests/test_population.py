@@ -19,11 +19,11 @@ from ebtl_core.recipe import load_recipe, stored_recipe
 from ebtl_core.runner import Runner
 from ebtl_core.runs import create_run, resume_many
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 MG = ROOT / "recipes/minigrid/alt_goal"
-TINY = ["--steps", "768", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=512"]
+TINY = tiny(768, checkpoint_every=512)
 OVERRIDES = ["train.steps=1536", "train.checkpoint_every=512", "train.eval_every=512", "train.eval_episodes=4"]
 UNCOMPARED = ["id", "run_id", "created_at"]
 cli = CliRunner()

@@ -21,14 +21,14 @@ import pytest
 from typer.testing import CliRunner
 
 from _pg import require_pg, wipe_postgres
+from conftest import tiny
 
 pytestmark = pytest.mark.postgres
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256"]
+TINY = tiny(checkpoint_every=256)
 # long enough (32 updates of 256 steps) that the kill lands well before the end
 KILLED = ["--steps", "8192", "--set", "train.eval_episodes=4", "--set", "train.eval_every=2048",
           "--set", "train.checkpoint_every=256", "--seed", "3"]

@@ -10,13 +10,13 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 ALT_TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 ALT_TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
 LOCKED_TRANSFER = str(ROOT / "recipes/minigrid/locked_room/transfer.yaml")
-TINY = ["--steps", "768", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256"]
+TINY = tiny(768, eval_episodes=2, checkpoint_every=256)
 runner = CliRunner()
 
 

@@ -8,11 +8,11 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 MG = ROOT / "recipes/minigrid/alt_goal"
-TINY = ["--steps", "512", "--set", "train.eval_episodes=4", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256", "--set", "train.record_steps=true"]
+TINY = tiny(checkpoint_every=256, record_steps=True)
 cli = CliRunner()
 
 

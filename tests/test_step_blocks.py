@@ -12,11 +12,11 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store, StoreError, blocks, models
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 MG = ROOT / "recipes/minigrid/alt_goal"
-TINY = ["--steps", "1024", "--set", "train.eval_episodes=2", "--set", "train.eval_every=512",
-        "--set", "train.checkpoint_every=512"]
+TINY = tiny(1024, eval_episodes=2, eval_every=512, checkpoint_every=512)
 
 
 def rollout_rows(first_step: int, horizon: int, n: int, rng) -> dict:

@@ -12,11 +12,12 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store, StoreError, models
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=2"]
+TINY = tiny(eval_episodes=2, eval_every=None)
 runner = CliRunner()
 
 
