@@ -17,7 +17,7 @@ import typer
 
 from ebtl_cli.common import (DbOption, DeviceOption, UserError, console, db_location, duration, err_console, read_store,
                              user_errors)
-from ebtl_cli.listing import Format, print_frame
+from ebtl_cli.listing import Format, print_frame, print_table
 
 study_app = typer.Typer(help="Run experiment grids (studies) and follow them.", no_args_is_help=True)
 
@@ -129,7 +129,6 @@ def run(
             raise UserError("--population works with the local executor only (a Ray task trains one run); drop one of them")
         url = resolve_db_url(db)
         if dry_run:  # reads the database if there is one, writes nothing
-            from ebtl_cli.listing import print_table
             from ebtl_core.studies import plan
             try:
                 store = Store.open(url, readonly=True)
@@ -311,14 +310,19 @@ def status_cmd(
 ):
     """Planned / finished / running / stale / failed counts of a study, and its runs in each."""
     with user_errors():
-        import pandas as pd
+        from collections import Counter
+
         from ebtl_core.studies import status
         study = _load(study_path)
         with read_store(db) as store:
-            rows = pd.DataFrame(status(study, store))
-        counts = rows["status"].value_counts().to_dict()
-        if fmt is Format.table:
+            rows = status(study, store)
+        if fmt is Format.table:   # without pandas: the common case stays light
+            counts = Counter(r["status"] for r in rows)
             order = ["planned", "created", "running", "stale", "interrupted", "failed", "finished"]
             console.print(f"study {study.name}: " + ", ".join(f"{counts[s]} {s}" for s in order if s in counts),
                           highlight=False)
-        print_frame(rows, fmt, title=None if fmt is not Format.table else "runs")
+            columns = list(dict.fromkeys(k for r in rows for k in r))
+            print_table(columns, [[r.get(c) for c in columns] for r in rows], title="runs")
+        else:
+            import pandas as pd
+            print_frame(pd.DataFrame(rows), fmt)

@@ -286,8 +286,11 @@ _CLAIM_COLUMNS = ["id", "name", "kind", "status", "recipe_hash", "current_step"]
 
 
 def _runs_by_hash(store, full: bool = False) -> dict[str, list[dict]]:
+    """Every run by its recipe hash: ``full``, every column as pandas gives it (reports); else the
+    columns a claim or a status needs, as plain values (no pandas: ``ebtl study status`` stays light)."""
     out: dict[str, list[dict]] = {}
-    for run in store.list_runs(columns=None if full else _CLAIM_COLUMNS).to_dict("records"):
+    records = store.list_runs().to_dict("records") if full else store.run_records(columns=_CLAIM_COLUMNS)
+    for run in records:
         out.setdefault(run["recipe_hash"], []).append(run)
     return out
 

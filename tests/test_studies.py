@@ -324,3 +324,31 @@ grids:
     assert [t.name for t in study.teachers] == ["tt/teacher", "tt/teacher-ts1"]
     students = {i.name: i.teacher.name for i in study.items if i.kind == "transfer"}
     assert students == {"tt/none-s0": "tt/teacher", "tt/ebtl-ts0-s0": "tt/teacher", "tt/ebtl-ts1-s1": "tt/teacher-ts1"}
+
+
+def test_study_status_and_compare_validate_recipes_without_torch(env):
+    """`study status` and `report compare --study` validate every planned recipe (the method and env
+    sections are pydantic models in torch-free modules): neither imports torch. A test of imports, not
+    of time (docs/architecture.md has the measured time)."""
+    from ebtl_core.studies import load_study
+    study_path = write_study(env / "tiny.yaml")
+    db = env / "s.db"
+    teacher = next(i for i in load_study(study_path).items if i.kind == "teacher")
+    with Store.open(str(db)) as store:   # the teacher as if trained: one run of the study is found
+        run = store.create_run(kind="teacher", name=teacher.name, env="minigrid-alt_goal-source", seed=0,
+                               recipe_text="{}", recipe_hash=teacher.recipe_hash(None), total_steps=512)
+        store.set_status(run, "finished")
+
+    def imports(*args):
+        out = subprocess.run([sys.executable, "-X", "importtime", "-m", "ebtl_cli.main", *map(str, args)],
+                             capture_output=True, text=True, timeout=120, cwd=ROOT,
+                             env={**os.environ, "PYTHONPATH": str(ROOT)})
+        return out, {line.split("|")[-1].strip() for line in out.stderr.splitlines() if line.startswith("import time:")}
+
+    out, names = imports("study", "status", study_path, "--db", db)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "study tiny: 4 planned, 1 finished" in out.stdout
+    assert "torch" not in names and not any(n.startswith("torch.") for n in names)
+    out, names = imports("report", "compare", "--study", study_path, "--db", db)
+    assert "no finished transfer runs" in out.stdout + out.stderr
+    assert "torch" not in names

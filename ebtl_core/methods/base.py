@@ -8,18 +8,28 @@ off-policy correction is the same for every method that lets the teacher act.
 A method is a plugin: defining a ``Method`` subclass with a ``name`` registers it (see
 ``registry.py``), with its recipe section ``transfer.<name>`` (its ``Config`` class), its one-line
 ``help`` and its ``order`` in tables. A new method is one file; nothing else needs to change.
+
+Importing a method module imports no torch (``ebtl_core.lazy``: torch on first use), so validating a
+recipe, which needs every method's ``Config``, stays light (``ebtl study status``); a method module
+keeps torch, numerical code and networks out of its top level the same way.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
-import torch
 from pydantic import BaseModel, ConfigDict
 
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods import registry
-from ebtl_core.nets import ActorCritic
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+    import torch
+
+    from ebtl_core.nets import ActorCritic
+else:  # torch on first use: recipe validation (a method's Config) needs none of it
+    torch = lazy_module("torch", globals())
 
 
 class MethodConfig(BaseModel):

@@ -1,11 +1,17 @@
 """EBTL (paper Algorithm 1): the teacher acts iff phi(s) >= tau and p < delta(t), p ~ U(0, 1)."""
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
+
 from pydantic import Field, field_validator
 
-from ebtl_core.energy import threshold
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, MethodConfig, StepContext, linear_decay
+
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
+else:  # torch on first use: recipe validation imports the methods' configs without it
+    torch = lazy_module("torch", globals())
 
 
 class GuidanceConfig(MethodConfig):
@@ -36,6 +42,7 @@ class EBTL(Method):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.q = self.quantile()
+        from ebtl_core.energy import threshold
         self.tau = threshold(self.teacher.scores, self.q)
 
     def quantile(self) -> float:

@@ -21,11 +21,19 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import torch
+from typing import TYPE_CHECKING
+
 from pydantic import Field
 
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, linear_decay
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+    import torch
+else:  # numpy and torch on first use: recipe validation imports the methods' configs without them
+    np = lazy_module("numpy", globals(), "np")
+    torch = lazy_module("torch", globals())
 from ebtl_core.methods.ebtl import GuidanceConfig
 
 EM_ITERATIONS = 50

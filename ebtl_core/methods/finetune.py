@@ -4,11 +4,15 @@ What is frozen is the network's ``encoder_parameters()``: the shared trunk, or f
 towers`` both towers' convs (only the two linear heads learn)."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from pydantic import Field
 
 from ebtl_core.errors import RecipeError, RunError
 from ebtl_core.methods.base import Method, MethodConfig, Teacher
-from ebtl_core.nets import ActorCritic, weights_mismatch
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ebtl_core.nets import ActorCritic
 
 
 class FineTuneConfig(MethodConfig):
@@ -27,6 +31,7 @@ class FineTune(Method):
 
     @classmethod
     def teacher_mismatch(cls, student: ActorCritic, teacher: Teacher) -> str | None:
+        from ebtl_core.nets import weights_mismatch
         problem = weights_mismatch(student, teacher.net)
         if problem is None:
             return None

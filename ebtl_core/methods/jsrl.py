@@ -14,12 +14,17 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import numpy as np
 from pydantic import Field, model_validator
 
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, MethodConfig, StepContext
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+else:  # numpy on first use: recipe validation imports the methods' configs without it
+    np = lazy_module("numpy", globals(), "np")
 
 
 class JSRLConfig(MethodConfig):

@@ -5,11 +5,17 @@ The teacher never acts; its (masked) log-probs are stored by the rollout while t
 teacher forward pass."""
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
+
 from pydantic import Field
 
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, MethodConfig, linear_decay
-from ebtl_core.nets import masked_log_probs
+
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
+else:  # torch on first use: recipe validation imports the methods' configs without it
+    torch = lazy_module("torch", globals())
 
 
 def cross_entropy(teacher_logp: torch.Tensor, student_logp: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -50,6 +56,7 @@ class Kickstarting(Method):
         if w == 0.0:
             return None
         mask = minibatch["action_mask"]
+        from ebtl_core.nets import masked_log_probs
         return w * cross_entropy(minibatch["teacher_logp"], masked_log_probs(logits, mask), mask)
 
     def metrics(self, global_step: int):

@@ -15,29 +15,16 @@ from typing import TYPE_CHECKING, Any
 
 import sqlalchemy as sa
 
+from ebtl_core.lazy import lazy_module
+
 from . import models as m
 from .errors import StoreError
-
-class LazyNumpy:
-    """``np`` until first used: the first attribute access imports numpy and puts the module itself in
-    the globals of the module that holds this (``np = LazyNumpy(globals())``). ``import ebtl_core.store``
-    and ``ebtl list runs`` (which never converts arrays) skip numpy's ~0.13 s import."""
-
-    def __init__(self, namespace: dict):
-        self._namespace = namespace
-
-    def __getattr__(self, attr: str):
-        import numpy
-
-        self._namespace["np"] = numpy
-        return getattr(numpy, attr)
-
 
 if TYPE_CHECKING:
     import numpy as np
     import pandas as pd
-else:
-    np = LazyNumpy(globals())
+else:  # numpy on first use: ``import ebtl_core.store`` and ``ebtl list runs`` skip its ~0.13 s import
+    np = lazy_module("numpy", globals(), "np")
 
 
 # numpy -> Python values, a column at a time

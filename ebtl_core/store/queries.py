@@ -12,8 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import sqlalchemy as sa
 
+from ebtl_core.lazy import lazy_module
+
 from . import models as m
-from .convert import LazyNumpy, frame, row_dict, series
+from .convert import frame, row_dict, series
 from .errors import StoreError
 from .liveness import LIVE_STATUSES, LIVENESS_COLUMNS, derived_status, now, stale_after_s
 from .names import MAX_ID, check_tag
@@ -22,7 +24,7 @@ if TYPE_CHECKING:
     import numpy as np
     import pandas as pd
 else:
-    np = LazyNumpy(globals())
+    np = lazy_module("numpy", globals(), "np")
 
 
 class Queries:

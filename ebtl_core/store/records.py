@@ -16,15 +16,17 @@ import sqlalchemy as sa
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.engine import Connection
 
+from ebtl_core.lazy import lazy_module
+
 from . import models as m
-from .convert import LazyNumpy, column_lists, host_array, to_json
+from .convert import column_lists, host_array, to_json
 from .errors import StoreError, reason
 from .liveness import now
 
 if TYPE_CHECKING:
     import numpy as np
 else:
-    np = LazyNumpy(globals())
+    np = lazy_module("numpy", globals(), "np")
 
 #: Step rows a step block holds once a run's small per-rollout blocks are merged (recipe train.record_flush).
 BLOCK_ROWS = 8192
