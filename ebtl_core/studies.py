@@ -128,9 +128,17 @@ class Item:
 
     def recipe_hash(self, teacher_run_id: int | None = None) -> str:
         """``resolve(teacher_run_id).hash()``, computed once: a study's progress display looks every
-        item up every few seconds, and the hash (a YAML dump) cost ~0.1 s per item."""
+        item up every few seconds, and the hash (a YAML dump) cost ~0.1 s per item. A student's recipe
+        with its teacher run is the one validated without it, ``transfer.teacher`` set (what the
+        override would validate to): no second read and validation of its files (``study status``)."""
         if teacher_run_id not in self._hashes:
-            self._hashes[teacher_run_id] = self.resolve(teacher_run_id).hash()
+            if teacher_run_id is None or teacher_run_id in self._resolved or self.kind != "transfer":
+                recipe = self.resolve(teacher_run_id)
+            else:
+                base = self.resolve(None)
+                recipe = base.model_copy(update={"transfer": base.transfer.model_copy(
+                    update={"teacher": str(int(teacher_run_id))})})
+            self._hashes[teacher_run_id] = recipe.hash()
         return self._hashes[teacher_run_id]
 
 

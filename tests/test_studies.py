@@ -352,3 +352,15 @@ def test_study_status_and_compare_validate_recipes_without_torch(env):
     out, names = imports("report", "compare", "--study", study_path, "--db", db)
     assert "no finished transfer runs" in out.stdout + out.stderr
     assert "torch" not in names
+
+
+def test_a_students_hash_with_its_teacher_run_is_the_fully_resolved_recipes():
+    """Item.recipe_hash(tid) sets transfer.teacher on the recipe validated without it; it must be the
+    hash of the recipe read and validated again with the override (run identity)."""
+    from ebtl_core.studies import load_study
+    for name in ("alt_goal_main", "locked_room_q", "overcooked/simple_recipe_1to3"):
+        study = load_study(name)
+        for item in [i for i in study.items if i.kind == "transfer"][:12]:
+            for tid in (7, 123):
+                assert item.recipe_hash(tid) == item.resolve(tid).hash(), (name, item.name, tid)
+                assert item.resolve(tid).transfer.teacher == str(tid)
