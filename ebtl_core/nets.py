@@ -204,6 +204,7 @@ class OvercookedTrunk(nn.Module):
         return self.mlp(torch.cat([obs, self.relational(obs)], 1))
 
 
+#: the built-in networks (``recipe.BUILTIN_ARCHS``); an env family may bring more (``EnvFamily.networks``)
 ARCHS = ("auto", "grid_conv", "towers", "mlp", "overcooked")
 
 
@@ -227,7 +228,13 @@ def build_actor_critic(arch: str, obs_shape: tuple[int, ...], num_actions: int, 
     elif arch == "overcooked":
         trunk = OvercookedTrunk(math.prod(obs_shape), trunk_hidden)
     else:
-        raise ValueError(f"unknown model.arch {arch!r}; accepted: {', '.join(ARCHS)}")
+        from ebtl_core.envs import networks
+        build = networks().get(arch)   # a network an env family brings (EnvFamily.networks)
+        if build is None:
+            raise ValueError(f"unknown model.arch {arch!r}; accepted: {', '.join([*ARCHS, *networks()])}")
+        net = build(tuple(obs_shape), num_actions, hidden, tuple(trunk_hidden))
+        net.arch = arch
+        return net
     net = ActorCritic(trunk, trunk.features, num_actions, hidden)
     net.arch = arch
     return net

@@ -125,10 +125,25 @@ SEED_LIMIT = 1 << 32
 MAX_STEPS = 1 << 62
 
 
+#: the networks ebtl_core.nets builds itself (``nets.ARCHS``); env families may bring more (``EnvFamily.networks``)
+BUILTIN_ARCHS = ("auto", "grid_conv", "towers", "mlp", "overcooked")
+
+
 class ModelConfig(_Section):
-    arch: Literal["auto", "grid_conv", "towers", "mlp", "overcooked"] = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors; grid_conv: one 16-32-64 conv trunk shared by two `hidden`-wide tanh heads (43,960 parameters on the 9x9x3 MiniGrid grid); towers: the paper's GridWorld net, separate actor and critic conv towers with linear heads (23,144 parameters on 9x9x3, 25,704 on 11x11x3; `hidden` unused); overcooked: mlp + agent-relative station offsets (Overcooked only)")
+    arch: str = Field("auto", description="auto: grid_conv for (H,W,C) grids, mlp for flat vectors; grid_conv: one 16-32-64 conv trunk shared by two `hidden`-wide tanh heads (43,960 parameters on the 9x9x3 MiniGrid grid); towers: the paper's GridWorld net, separate actor and critic conv towers with linear heads (23,144 parameters on 9x9x3, 25,704 on 11x11x3; `hidden` unused); overcooked: mlp + agent-relative station offsets (Overcooked only); or a network an env family brings (EnvFamily.networks)")
     hidden: int = Field(64, ge=1, description="width of the policy and value heads")
     trunk_hidden: list[int] = Field([256, 256], description="layer widths of the mlp trunk")
+
+    @field_validator("arch")
+    @classmethod
+    def _known_arch(cls, v: str) -> str:
+        if v in BUILTIN_ARCHS:
+            return v
+        from ebtl_core.envs import networks
+        known = [*BUILTIN_ARCHS, *networks()]
+        if v not in known:
+            raise ValueError(f"unknown network {v!r}{did_you_mean(v, known)}; accepted: {', '.join(known)}")
+        return v
 
 
 class PPOConfig(_Section):

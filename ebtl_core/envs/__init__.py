@@ -40,6 +40,16 @@ class EnvFamily:
     # (config, seed, device) -> N copies whose state, step and outputs are torch tensors on the device
     # (the same data as make_batched's), or None where the config's engine has no such form
     make_on_device: Callable[[Any, int, Any], BatchedEnv | None] | None = None
+    # networks this family brings: ``model.arch`` name -> builder(obs_shape, num_actions, hidden, trunk_hidden)
+    # returning an ``ebtl_core.nets.ActorCritic`` (its raw logits are the energy's); a recipe may name one,
+    # ``default_arch`` too. The builder imports torch itself (finding the family must not).
+    networks: dict[str, Callable[..., Any]] = field(default_factory=dict)
+    # what reports show of this family's runs (read by analysis; the defaults suit any family):
+    report_items: tuple[str, ...] = ("curves", "energy")  # the `ebtl report paper` items for its transfer runs
+    eval_labels: dict[str, str] = field(default_factory=lambda: {"mean_return": "evaluation return"})
+    #                                            evaluation keys the curves plot (mean_return or an extra key) -> label
+    paper_figures: dict[str, str] = field(default_factory=dict)  # report item -> the paper figure it reproduces
+    grid_shape: Callable[[Any], tuple[int, int]] | None = None  # config -> (height, width) of its grid (heatmaps)
 
     def episode_limit(self, config) -> int:
         return int(getattr(config, self.episode_limit_field))
@@ -127,6 +137,11 @@ def env_label(config) -> str:
     return family(config).label(config)
 
 
+def networks() -> dict[str, Callable[..., Any]]:
+    """Every network the families bring: ``model.arch`` name -> builder (``EnvFamily.networks``)."""
+    return {name: build for fam in FAMILIES.values() for name, build in fam.networks.items()}
+
+
 def tasks() -> dict[str, tuple[EnvFamily, dict]]:
     """Every named task of every family: canonical name -> (family, config fields)."""
     return {name: (fam, fields) for fam in FAMILIES.values() for name, fields in fam.tasks.items()}
@@ -144,4 +159,4 @@ def make_task(name: str, seed: int | None = None, **overrides):
 _discover()
 
 __all__ = ["BatchedEnv", "EnvFamily", "FAMILIES", "register_family", "family", "make_env", "episode_limit",
-           "env_label", "tasks", "gym_id", "make_task"]
+           "env_label", "networks", "tasks", "gym_id", "make_task"]

@@ -67,6 +67,12 @@ def render_text(env) -> str:
 LEGEND = "# wall  . floor  G goal  k key  L locked door  D closed door  / open door  > v < ^ the agent, facing right/down/left/up"
 
 
+def grid_shape(config: FourRoomsConfig) -> tuple[int, int]:
+    """(height, width) of the grid: both 2 * room_size + 3."""
+    side = 2 * config.room_size + 3   # geometry.grid_side, without importing minigrid
+    return side, side
+
+
 def _family():
     from ebtl_core.envs import EnvFamily
     return EnvFamily(
@@ -74,6 +80,9 @@ def _family():
         label=label, tasks={name: {"task": t, "variant": v} for (t, v), name in TASK_NAMES.items()},
         gym_entry_point="ebtl_core.envs.fourrooms.reference:FourRoomsEnv", render_text=render_text, default_arch="grid_conv",
         make_on_device=make_on_device, legend=LEGEND, describe=describe,
+        report_items=("transfer_grid", "guidance", "curves", "energy", "regularisation", "heatmap"),
+        eval_labels={"mean_return": "evaluation return (success reward)"}, paper_figures={"curves": "Fig. 3b/4b"},
+        grid_shape=grid_shape,
     )
 
 
