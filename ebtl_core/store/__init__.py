@@ -19,8 +19,8 @@ from .errors import StoreError
 from .liveness import stale_after_s
 from .migrate import DB_DIR, alembic_config
 from .names import check_note, check_tag, parse_tag
-from .store import Store
-from .urls import artifacts_base_dir, default_artifacts_dir, resolve_db_url, sha256_file
+from .store import Store, default_artifacts_dir
+from .urls import artifacts_base_dir, resolve_db_url, sha256_file
 
 __all__ = [
     "DB_DIR",

@@ -24,7 +24,7 @@ from typing import Any
 
 import sqlalchemy as sa
 from sqlalchemy import exc as sa_exc
-from sqlalchemy.engine import Connection, Engine
+from sqlalchemy.engine import Connection, Engine, make_url
 
 from . import models as m
 from .convert import from_json, to_json
@@ -35,7 +35,7 @@ from .liveness import Liveness
 from .migrate import migrate, schema_gaps
 from .queries import Queries
 from .records import Records
-from .urls import artifacts_base_dir, resolve_db_url, sha256_file, shown_url, sqlite_path
+from .urls import artifacts_base_dir, resolve_db_url, sha256_file, shown_url, sqlite_file, sqlite_path
 
 
 def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
@@ -308,3 +308,22 @@ class Store(Lifecycle, Records, Queries, Liveness):
         dbapi = getattr(self.engine.dialect, "dbapi", None) or getattr(self.engine.dialect, "loaded_dbapi", None)
         error = getattr(dbapi, "Error", None)
         return (error,) if isinstance(error, type) else ()
+
+
+def default_artifacts_dir(db_url: str | None = None, database_id: str | None = None) -> Path:
+    """Where the database at ``db_url`` keeps checkpoints and other run files:
+    ``artifacts_base_dir(db_url) / database_id``. Without ``database_id`` the database is opened
+    read-only to read its UUID (so it must exist; prefer ``store.artifacts_dir`` with an open store)."""
+    if database_id is None:
+        url = resolve_db_url(db_url)
+        try:
+            parsed = make_url(url)
+        except sa_exc.ArgumentError:
+            parsed = None
+        if parsed is not None and parsed.get_backend_name() == "sqlite" and sqlite_file(parsed) is None:
+            raise StoreError(
+                "an in-memory database has no lasting artifacts directory; use store.artifacts_dir of the open store"
+            )
+        with Store.open(url, readonly=True) as store:
+            return store.artifacts_dir
+    return artifacts_base_dir(db_url) / str(database_id)

@@ -1,6 +1,6 @@
 """Where a database is and where its files go: the database URL (``--db`` / ``EBTL_DB`` / ``./ebtl.db``),
-the SQLite file behind a URL, the URL as messages show it, the artifacts directories, and a file's
-sha256. No engine is made here (``engine.py``); the Ray executor uses these too."""
+the SQLite file behind a URL, the URL as messages show it, where the artifacts directories lie, and a
+file's sha256. No engine is made here (``engine.py``); the Ray executor uses these too."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from pathlib import Path
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.engine import URL, make_url
 
-from .errors import StoreError
 
 DEFAULT_DB_NAME = "ebtl.db"
 ARTIFACTS_DIR_NAME = "ebtl-artifacts"
@@ -95,27 +94,6 @@ def artifacts_base_dir(db_url: str | None = None) -> Path:
     if path is not None:
         return path.parent / ARTIFACTS_DIR_NAME
     return Path.cwd() / ARTIFACTS_DIR_NAME
-
-
-def default_artifacts_dir(db_url: str | None = None, database_id: str | None = None) -> Path:
-    """Where the database at ``db_url`` keeps checkpoints and other run files:
-    ``artifacts_base_dir(db_url) / database_id``. Without ``database_id`` the database is opened
-    read-only to read its UUID (so it must exist; prefer ``store.artifacts_dir`` with an open store)."""
-    if database_id is None:
-        url = resolve_db_url(db_url)
-        try:
-            parsed = make_url(url)
-        except sa_exc.ArgumentError:
-            parsed = None
-        if parsed is not None and parsed.get_backend_name() == "sqlite" and sqlite_file(parsed) is None:
-            raise StoreError(
-                "an in-memory database has no lasting artifacts directory; use store.artifacts_dir of the open store"
-            )
-        from .store import Store
-
-        with Store.open(url, readonly=True) as store:
-            return store.artifacts_dir
-    return artifacts_base_dir(db_url) / str(database_id)
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
