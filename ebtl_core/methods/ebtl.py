@@ -7,6 +7,7 @@ from pydantic import Field, field_validator
 
 from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, MethodConfig, StepContext, linear_decay
+from ebtl_core.thresholds import threshold  # numpy only (energy.threshold is this one)
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch
@@ -42,7 +43,6 @@ class EBTL(Method):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.q = self.quantile()
-        from ebtl_core.energy import threshold
         self.tau = threshold(self.teacher.scores, self.q)
 
     def quantile(self) -> float:
