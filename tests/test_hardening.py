@@ -15,13 +15,13 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 MG = ROOT / "recipes/minigrid/alt_goal"
 TEACHER = str(MG / "teacher.yaml")
 TRANSFER = str(MG / "transfer.yaml")
-TINY = ["--steps", "512", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256"]
+TINY = tiny(eval_episodes=2, checkpoint_every=256)
 runner = CliRunner()
 
 
@@ -400,7 +400,7 @@ os._exit(0)
     subprocess.run([sys.executable, "-c", coordinator], env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=240)
     pid = int(pidfile.read_text())
     deadline = time.monotonic() + 120
-    from ebtl_core.store.store import _pid_alive   # a zombie (nobody reaps an orphan here) counts as gone
+    from ebtl_core.store.liveness import pid_alive as _pid_alive  # a zombie (nobody reaps an orphan here) counts as gone
     while time.monotonic() < deadline:
         if not _pid_alive(pid):
             break

@@ -10,13 +10,13 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.store import Store
+from conftest import tiny
 
 ROOT = Path(__file__).resolve().parents[1]
 ALT_TEACHER = str(ROOT / "recipes/minigrid/alt_goal/teacher.yaml")
 ALT_TRANSFER = str(ROOT / "recipes/minigrid/alt_goal/transfer.yaml")
 LOCKED_TRANSFER = str(ROOT / "recipes/minigrid/locked_room/transfer.yaml")
-TINY = ["--steps", "768", "--set", "train.eval_episodes=2", "--set", "train.eval_every=256",
-        "--set", "train.checkpoint_every=256"]
+TINY = tiny(768, eval_episodes=2, checkpoint_every=256)
 runner = CliRunner()
 
 
@@ -46,7 +46,7 @@ def db(tmp_path_factory):
 
 
 def _point_checkpoint_at(url, run, step, path):
-    from ebtl_core.store.store import sha256_file
+    from ebtl_core.store import sha256_file
     with Store.open(url) as store:
         rid = store.get_run(run)["id"]
         with store.engine.begin() as conn:

@@ -1,12 +1,18 @@
 """EBTL (paper Algorithm 1): the teacher acts iff phi(s) >= tau and p < delta(t), p ~ U(0, 1)."""
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
+
 from pydantic import Field, field_validator
 
-from ebtl_core.energy import threshold
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, MethodConfig, StepContext, linear_decay
-from ebtl_core.thresholds import separation
+from ebtl_core.thresholds import separation, threshold  # numpy only (energy.threshold is this one)
+
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
+else:  # torch on first use: recipe validation imports the methods' configs without it
+    torch = lazy_module("torch", globals())
 
 
 class RolloutScores:

@@ -19,10 +19,17 @@ of the checkpoint, so a resumed run gives the uninterrupted run's rows.
 """
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
+
 from pydantic import Field
 
+from ebtl_core.lazy import lazy_module
 from ebtl_core.methods.base import Method, linear_decay
+
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
+else:  # torch on first use: recipe validation imports the methods' configs without it
+    torch = lazy_module("torch", globals())
 from ebtl_core.methods.ebtl import GuidanceConfig, RolloutScores
 from ebtl_core.thresholds import otsu, two_modes  # noqa: F401  (the rule's fit; tests import it here)
 
