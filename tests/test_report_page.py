@@ -73,6 +73,8 @@ def test_page_tables_markup_layout_and_provenance(report):
     filled = len(re.findall(r"<h2>", page)) - page.count("class='missing'")
     assert page.count("class='verdict'") >= filled - 2   # the environments and the appendix tables claim nothing
     assert "Fig. 2" in page and "The environments" in page
+    # the label-free separation of the EBTL-family students, beside the AUROC (issue 29)
+    assert "separation D, label-free" in page and list((out / "figures").glob("separation_*.png"))
 
 
 def test_page_in_a_headless_browser(report, tmp_path):

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import claims, stats, verdicts
+from ebtl_core.analysis import claims, separation, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.figures import _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
@@ -411,9 +411,16 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         st = st.dropna(subset=["phi"])
         fam = st["familiar"].fillna(False).astype(bool).to_numpy()
         phi = st["phi"].to_numpy(float)
-        entry = per_teacher.setdefault(int(run["teacher_run_id"]), {"phi": [], "fam": [], "auroc": [], "runs": []})
+        entry = per_teacher.setdefault(int(run["teacher_run_id"]),
+                                       {"phi": [], "fam": [], "auroc": [], "runs": [], "sep": [], "windows": []})
         entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
         entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
+        sep = store.metrics(run["id"], "separation")  # EBTL-family runs: the label-free D per update
+        if sep["value"].notna().any():
+            entry["sep"].append(float(sep["value"].mean()))
+            horizon = int(run.get("current_step") or 0) or int(st["global_step"].max()) + 1
+            entry["windows"].append(separation.over_training(st["global_step"].to_numpy(), phi, fam, sep["step"],
+                                                             sep["value"], horizon))
     teachers = {tid: e for tid, e in per_teacher.items() if len(store.energy_scores(tid))}
     if not teachers:
         sec.missing = "needs transfer runs with a teacher and step records (phi, familiar)"
@@ -451,6 +458,8 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                      "AUROC, students' states [95% CI]": _fmt_ci(point, low, high),
                      "runs": len(e["runs"]),
                      "AUROC, OOD set": "–" if ood_auc != ood_auc else f"{ood_auc:.3f}",
+                     "separation D, label-free [95% CI]": _fmt_ci(*stats.interval(e["sep"], "mean", method=INTERVALS))
+                     if e["sep"] else "–",
                      "KL(source || target)": f"{d_all['kullback_leibler']:.3f}",
                      "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
                      "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",
@@ -460,6 +469,9 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
     fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
     fig.tight_layout()
     sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
+    with_sep = [tid for tid in order if teachers[tid]["windows"]]
+    if with_sep:
+        sec.figures.append(_separation_figure(with_sep, teachers, flags, env, out_dir))
     sec.rows = rows
     sec.body = (_table(rows, list(rows[0])) +
                 "\nAUROC: the probability that a familiar state scores a higher phi than an unfamiliar one (ties "
@@ -468,9 +480,41 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
                 "runs with its 95% t interval; 'OOD set': the same over the teacher's stored "
                 "random-policy target states (`energy.ood_episodes`). KL estimator: both samples binned on a "
                 "shared 50-bin histogram over their joint range, empty bins smoothed by 1e-10 "
-                "(`ebtl_core/analysis/divergence.py`).\n")
+                "(`ebtl_core/analysis/divergence.py`). Separation D: the label-free statistic every EBTL-family "
+                "run records per update (Ashman's D of a two-mode fit to the teacher's scores of that rollout's "
+                "states; D >= 2 reads as two modes, docs/algorithm.md), each run's mean over its updates, then "
+                "over runs; the second figure sets it beside the AUROC per twentieth of training, so whether a "
+                "gate on the energy can work shows before any return does.\n")
     sec.runs = sorted(n for e in teachers.values() for n in e["runs"])
     return sec
+
+
+def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
+    """Per teacher: the label-free D (mean over its students' runs, per window of training) beside the
+    ground-truth AUROC of the same states."""
+    fig, axes = _panels(len(order), 5.2, 3.4)
+    for ax, tid in zip(axes, order):
+        w = pd.concat(teachers[tid]["windows"]).groupby("fraction", as_index=False).mean()
+        d = w.dropna(subset=["separation"])  # windows without an update that scored states: no point
+        ax.plot(d["fraction"], d["separation"], marker="o", ms=3, color="#2ca02c", label="separation D (label-free)")
+        ax.axhline(2.0, color="#2ca02c", ls=":", lw=1)
+        ax.set_ylim(0, max(3.0, float(d["separation"].max()) * 1.1))
+        ax.set_xlabel("fraction of training")
+        ax.set_ylabel("Ashman's D", color="#2ca02c")
+        right = ax.twinx()
+        right.plot(w["fraction"], w["auroc"], marker="s", ms=3, color="#d62728", label="AUROC (familiar labels)")
+        right.axhline(0.5, color="#d62728", ls=":", lw=1)
+        right.set_ylim(0, 1)
+        right.set_ylabel("AUROC of phi", color="#d62728")
+        name, regularised = flags[tid]
+        ax.set_title(textwrap.fill(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), "
+                                   f"{len(teachers[tid]['windows'])} runs", 60), fontsize=8)
+        lines = ax.get_legend_handles_labels(), right.get_legend_handles_labels()
+        ax.legend(lines[0][0] + lines[1][0], lines[0][1] + lines[1][1], fontsize=6, loc="lower right")
+    fig.suptitle(f"{env}: can the energy tell familiar from unfamiliar states? (dotted: D = 2, AUROC = 0.5)",
+                 fontsize=9)
+    fig.tight_layout()
+    return _save(fig, out_dir, f"separation_{env}")
 
 
 def item_regularisation(store, table, env, out_dir, cmd) -> Section:
