@@ -46,6 +46,7 @@ def create_run(store, recipe: Recipe, *, name: str | None, recipe_path: str | No
                tags: dict[str, str] | None = None) -> int:
     """The run's row: its resolved recipe and hash, env label, seed, teacher and provenance; ``note``
     and ``tags`` are metadata (not its identity), written with it."""
+    store.artifacts_dir  # noqa: B018 - refuses an artifacts path that cannot hold checkpoints before a row is written
     method = recipe.transfer.method if recipe.kind == "transfer" else None
     fields = dict(kind=recipe.kind, env=env_label(recipe.env), seed=recipe.seed, recipe_text=recipe.to_yaml(),
                   recipe_hash=recipe.hash(), total_steps=recipe.train.budget, method=method,

@@ -433,3 +433,14 @@ def test_a_huge_bad_tag_is_named_in_a_bounded_message(trained):
     res = ebtl("tag", "1", "k=" + "v" * 100_000, "--db", url)
     one_line_error(res, "100000 characters long", "limit is 256")
     assert len(res.output) < 400
+
+
+def test_artifacts_pointing_at_a_file_is_one_line_naming_it_and_leaves_no_run(tmp_path, monkeypatch):
+    blocker = tmp_path / "art.txt"
+    blocker.write_text("not a directory\n")
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(blocker))
+    db = f"sqlite:///{tmp_path / 'x.db'}"
+    one_line_error(ebtl("teacher", "train", TEACHER, *TINY, "--name", "t", "--db", db), "EBTL_ARTIFACTS", "not a directory")
+    assert blocker.read_text() == "not a directory\n"
+    res = ebtl("list", "runs", "--db", db)        # reading needs no artifacts
+    assert "Traceback" not in res.output and " t " not in res.output

@@ -11,6 +11,8 @@ from pathlib import Path
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.engine import URL, make_url
 
+from ebtl_core.store.errors import StoreError
+
 
 DEFAULT_DB_NAME = "ebtl.db"
 ARTIFACTS_DIR_NAME = "ebtl-artifacts"
@@ -89,11 +91,20 @@ def artifacts_base_dir(db_url: str | None = None) -> Path:
     SQLite). Each database's own files go in ``<this>/<database UUID>/`` (:func:`default_artifacts_dir`)."""
     env = os.environ.get("EBTL_ARTIFACTS", "").strip()
     if env:
-        return Path(env).expanduser().absolute()
+        return _a_directory(Path(env).expanduser().absolute(), "EBTL_ARTIFACTS")
     path = sqlite_path(resolve_db_url(db_url))
     if path is not None:
-        return path.parent / ARTIFACTS_DIR_NAME
-    return Path.cwd() / ARTIFACTS_DIR_NAME
+        return _a_directory(path.parent / ARTIFACTS_DIR_NAME, "the artifacts directory")
+    return _a_directory(Path.cwd() / ARTIFACTS_DIR_NAME, "the artifacts directory")
+
+
+def _a_directory(path: Path, what: str) -> Path:
+    """``path``, unless something other than a directory is there (a checkpoint write would fail on
+    it half-way with a message about the database)."""
+    if path.exists() and not path.is_dir():
+        raise StoreError(f"{what} {path} is a file, not a directory; point EBTL_ARTIFACTS at a directory "
+                         f"(it is made if missing) or move the file")
+    return path
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
