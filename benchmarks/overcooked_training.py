@@ -34,6 +34,22 @@ then SB3's action / value layers: exactly ebtl's ``arch: mlp`` ActorCritic, same
 
     .venv/bin/python benchmarks/overcooked_training.py                     # 96k steps, best of 2
     .venv/bin/python benchmarks/overcooked_training.py --repeats 3 --json out.json --markdown out.md
+    .venv/bin/python benchmarks/overcooked_training.py --update --repeats 5   # the PPO update alone
+
+``ebtl-oc-energy-norecord`` is the energy-regularised teacher (``teacher_o_energy.yaml``: the energy
+loss over 128 ID + 128 OOD states per minibatch, its OOD set built from 100 random episodes before
+training, which the timed run includes).
+
+``--update`` times the PPO update alone, in CPU seconds, on a real batch (the recipe's 9,600 steps,
+collected by the runner) for the plain MLP, the ``overcooked`` network, the energy teacher and a
+kickstarting student (``recipe_1to3.yaml --method ksrl``, its teacher an untrained net of the same
+shape: the update's work does not depend on the teacher's weights), interleaved with its **GEMM
+floor**: the matrix products the update cannot avoid (per minibatch and dense layer the forward
+``addmm``, the weight gradient and, but for the first layer, the input gradient, at the minibatch's
+shapes: the energy rows through the trunk and policy head, the minibatch alone through the value
+head) run back to back as plain ``torch.addmm`` / ``mm`` calls on hot operands. floor / update is
+the share of this machine's sgemm rate for the update's own shapes that the update reaches; the
+2048^3 sgemm rate is printed for scale.
 
 The timing, the scratch stores, the SB3 set-up shared with the MiniGrid peer, the options and the
 report tables are ``benchmarks/harness.py``'s.
@@ -47,9 +63,12 @@ from torch import nn
 import harness as h
 
 RECIPE = h.ROOT / "recipes" / "overcooked" / "simple" / "teacher_o.yaml"
+ENERGY_RECIPE = RECIPE.with_name("teacher_o_energy.yaml")
+KSRL_RECIPE = RECIPE.with_name("recipe_1to3.yaml")
 # config -> (model.arch, record_steps); None arch = the SB3 peer
 SPECS = {
     "ebtl-oc-norecord": ("overcooked", False),
+    "ebtl-oc-energy-norecord": ("overcooked", False),
     "ebtl-oc-record": ("overcooked", True),
     "ebtl-mlp-norecord": ("mlp", False),
     "ebtl-mlp-record": ("mlp", True),
@@ -70,7 +89,7 @@ def run_ebtl(cfg: str, steps: int, seed: int) -> dict:
     arch, record = SPECS[cfg]
     overrides = [f"train.steps={steps}", f"train.record_steps={'true' if record else 'false'}",
                  f"model.arch={arch}", "train.eval_every=1000000000", "train.threads=1", f"seed={seed}"]
-    recipe = h.load(RECIPE, overrides)
+    recipe = h.load(ENERGY_RECIPE if "energy" in cfg else RECIPE, overrides)
 
     def measure(store, run_id, runner) -> dict:
         return {"step_rows": h.count_rows(store, "steps", run_id), "episode_rows": h.count_rows(store, "episodes", run_id),
@@ -143,6 +162,134 @@ def recipe_hparams() -> dict:
 
 
 # --------------------------------------------------------------------------------------------------
+# the update alone, against its GEMM floor (--update)
+# --------------------------------------------------------------------------------------------------
+
+#: update config -> (recipe, model.arch, extra overrides)
+UPDATE_CASES = {
+    "mlp": (RECIPE, "mlp", []),
+    "overcooked": (RECIPE, "overcooked", []),
+    "overcooked-energy": (ENERGY_RECIPE, "overcooked", []),
+    "overcooked-ksrl": (KSRL_RECIPE, "overcooked", ["transfer.method=ksrl"]),
+}
+
+
+def update_case(stack, name: str, seed: int):
+    """A started Runner of the case and the flat batch of one real rollout (the recipe's 9,600 steps)."""
+    import tempfile
+    from pathlib import Path
+
+    from ebtl_core.methods.base import Teacher
+    from ebtl_core.runner import Runner, build_net
+    from ebtl_core.store import Store
+
+    path, arch, extra = UPDATE_CASES[name]
+    recipe = h.load(path, [f"model.arch={arch}", "train.threads=1", "train.eval_every=1000000000", f"seed={seed}",
+                           *extra])
+    tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ebtl-ocupdate-")))
+    stack.enter_context(h.artifacts_env(tmp / "art"))
+    store = stack.enter_context(Store.open(f"sqlite:///{tmp / 'b.db'}"))
+    teacher = None
+    if recipe.kind == "transfer":
+        from ebtl_core.envs import make_env
+        env = make_env(recipe.env, seed)
+        teacher = Teacher(build_net(recipe, env.obs_shape, env.num_actions), np.zeros(16, np.float32))
+    import ebtl_core.runner as runner_mod
+    run_id = h.create_run(runner_mod, store, recipe, f"update-{name}", path, **({"teacher": teacher} if teacher else {}))
+    runner = Runner(recipe, store, run_id, tmp / "art", teacher=teacher)
+    runner.start(False)
+    return runner, runner.update_batch(runner.collector().run(runner.net))
+
+
+def gemm_floor(net, minibatch: int, extra_rows: int, minibatches: int):
+    """(callable, GFLOP): the update's unavoidable matrix products as plain calls (see the docstring)."""
+    layers = []
+    for part, rows in ((net.trunk, minibatch + extra_rows), (net.policy_head, minibatch + extra_rows),
+                       (net.value_head, minibatch)):
+        for m in part.modules():
+            if isinstance(m, nn.Linear):
+                layers.append((rows, m.in_features, m.out_features, bool(layers)))  # no input grad for the first
+    g = torch.Generator().manual_seed(0)
+    ops, flops = [], 0
+    for rows, k, n, input_grad in layers:
+        x, w, b, dy = (torch.randn(rows, k, generator=g), torch.randn(n, k, generator=g), torch.randn(n, generator=g),
+                       torch.randn(rows, n, generator=g))
+        ops.append((x, w, b, dy, input_grad))
+        flops += 2 * rows * k * n * (3 if input_grad else 2)
+
+    def run():
+        for _ in range(minibatches):
+            for x, w, b, dy, input_grad in ops:
+                torch.addmm(b, x, w.t())
+                dy.t().mm(x)
+                if input_grad:
+                    dy.mm(w)
+    return run, flops * minibatches / 1e9
+
+
+def run_update_mode(args) -> int:
+    import contextlib
+    import time
+
+    from ebtl_core.ppo import ppo_update
+
+    torch.set_num_threads(1)
+    loads = [h.loadavg()]
+    print(f"CPU: {h.cpu_model()}, torch {torch.__version__}, 1 thread; the PPO update alone, {args.repeats} interleaved "
+          f"repeats; load average {loads[0]}", flush=True)
+    a = torch.randn(2048, 2048)
+    big = h.best_time(lambda: a.mm(a), 3)
+    big_rate = 2 * 2048 ** 3 / big / 1e9
+    with contextlib.ExitStack() as stack:
+        cases = {}
+        for name in UPDATE_CASES:
+            runner, flat = update_case(stack, name, args.seed)
+            cfg = runner.recipe.ppo
+            e = runner.recipe.energy
+            extra = 2 * e.batch if (runner.recipe.kind == "teacher" and e.regularize) else 0
+            minibatches = cfg.epochs * -(-cfg.batch_size // cfg.minibatch_size)
+            floor, gflop = gemm_floor(runner.net, cfg.minibatch_size, extra, minibatches)
+
+            def update(runner=runner, flat=flat):
+                return ppo_update(runner.loss, runner.optimizer, runner.net, flat, runner.recipe.ppo, runner.generator,
+                                  runner.terms, runner.step)
+            update(), floor()  # warm-up
+            cases[name] = {"update": update, "floor": floor, "gflop": gflop, "u": [], "f": []}
+        for rep in range(args.repeats):
+            for name, c in cases.items():
+                for key, fn in (("u", c["update"]), ("f", c["floor"])):
+                    t0 = time.process_time()
+                    fn()
+                    c[key].append(time.process_time() - t0)
+            loads.append(h.loadavg())
+            print(f"  repeat {rep + 1}: " + "  ".join(f"{n} {c['u'][-1]:.3f}/{c['f'][-1]:.3f} s" for n, c in cases.items())
+                  + f"  (update/floor CPU s; load {loads[-1]})", flush=True)
+    rows = {}
+    for name, c in cases.items():
+        u, f = min(c["u"]), min(c["f"])
+        rows[name] = {"update_cpu_s_best": u, "update_cpu_s_median": float(np.median(c["u"])), "floor_cpu_s_best": f,
+                      "floor_cpu_s_median": float(np.median(c["f"])), "gflop": c["gflop"],
+                      "update_gflops": c["gflop"] / u, "floor_gflops": c["gflop"] / f, "floor_share": f / u,
+                      "floor_share_median": float(np.median([b / a for a, b in zip(c["u"], c["f"])]))}
+    lines = [f"GEMM floor of the update vs the update (CPU s per update of 9,600 steps x 8 epochs, best of {args.repeats}; "
+             f"2048^3 sgemm {big_rate:.1f} GFLOP/s; load average {min(loads):.2f}-{max(loads):.2f}):", "",
+             "| update | GFLOP | update s (best) | median | floor s (best) | update GFLOP/s | floor GFLOP/s | floor / update (best) | paired median |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['gflop']:.1f} | {r['update_cpu_s_best']:.3f} | {r['update_cpu_s_median']:.3f} | "
+                     f"{r['floor_cpu_s_best']:.3f} | {r['update_gflops']:.1f} | {r['floor_gflops']:.1f} | "
+                     f"{100 * r['floor_share']:.0f}% | {100 * r['floor_share_median']:.0f}% |")
+    print("\n" + "\n".join(lines))
+    if args.json:
+        import json
+        args.json.write_text(json.dumps({"cpu": h.cpu_model(), "loads": loads, "sgemm_2048_gflops": big_rate,
+                                         "updates": rows, "code_sha256": h.code_hashes(CODE_FILES)}, indent=2))
+    if args.markdown:
+        args.markdown.write_text("\n".join(lines) + "\n")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------
 # report
 # --------------------------------------------------------------------------------------------------
 
@@ -165,11 +312,13 @@ def _ratios(rate: dict[str, float]) -> dict[str, float]:
             out[f"{arch} record/norecord"] = on / off
             out[f"{arch}_record_overhead_pct"] = h.pct_extra(off, on)
     if "sb3-mlp" in rate:
-        for k in ("ebtl-mlp-norecord", "ebtl-mlp-record", "ebtl-oc-norecord", "ebtl-oc-record"):
+        for k in ("ebtl-mlp-norecord", "ebtl-mlp-record", "ebtl-oc-norecord", "ebtl-oc-record", "ebtl-oc-energy-norecord"):
             if k in rate:
                 out[f"{k}/sb3-mlp"] = rate[k] / rate["sb3-mlp"]
     if "ebtl-oc-norecord" in rate and "ebtl-mlp-norecord" in rate:
         out["oc/mlp (norecord)"] = rate["ebtl-oc-norecord"] / rate["ebtl-mlp-norecord"]
+    if "ebtl-oc-energy-norecord" in rate and "ebtl-oc-norecord" in rate:
+        out["oc energy/plain teacher (norecord)"] = rate["ebtl-oc-energy-norecord"] / rate["ebtl-oc-norecord"]
     return out
 
 
@@ -197,9 +346,12 @@ def table(summary: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = h.training_parser(__doc__, CONFIGS, 96_000, "env steps per run (default 96000 = 10 updates)")
+    ap.add_argument("--update", action="store_true", help="time the PPO update alone against its GEMM floor")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be at least 1")
+    if args.update:
+        return run_update_mode(args)
 
     torch.set_num_threads(1)
     args.code_hashes = h.code_hashes(CODE_FILES)

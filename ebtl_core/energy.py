@@ -43,23 +43,52 @@ def energy_regularization_loss(
 class EnergyRegularization:
     """The teacher's energy loss as a loss term of the PPO update (``methods.base.LossTerm``):
     lambda * L_energy over ``energy.batch`` states drawn per minibatch from the ID set (the ring's
-    most recent ``in_frames``, fixed at the start of each update) and from the fixed OOD set."""
+    most recent ``in_frames``, fixed at the start of each update) and from the fixed OOD set.
+
+    In ``ppo.ppo_update`` the drawn states ride along in the minibatch's forward (``extra_inputs``:
+    the ID and OOD rows, as network inputs computed once per update); called without their logits
+    (a population's update), ``extra_loss`` runs its own forward of them through ``net.logits``.
+    The draws are the same either way: 2 ``randint`` per minibatch, ID first."""
 
     def __init__(self, cfg, net, ring, ood_states: torch.Tensor, generator: torch.Generator, device):
         self.cfg, self.net, self.ring, self.ood = cfg, net, ring, ood_states
         self.generator, self.device = generator, device
         self.ids = None
+        self._ids_in = self._ood_in = None   # the ID and OOD sets as network inputs (extra_inputs)
+        self._picked = False
 
     def needs_student_logits(self) -> bool:
         return False
 
     def begin_update(self, global_step: int) -> None:
         self.ids = self.ring.recent(self.cfg.in_frames)
+        self._ids_in = None
 
-    def extra_loss(self, logits, minibatch, global_step):
-        e, ids = self.cfg, self.ids
-        pick_in = torch.randint(len(ids), (e.batch,), generator=self.generator)
-        pick_out = torch.randint(len(self.ood), (e.batch,), generator=self.generator)
-        phi_in = energy_score(self.net.logits(torch.as_tensor(ids[pick_in.numpy()], device=self.device)), e.temperature)
-        phi_out = energy_score(self.net.logits(self.ood[pick_out]), e.temperature)
+    def _draw(self) -> tuple[torch.Tensor, torch.Tensor]:
+        pick_in = torch.randint(len(self.ids), (self.cfg.batch,), generator=self.generator)
+        pick_out = torch.randint(len(self.ood), (self.cfg.batch,), generator=self.generator)
+        return pick_in, pick_out
+
+    def extra_inputs(self, minibatch, global_step) -> torch.Tensor:
+        """This minibatch's ID and OOD states (drawn now), as rows of ``net.inputs``."""
+        if self._ids_in is None:
+            self._ids_in = self.net.inputs(torch.as_tensor(self.ids, device=self.device))
+        if self._ood_in is None:
+            self._ood_in = self.net.inputs(self.ood)
+        pick_in, pick_out = self._draw()
+        self._picked = True
+        return torch.cat([self._ids_in[pick_in.to(self.device)], self._ood_in[pick_out.to(self.device)]])
+
+    def extra_loss(self, logits, minibatch, global_step, extra_logits=None):
+        e = self.cfg
+        if extra_logits is None:  # no ride in the update's forward: draw and run our own
+            if self._picked:
+                raise RuntimeError("EnergyRegularization: extra_inputs drew states whose logits did not come back")
+            pick_in, pick_out = self._draw()
+            phi_in = energy_score(self.net.logits(torch.as_tensor(self.ids[pick_in.numpy()], device=self.device)),
+                                  e.temperature)
+            phi_out = energy_score(self.net.logits(self.ood[pick_out]), e.temperature)
+        else:
+            self._picked = False
+            phi_in, phi_out = energy_score(extra_logits, e.temperature).split(e.batch)
         return e.weight * energy_regularization_loss(phi_in, phi_out, e.m_in, e.m_out)

@@ -31,6 +31,22 @@ class ActorCritic(nn.Module):
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.policy_head(self.trunk(obs))
 
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """The trunk's parameter-free input transform of a batch of observations, what
+        :meth:`from_inputs` reads: a trunk with ``prepare`` / ``body`` (the dense trunks: the flat
+        float vector; Overcooked's: with its 29 added features) computes it once for a whole update
+        batch instead of in every minibatch; other trunks get the observation itself."""
+        prepare = getattr(self.trunk, "prepare", None)
+        return obs if prepare is None else prepare(obs)
+
+    def from_inputs(self, x: torch.Tensor, value_rows: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``forward`` of rows of :meth:`inputs` (the same numbers: ``forward(obs)`` is
+        ``from_inputs(inputs(obs))``). ``value_rows``: the value head reads only the first that many
+        rows (the PPO update appends rows that only a loss term's logits need)."""
+        body = getattr(self.trunk, "body", None)
+        h = self.trunk(x) if body is None else body(x)
+        return self.policy_head(h), self.value_head(h if value_rows is None else h[:value_rows]).squeeze(-1)
+
     def encoder_parameters(self) -> list[nn.Parameter]:
         """What fine-tuning freezes (``transfer.finetune.freeze_trunk``): the shared trunk."""
         return list(self.trunk.parameters())
@@ -145,6 +161,12 @@ class MLPTrunk(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.layers(obs.float())
 
+    def prepare(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.float()
+
+    def body(self, x: torch.Tensor) -> torch.Tensor:
+        return self.layers(x)
+
 
 class OvercookedTrunk(nn.Module):
     """The Overcooked observation plus where things are relative to the agent, then the MLP trunk.
@@ -199,9 +221,17 @@ class OvercookedTrunk(nn.Module):
         faced = cnt[torch.arange(b, device=obs.device), cell.clamp(max=q - 1)] * faces[:, None]
         return torch.cat([offset.flatten(1), present, faced, faces[:, None].to(obs.dtype)], 1)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def prepare(self, obs: torch.Tensor) -> torch.Tensor:
+        """The dense layers' input: the observation and its 29 features (no parameters, so the PPO
+        update computes it once per batch, not in every minibatch: ``ActorCritic.inputs``)."""
         obs = obs.float()
-        return self.mlp(torch.cat([obs, self.relational(obs)], 1))
+        return torch.cat([obs, self.relational(obs)], 1)
+
+    def body(self, x: torch.Tensor) -> torch.Tensor:
+        return self.mlp.layers(x)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(self.prepare(obs))
 
 
 ARCHS = ("auto", "grid_conv", "towers", "mlp", "overcooked")

@@ -166,10 +166,12 @@ _STATS = tuple(UpdateStats.__dataclass_fields__)
 
 
 def minibatch_loss(loss_fn: PPOLoss, out: dict[str, torch.Tensor], mb: Mapping[str, torch.Tensor], terms,
-                   logits: torch.Tensor | None, global_step: int, zero: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                   logits: torch.Tensor | None, global_step: int, zero: torch.Tensor,
+                   extra_logits: dict[int, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """One minibatch's scalar loss from the PPO loss's outputs ``out`` and the loss terms (``logits``:
-    the student's, with grad, for terms that need them), and its statistics row (detached, in
-    ``UpdateStats`` order)."""
+    the student's, with grad, for terms that need them; ``extra_logits``: term index -> the logits
+    of the rows its ``extra_inputs`` gave), and its statistics row (detached, in ``UpdateStats``
+    order)."""
     loss_objective = out["loss_objective"].mean()
     loss_entropy = out["loss_entropy"].mean()
     if "loss_critic" in out:
@@ -178,8 +180,11 @@ def minibatch_loss(loss_fn: PPOLoss, out: dict[str, torch.Tensor], mb: Mapping[s
     else:  # vf_coef = 0: no critic term at all
         loss_critic, loss = zero, loss_objective + loss_entropy
     extra = None
-    for term in terms:
-        part = term.extra_loss(logits, mb, global_step)
+    for i, term in enumerate(terms):
+        if extra_logits and i in extra_logits:
+            part = term.extra_loss(logits, mb, global_step, extra_logits=extra_logits[i])
+        else:
+            part = term.extra_loss(logits, mb, global_step)
         if part is not None:
             extra = part if extra is None else extra + part
     if extra is not None:
@@ -218,7 +223,15 @@ def ppo_update(loss_fn: PPOLoss, optimizer: torch.optim.Optimizer, net: ActorCri
     advantage, value_target, state_value, value_weight (+ whatever the loss terms read).
     ``terms`` are loss terms (``methods.base.LossTerm``: the method, the energy regularisation);
     each minibatch adds, in order, every ``term.extra_loss(logits, minibatch, global_step)`` that is
-    not None, ``logits`` being the student's (with grad) when some term needs them.
+    not None, ``logits`` being the student's (with grad, the PPO loss's own) when some term needs
+    them.
+
+    One forward per minibatch: the network's parameter-free input transform (``net.inputs``: the
+    Overcooked features) is computed once for the whole batch; rows a term asks for
+    (``extra_inputs``: the energy loss's ID and OOD states) are appended to the minibatch's rows,
+    their logits handed to that term (the value head reads the minibatch's rows only). Forward
+    values are those of separate forwards, bit for bit (dense layers are row-wise); the gradients
+    differ from separate forwards in the last bits (one sum over all rows).
 
     The statistics are kept as tensors and read once per update (one sync, not seven per
     minibatch), then averaged in Python floats in minibatch order."""
@@ -226,16 +239,30 @@ def ppo_update(loss_fn: PPOLoss, optimizer: torch.optim.Optimizer, net: ActorCri
     for term in terms:
         term.begin_update(global_step)
     want_logits = any(t.needs_student_logits() for t in terms)
+    asks = [(i, t.extra_inputs) for i, t in enumerate(terms) if getattr(t, "extra_inputs", None) is not None]
     params = [p for p in net.parameters() if p.requires_grad]
     zero = torch.zeros((), device=batch["action"].device)
+    inputs = net.inputs(batch["observation"])
+    key = "observation"
+    if inputs is not batch["observation"]:
+        batch, key = {**batch, "net_input": inputs}, "net_input"
     rows: list[torch.Tensor] = []
     for _ in range(cfg.epochs):
         for mb in epoch_minibatches(batch, cfg, generator):
-            out = loss_fn(net, mb)
-            # a second student forward, as the ClipPPOLoss path had: reusing the loss's logits would
-            # save it but sums the trunk's gradient in another order (not bit-identical)
-            logits = net.logits(mb["observation"]) if want_logits else None
-            loss, row = minibatch_loss(loss_fn, out, mb, terms, logits, global_step, zero)
+            x = mb[key]
+            n = x.shape[0]
+            extra = [(i, rows_i) for i, ask in asks if (rows_i := ask(mb, global_step)) is not None]
+            if extra:
+                x = torch.cat([x, *(r for _, r in extra)])
+            logits, value = net.from_inputs(x, value_rows=n)
+            extra_logits = None
+            if extra:
+                parts = logits[n:].split([r.shape[0] for _, r in extra])
+                extra_logits = {i: part for (i, _), part in zip(extra, parts)}
+                logits = logits[:n]
+            out = loss_fn.from_outputs(logits, value, mb)
+            loss, row = minibatch_loss(loss_fn, out, mb, terms, logits if want_logits else None, global_step, zero,
+                                       extra_logits)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.max_grad_norm is not None:

@@ -241,25 +241,52 @@ class StudentCrossEntropy(LossTerm):
         return -0.3 * terms.sum(-1).mean()
 
 
-@pytest.mark.parametrize("with_term", [False, True])
-def test_lean_update_equals_clipppoloss_update(with_term):
-    """Whole updates (2 epochs of shuffled minibatches, a partial last one, Adam): the same
-    parameters, Adam state and statistics as the ClipPPOLoss update, bit for bit."""
-    c = cfg(epochs=2, minibatch_size=24, normalize_advantage=True)
+def _twin_updates(c, terms, updates=3):
+    """(ClipPPOLoss reference update stats, ppo_update stats, the two nets, ppo_update's forward count)
+    over ``updates`` updates of twin grid_conv nets."""
     nets, opts = [], []
     for _ in range(2):
         torch.manual_seed(5)
         nets.append(build_actor_critic("grid_conv", (9, 9, 3), 7))
         opts.append(torch.optim.Adam(nets[-1].parameters(), lr=1e-3))  # single-tensor, the old optimizer
-    terms = [StudentCrossEntropy()] if with_term else []
-    for update in range(3):
+    forwards = []
+    nets[1].policy_head.register_forward_hook(lambda *_: forwards.append(1))
+    for update in range(updates):
         batch = random_batch(nets[0], 60, 10 + update)
         expected = reference_update(reference_loss(nets[0], c), opts[0], nets[0], batch, c,
                                     torch.Generator().manual_seed(update), terms)
         stats = ppo_update(PPOLoss(c), opts[1], nets[1], batch, c, torch.Generator().manual_seed(update), terms)
-        assert stats.as_dict() == expected
+    return expected, stats, nets, len(forwards)
+
+
+def test_lean_update_equals_clipppoloss_update():
+    """Whole updates (2 epochs of shuffled minibatches, a partial last one, Adam): the same
+    parameters, Adam state and statistics as the ClipPPOLoss update, bit for bit."""
+    c = cfg(epochs=2, minibatch_size=24, normalize_advantage=True)
+    expected, stats, nets, _ = _twin_updates(c, [])
+    assert stats.as_dict() == expected
     assert all(torch.equal(a, b) for a, b in zip(nets[0].parameters(), nets[1].parameters()))
-    assert (stats.loss_extra != 0.0) == with_term
+
+
+def test_a_term_on_the_students_logits_reads_the_losss_own_in_one_forward():
+    """A term that needs the student's logits (kickstarting) gets the PPO loss's own: one forward
+    per minibatch (the reference runs a second one for the term). The update then sums the trunk's
+    gradient in one pass instead of two, so it matches the two-forward update to rounding only."""
+    c = cfg(epochs=2, minibatch_size=24, normalize_advantage=True)
+    seen = []
+
+    class Check(StudentCrossEntropy):
+        def extra_loss(self, logits, minibatch, global_step):
+            seen.append(logits.requires_grad)
+            return super().extra_loss(logits, minibatch, global_step)
+
+    expected, stats, nets, forwards = _twin_updates(c, [Check()])
+    assert forwards == 3 * 2 * 3                      # updates x epochs x minibatches (60 rows / 24)
+    assert seen and all(seen)
+    assert stats.loss_extra != 0.0
+    assert stats.as_dict() == pytest.approx(expected, rel=1e-5, abs=1e-7)
+    for a, b in zip(nets[0].parameters(), nets[1].parameters()):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-6)
 
 
 def test_foreach_adam_steps_equal_single_tensor_adam():
@@ -349,3 +376,84 @@ def test_loss_from_given_outputs_equals_the_loss_with_its_own_forward():
                       [p.grad.clone() for p in net.parameters()]))
     assert all(torch.equal(a, b) for a, b in zip(grads[0][0], grads[1][0]))
     assert all(torch.equal(a, b) for a, b in zip(grads[0][1], grads[1][1]))
+
+
+def _overcooked_batch(net, size: int, seed: int) -> dict[str, torch.Tensor]:
+    """A batch of real Simple Room observations (random play of the numpy engine) for ``net``."""
+    from ebtl_core.envs.overcooked import OvercookedBatched, OvercookedConfig
+    env = OvercookedBatched(OvercookedConfig(layout="simple", ingredients=["onion", "tomato", "fish"],
+                                             recipes=["onion", "tomato"], shaping_horizon=0, num_envs=8), seed=seed)
+    rng = np.random.default_rng(seed)
+    obs = [env.reset()[0]]
+    while len(obs) * 8 < size:
+        obs.append(env.step(rng.integers(0, 6, 8))[0])
+    obs = torch.as_tensor(np.concatenate(obs)[:size])
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.ones(size, 6, dtype=torch.bool)
+    with torch.no_grad():
+        logits, value = net(obs)
+        logp = masked_log_probs(logits, mask)
+    action = torch.multinomial(logp.exp(), 1, generator=g).squeeze(-1)
+    return {"observation": obs, "action_mask": mask, "action": action,
+            "action_log_prob": logp.gather(-1, action[:, None]).squeeze(-1) + 0.4 * torch.randn(size, generator=g),
+            "advantage": torch.randn(size, generator=g), "value_target": value + torch.randn(size, generator=g),
+            "state_value": value, "value_weight": torch.ones(size)}
+
+
+def test_overcooked_update_computes_its_features_once_and_the_energy_states_ride_in_one_forward():
+    """The Overcooked network's 29 parameter-free features: once per update batch (and once per
+    energy set), not per minibatch; the energy loss's ID and OOD states go through the minibatch's
+    forward. Against the update with a forward per minibatch and the term's own two forwards (what
+    a population's update still does): the same draws and the same statistics to rounding, the same
+    parameters to rounding."""
+    from ebtl_core.energy import EnergyRegularization
+    from ebtl_core.nets import OvercookedTrunk
+    from ebtl_core.ppo import epoch_minibatches, minibatch_loss
+    from ebtl_core.states import StateRing
+
+    c = cfg(epochs=2, minibatch_size=64, gamma=0.99)
+    e = SimpleNamespace(in_frames=150, batch=16, temperature=1.0, m_in=12.0, m_out=14.0, weight=0.1)
+    runs = []
+    for batched in (True, False):
+        torch.manual_seed(7)
+        net = build_actor_critic("overcooked", (182,), 6)
+        batch = _overcooked_batch(net, 160, 0)
+        ring = StateRing(200, (182,), np.float32)
+        ring.add(batch["observation"].numpy())
+        ood = _overcooked_batch(net, 40, 1)["observation"]
+        gen = torch.Generator().manual_seed(3)
+        term = EnergyRegularization(e, net, ring, ood, gen, torch.device("cpu"))
+        calls = {"features": 0, "forwards": 0}
+        real = OvercookedTrunk.relational
+
+        def counted(self, obs, real=real):
+            calls["features"] += 1
+            return real(self, obs)
+        net.policy_head.register_forward_hook(lambda *_: calls.__setitem__("forwards", calls["forwards"] + 1))
+        opt = make_optimizer(net, c)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(OvercookedTrunk, "relational", counted)
+            if batched:
+                stats = ppo_update(PPOLoss(c), opt, net, batch, c, gen, [term])
+            else:  # the update before: the network's own forward per minibatch, the term's own forwards
+                loss_fn, rows, zero = PPOLoss(c), [], torch.zeros(())
+                term.begin_update(0)
+                for _ in range(c.epochs):
+                    for mb in epoch_minibatches(batch, c, gen):
+                        loss, row = minibatch_loss(loss_fn, loss_fn(net, mb), mb, [term], None, 0, zero)
+                        opt.zero_grad(set_to_none=True)
+                        loss.backward()
+                        opt.step()
+                        rows.append(row)
+                from ebtl_core.ppo import average_stats
+                stats = average_stats(rows)
+        runs.append((stats, net, calls, gen.initial_seed(), torch.randint(10**9, (1,), generator=gen).item()))
+    (new, net_new, calls_new, _, next_new), (old, net_old, calls_old, _, next_old) = runs
+    minibatches = 2 * 3                                # epochs x ceil(160 / 64)
+    assert calls_new == {"features": 3, "forwards": minibatches}          # batch, ID set, OOD set; one forward each
+    assert calls_old == {"features": 3 * minibatches, "forwards": 3 * minibatches}
+    assert next_new == next_old                                         # the same draws, in the same order
+    assert new.loss_extra > 0
+    assert new.as_dict() == pytest.approx(old.as_dict(), rel=1e-5, abs=1e-7)
+    for a, b in zip(net_new.parameters(), net_old.parameters()):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-6)

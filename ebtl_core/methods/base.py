@@ -78,9 +78,17 @@ class LossTerm:
     def begin_update(self, global_step: int) -> None:
         """Called once before each update's minibatches (after the batch was collected)."""
 
+    def extra_inputs(self, minibatch: dict[str, torch.Tensor], global_step: int) -> torch.Tensor | None:
+        """Rows of network inputs (``ActorCritic.inputs`` of observations) whose student logits this
+        term's loss needs besides the minibatch's, or None. The update runs them through the same
+        forward as the minibatch (one forward and backward, not one per term) and hands their
+        logits to ``extra_loss`` as ``extra_logits``."""
+        return None
+
     def extra_loss(self, logits: torch.Tensor | None, minibatch: dict[str, torch.Tensor], global_step: int) -> torch.Tensor | None:
         """A scalar to add to the minibatch loss, or None. ``logits`` are the student's (with grad)
-        when ``needs_student_logits()``, else None."""
+        when ``needs_student_logits()``, else None. A term whose ``extra_inputs`` gave rows is
+        called with ``extra_logits=`` their logits (with grad) as well."""
         return None
 
 
