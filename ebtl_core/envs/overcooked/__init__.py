@@ -31,9 +31,12 @@ The package, one module per concern:
 * :mod:`.engine` -- :class:`OvercookedBatched`, the :class:`ebtl_core.envs.base.BatchedEnv` over N
   copies, all state in numpy arrays ``[N, ...]`` and the transition a handful of table look-ups (no
   Python loop over copies in ``step``), built by :func:`make_batched`;
+* :mod:`.torch_engine` -- :class:`~.torch_engine.OvercookedTorch`, the same engine on torch tensors on a
+  device (training on a GPU; ``EnvFamily.make_on_device``), step for step the numpy engine's;
 * :mod:`.gym_env` -- :class:`OvercookedGymEnv`, a single-copy gymnasium view (the batched env with N=1);
 * :mod:`.render` -- :func:`render_text` and :func:`render_rgb`;
-* :mod:`.testing` -- :func:`~.testing.set_copy_state`, puts a copy into a chosen state (tests, debugging).
+* :mod:`.testing` -- :func:`~.testing.set_copy_state`, ``OvercookedBatched.set_copy_state`` as a function
+  (tests, debugging).
 
 Everything public is importable from ``ebtl_core.envs.overcooked`` itself.
 docs/overcooked.md has the mechanics, every decision, the exact observation layout and throughput.

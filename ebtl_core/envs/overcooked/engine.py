@@ -12,11 +12,14 @@ from ebtl_core.envs.overcooked.rules import (
     _COUNTER_ONEHOT,
     _DISH_ON_COUNTER,
     _EMPTY,
+    _FULL,
     _NCODE,
     _NFULL,
+    _NHELD,
     _NOTHING,
     _NPART,
     _NPS,
+    _PARTIAL,
     _STATION_CODE,
     DIRECTIONS,
     EV_DELIVER_RIGHT,
@@ -30,10 +33,38 @@ from ebtl_core.envs.overcooked.rules import (
     NUM_COUNTER_CHANNELS,
     R_DISH,
     STATION_NAMES,
+    _code,
     _pot_comp,
     _tables,
     _tail_table,
 )
+
+
+def _parse_held(held) -> int:
+    if isinstance(held, (int, np.integer)):
+        if not 0 <= held < _NHELD:
+            raise ValueError(f"held code out of range: {held}")
+        return int(held)
+    if isinstance(held, str):
+        if held in ("nothing", "none", ""):
+            return 0
+        if held in INGREDIENTS:
+            return 1 + INGREDIENTS.index(held)
+        if held == "dish":
+            return 4
+        if held.endswith("_soup") and held[:-5] in INGREDIENTS:
+            comp = [0, 0, 0]
+            comp[INGREDIENTS.index(held[:-5])] = 3
+            return 5 + _FULL.index(tuple(comp))
+        raise ValueError(f"unknown held item {held!r}")
+    comp = tuple(int(x) for x in held)  # soup contents (onion, tomato, fish)
+    return 5 + _FULL.index(comp)
+
+
+def _dir_index(facing) -> int:
+    if isinstance(facing, str):
+        return DIRECTIONS.index(facing)
+    return int(facing)
 
 
 _REC_BUF = 64  # recipe draws buffered per copy (refilled from the copy's own generator)
@@ -126,7 +157,9 @@ class OvercookedBatched:
         self._rec_buf[i] = self._recipe_ids[self._gens[i].integers(0, len(self._recipe_ids), _REC_BUF)]
         self._rec_ptr[i] = 0
 
-    def _reset_rows(self, rows: np.ndarray) -> None:
+    def _draw_resets(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The new episodes of ``rows``, drawn from their generators: (station cells [R, m], start
+        floor index, facing, recipe id)."""
         F, Q = self._F, self._Q
         u = np.stack([self._gens[i].random(Q + 3) for i in rows])
         m = len(self._stations)
@@ -140,6 +173,11 @@ class OvercookedBatched:
             facing = np.zeros(len(rows), np.intp)
         R = len(self._recipe_ids)
         recipe = self._recipe_ids[np.minimum((u[:, Q + 2] * R).astype(np.intp), R - 1)]
+        return cells, pos, facing, recipe
+
+    def _reset_rows(self, rows: np.ndarray) -> None:
+        Q = self._Q
+        cells, pos, facing, recipe = self._draw_resets(rows)
         self._counter[rows, :Q] = _EMPTY
         self._counter[rows[:, None], cells] = self._station_codes
         self._pos[rows] = pos
@@ -323,14 +361,73 @@ class OvercookedBatched:
             "episode_step": self._t_ep,
         }
 
-    def set_copy_state(self, i: int, **fields) -> np.ndarray:
+    def set_copy_state(
+        self,
+        i: int,
+        *,
+        agent: tuple[int, int] | None = None,
+        facing: str | int | None = None,
+        held: str | int | tuple[int, int, int] | None = None,
+        pot: tuple[int, int, int] | None = None,
+        pot_timer: int | None = None,
+        recipe: str | None = None,
+        stations: dict[str, tuple[int, int]] | None = None,
+        dishes_on_counters: list[tuple[int, int]] | None = None,
+    ) -> np.ndarray:
         """Overwrite parts of copy ``i``'s state (tests, debugging); returns the new observation batch.
 
-        The fields and their meaning: :func:`ebtl_core.envs.overcooked.testing.set_copy_state`.
+        ``pot`` is the contents (onion, tomato, fish); a full pot is cooking with ``pot_timer`` steps
+        done (default 0) and is done once ``pot_timer >= cook_time``. ``stations`` moves the named
+        stations (a station already on the target cell swaps places); ``dishes_on_counters`` replaces
+        the dishes lying on counters.
         """
-        from ebtl_core.envs.overcooked.testing import set_copy_state
-
-        return set_copy_state(self, i, **fields)
+        if self._needs_reset:
+            raise RuntimeError("call reset() before set_copy_state()")
+        lay = self.layout
+        code = int(self._code[i])
+        h, ps, rec = code // 3 // _NPS, code // 3 % _NPS, code % 3
+        if agent is not None:
+            self._pos[i] = lay.floor.index(tuple(agent))
+        if facing is not None:
+            self._facing[i] = _dir_index(facing)
+        if held is not None:
+            h = _parse_held(held)
+        if recipe is not None:
+            rec = INGREDIENTS.index(recipe)
+        if pot is not None or pot_timer is not None:
+            comp = tuple(int(x) for x in pot) if pot is not None else _pot_comp(ps)
+            timer = int(pot_timer) if pot_timer is not None else 0
+            if sum(comp) < 3:
+                ps, timer = _PARTIAL.index(comp), 0
+            else:
+                j = _FULL.index(comp)
+                timer = min(timer, self.config.cook_time)
+                ps = _NPART + j + (_NFULL if timer >= self.config.cook_time else 0)
+            self._timer[i] = timer
+        self._code[i] = _code(h, ps, rec)
+        cidx = {cell: q for q, cell in enumerate(lay.counters)}
+        if stations:
+            for name, cell in stations.items():
+                code_s = _STATION_CODE[name]
+                where = np.flatnonzero(self._counter[i, : self._Q] == code_s)
+                if where.size == 0:
+                    raise ValueError(f"station {name!r} is not in this kitchen")
+                q_new = cidx[tuple(cell)]
+                q_old = int(where[0])
+                self._counter[i, q_old], self._counter[i, q_new] = self._counter[i, q_new], code_s
+                if self._counter[i, q_old] == _DISH_ON_COUNTER:
+                    self._counter[i, q_old] = _EMPTY
+        if dishes_on_counters is not None:
+            row = self._counter[i, : self._Q]
+            row[row == _DISH_ON_COUNTER] = _EMPTY
+            for cell in dishes_on_counters:
+                q = cidx[tuple(cell)]
+                if row[q] != _EMPTY:
+                    raise ValueError(f"cell {cell} holds a station")
+                row[q] = _DISH_ON_COUNTER
+        self._n_dish[i] = int(np.sum(self._counter[i, : self._Q] == _DISH_ON_COUNTER))
+        self._refresh_counter_feat(np.array([i]))
+        return self._observe()
 
     def observe(self) -> tuple[np.ndarray, dict[str, Any]]:
         """The current observation batch and state info (no step taken)."""

@@ -33,6 +33,13 @@ def gym_env(seed: int | None = None, render_mode: str | None = None, **fields):
     return OvercookedGymEnv(OvercookedConfig(**{"num_envs": 1, **fields}), seed=seed, render_mode=render_mode)
 
 
+def make_on_device(config: OvercookedConfig, seed: int, device):
+    """The engine on torch tensors on ``device`` (:class:`~.torch_engine.OvercookedTorch`: the same
+    data as ``make_batched``; imported here so that the family record needs no torch)."""
+    from ebtl_core.envs.overcooked.torch_engine import OvercookedTorch
+    return OvercookedTorch(config, seed=seed, device=device)
+
+
 def _tasks() -> dict[str, dict]:
     """The teachers' source tasks and the three transfer setups of the paper, per layout. Shaping is
     off (shaping_horizon 0: the sparse delivery reward only); pass shaping_horizon to gymnasium.make."""
@@ -68,5 +75,5 @@ def describe(fields: dict) -> str:
 FAMILY = EnvFamily(
     name="overcooked", config=OvercookedConfig, make_batched=make_batched, episode_limit_field="episode_length",
     label=label, tasks=_tasks(), gym_entry_point="ebtl_core.envs.overcooked.family:gym_env",
-    render_text=render_text, default_arch="mlp", legend=LEGEND, describe=describe,
+    render_text=render_text, default_arch="mlp", legend=LEGEND, describe=describe, make_on_device=make_on_device,
 )
