@@ -47,9 +47,10 @@ shape: the update's work does not depend on the teacher's weights), interleaved 
 floor**: the matrix products the update cannot avoid (per minibatch and dense layer the forward
 ``addmm``, the weight gradient and, but for the first layer, the input gradient, at the minibatch's
 shapes: the energy rows through the trunk and policy head, the minibatch alone through the value
-head) run back to back as plain ``torch.addmm`` / ``mm`` calls on hot operands. floor / update is
-the share of this machine's sgemm rate for the update's own shapes that the update reaches; the
-2048^3 sgemm rate is printed for scale.
+head) run back to back as plain ``torch.addmm`` / ``mm`` calls: on hot operands (one set, reused:
+in cache) and on cold ones (16 sets cycled, as the update's fresh activations come from memory).
+floor / update is the share of this machine's sgemm rate for the update's own shapes that the
+update reaches; the update's rate is also given against a 2048^3 sgemm in the same process.
 
 The timing, the scratch stores, the SB3 set-up shared with the MiniGrid peer, the options and the
 report tables are ``benchmarks/harness.py``'s.
@@ -201,8 +202,10 @@ def update_case(stack, name: str, seed: int):
     return runner, runner.update_batch(runner.collector().run(runner.net))
 
 
-def gemm_floor(net, minibatch: int, extra_rows: int, minibatches: int):
-    """(callable, GFLOP): the update's unavoidable matrix products as plain calls (see the docstring)."""
+def gemm_floor(net, minibatch: int, extra_rows: int, minibatches: int, sets: int = 1):
+    """(callable, GFLOP): the update's unavoidable matrix products as plain calls (see the docstring);
+    ``sets`` > 1 cycles through that many distinct operand sets (cold: each minibatch's operands come
+    from memory, as the update's fresh activations do, not from cache)."""
     layers = []
     for part, rows in ((net.trunk, minibatch + extra_rows), (net.policy_head, minibatch + extra_rows),
                        (net.value_head, minibatch)):
@@ -210,16 +213,13 @@ def gemm_floor(net, minibatch: int, extra_rows: int, minibatches: int):
             if isinstance(m, nn.Linear):
                 layers.append((rows, m.in_features, m.out_features, bool(layers)))  # no input grad for the first
     g = torch.Generator().manual_seed(0)
-    ops, flops = [], 0
-    for rows, k, n, input_grad in layers:
-        x, w, b, dy = (torch.randn(rows, k, generator=g), torch.randn(n, k, generator=g), torch.randn(n, generator=g),
-                       torch.randn(rows, n, generator=g))
-        ops.append((x, w, b, dy, input_grad))
-        flops += 2 * rows * k * n * (3 if input_grad else 2)
+    flops = sum(2 * rows * k * n * (3 if input_grad else 2) for rows, k, n, input_grad in layers)
+    ops = [[(torch.randn(rows, k, generator=g), torch.randn(n, k, generator=g), torch.randn(n, generator=g),
+             torch.randn(rows, n, generator=g), input_grad) for rows, k, n, input_grad in layers] for _ in range(sets)]
 
     def run():
-        for _ in range(minibatches):
-            for x, w, b, dy, input_grad in ops:
+        for j in range(minibatches):
+            for x, w, b, dy, input_grad in ops[j % sets]:
                 torch.addmm(b, x, w.t())
                 dy.t().mm(x)
                 if input_grad:
@@ -238,7 +238,12 @@ def run_update_mode(args) -> int:
     print(f"CPU: {h.cpu_model()}, torch {torch.__version__}, 1 thread; the PPO update alone, {args.repeats} interleaved "
           f"repeats; load average {loads[0]}", flush=True)
     a = torch.randn(2048, 2048)
-    big = h.best_time(lambda: a.mm(a), 3)
+    a.mm(a)
+    big = float("inf")
+    for _ in range(3):  # CPU time, as everything here
+        t0 = time.process_time()
+        a.mm(a)
+        big = min(big, time.process_time() - t0)
     big_rate = 2 * 2048 ** 3 / big / 1e9
     with contextlib.ExitStack() as stack:
         cases = {}
@@ -249,36 +254,42 @@ def run_update_mode(args) -> int:
             extra = 2 * e.batch if (runner.recipe.kind == "teacher" and e.regularize) else 0
             minibatches = cfg.epochs * -(-cfg.batch_size // cfg.minibatch_size)
             floor, gflop = gemm_floor(runner.net, cfg.minibatch_size, extra, minibatches)
+            cold, _ = gemm_floor(runner.net, cfg.minibatch_size, extra, minibatches, sets=16)
 
             def update(runner=runner, flat=flat):
                 return ppo_update(runner.loss, runner.optimizer, runner.net, flat, runner.recipe.ppo, runner.generator,
                                   runner.terms, runner.step)
-            update(), floor()  # warm-up
-            cases[name] = {"update": update, "floor": floor, "gflop": gflop, "u": [], "f": []}
+            update(), floor(), cold()  # warm-up
+            cases[name] = {"update": update, "floor": floor, "cold": cold, "gflop": gflop, "u": [], "f": [], "c": []}
         for rep in range(args.repeats):
             for name, c in cases.items():
-                for key, fn in (("u", c["update"]), ("f", c["floor"])):
+                for key, fn in (("u", c["update"]), ("f", c["floor"]), ("c", c["cold"])):
                     t0 = time.process_time()
                     fn()
                     c[key].append(time.process_time() - t0)
             loads.append(h.loadavg())
-            print(f"  repeat {rep + 1}: " + "  ".join(f"{n} {c['u'][-1]:.3f}/{c['f'][-1]:.3f} s" for n, c in cases.items())
-                  + f"  (update/floor CPU s; load {loads[-1]})", flush=True)
+            print(f"  repeat {rep + 1}: " + "  ".join(f"{n} {c['u'][-1]:.3f}/{c['f'][-1]:.3f}/{c['c'][-1]:.3f} s"
+                                                     for n, c in cases.items())
+                  + f"  (update / hot floor / cold floor, CPU s; load {loads[-1]})", flush=True)
     rows = {}
     for name, c in cases.items():
-        u, f = min(c["u"]), min(c["f"])
+        u, f, cf = min(c["u"]), min(c["f"]), min(c["c"])
         rows[name] = {"update_cpu_s_best": u, "update_cpu_s_median": float(np.median(c["u"])), "floor_cpu_s_best": f,
-                      "floor_cpu_s_median": float(np.median(c["f"])), "gflop": c["gflop"],
-                      "update_gflops": c["gflop"] / u, "floor_gflops": c["gflop"] / f, "floor_share": f / u,
+                      "cold_floor_cpu_s_best": cf, "gflop": c["gflop"], "update_gflops": c["gflop"] / u,
+                      "floor_gflops": c["gflop"] / f, "cold_floor_gflops": c["gflop"] / cf, "floor_share": f / u,
+                      "cold_floor_share": cf / u, "sgemm_2048_share": c["gflop"] / u / big_rate,
                       "floor_share_median": float(np.median([b / a for a, b in zip(c["u"], c["f"])]))}
-    lines = [f"GEMM floor of the update vs the update (CPU s per update of 9,600 steps x 8 epochs, best of {args.repeats}; "
-             f"2048^3 sgemm {big_rate:.1f} GFLOP/s; load average {min(loads):.2f}-{max(loads):.2f}):", "",
-             "| update | GFLOP | update s (best) | median | floor s (best) | update GFLOP/s | floor GFLOP/s | floor / update (best) | paired median |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = [f"The update against its GEMM floor (CPU s per update of 9,600 steps x 8 epochs, best of {args.repeats}; "
+             f"a 2048^3 sgemm ran at {big_rate:.1f} GFLOP/s; load average {min(loads):.2f}-{max(loads):.2f}):", "",
+             "| update | GFLOP | update s (best) | median | GFLOP/s | hot floor s | GFLOP/s | cold floor s | GFLOP/s "
+             "| hot floor / update | paired median | cold floor / update | update / 2048^3 sgemm |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in rows.items():
         lines.append(f"| {name} | {r['gflop']:.1f} | {r['update_cpu_s_best']:.3f} | {r['update_cpu_s_median']:.3f} | "
-                     f"{r['floor_cpu_s_best']:.3f} | {r['update_gflops']:.1f} | {r['floor_gflops']:.1f} | "
-                     f"{100 * r['floor_share']:.0f}% | {100 * r['floor_share_median']:.0f}% |")
+                     f"{r['update_gflops']:.1f} | {r['floor_cpu_s_best']:.3f} | {r['floor_gflops']:.1f} | "
+                     f"{r['cold_floor_cpu_s_best']:.3f} | {r['cold_floor_gflops']:.1f} | {100 * r['floor_share']:.0f}% | "
+                     f"{100 * r['floor_share_median']:.0f}% | {100 * r['cold_floor_share']:.0f}% | "
+                     f"{100 * r['sgemm_2048_share']:.0f}% |")
     print("\n" + "\n".join(lines))
     if args.json:
         import json
