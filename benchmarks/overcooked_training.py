@@ -362,6 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats < 1:
         ap.error("--repeats must be at least 1")
     if args.update:
+        if args.only:
+            ap.error("--only picks training configs; --update times the four updates (mlp, overcooked, energy, "
+                     "kickstarting) together")
         return run_update_mode(args)
 
     torch.set_num_threads(1)
