@@ -122,6 +122,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                                                      f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
                     "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
+                    "final_is_return": succ is None,  # an env without a success rate (Overcooked): its return
                     "first_09": float(first.iloc[0]) if len(first) else float("nan"),
                     "auroc": stats.auroc(phi[fam], phi[~fam]), "saturation": _nan_if_none(saturation), "saturation_recorded": saturation is not None})
     if not per:
@@ -139,6 +140,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
+        if g["final_is_return"].all():  # not a rate: say so in the cell, the column is shared with MiniGrid
+            row["final source success [95% CI]"] = f"return {row['final source success [95% CI]']}"
         if frame["saturation"].notna().any() or not frame["saturation_recorded"].all():
             # a network without a tanh head (towers) shows "–"; a teacher that predates the metric "not recorded"
             recorded = g["saturation_recorded"].astype(bool)
@@ -156,7 +159,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         rows.append(row)
     sec.rows, sec.body = rows, (_table(rows, list(rows[0])) +
                                 "\nFinal source success: the last evaluation's success rate (episodes of the teacher alone "
-                                "on its source task). AUROC: the probability that a familiar target state scores a higher phi "
+                                "on its source task); 'return' where the env has no success rate (Overcooked: the "
+                                "evaluation's mean return, 20 per correct delivery). AUROC: the probability that a familiar target state scores a higher phi "
                                 "than an unfamiliar one, over the teacher's labelled random-policy target states "
                                 "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval. "
                                 "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
