@@ -146,3 +146,39 @@ def test_killed_transfer_resumes_to_the_same_rows(pg):
         assert ka[cols].equals(kb[cols])
         for _, row in store.checkpoints(cut["id"]).iterrows():
             store.verify_checkpoint(row)
+
+
+def test_a_database_copied_on_the_server_gets_its_own_id_and_artifacts(tmp_path, monkeypatch):
+    """CREATE DATABASE ... TEMPLATE keeps the database id inside; the copy's first writing open sees
+    another database (its oid) while the original still exists, and re-keys itself, as a SQLite file
+    copied with cp does (tests/test_hardening.py); the original keeps its id."""
+    import sqlalchemy as sa
+    from sqlalchemy.engine import make_url
+
+    from ebtl_core.store import Store
+    url = require_pg()
+    wipe_postgres(url)
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    res = ebtl("teacher", "train", TEACHER, *TINY, "--name", "T", "--db", url)
+    assert res.exit_code == 0, res.output
+    with Store.open(url) as store:
+        original_id = store.database_id
+    copy_url = make_url(url).set(database=make_url(url).database + "_copy").render_as_string(hide_password=False)
+    admin = sa.create_engine(make_url(url).set(database="postgres"), isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.exec_driver_sql(f'DROP DATABASE IF EXISTS "{make_url(copy_url).database}"')
+            conn.exec_driver_sql(f'CREATE DATABASE "{make_url(copy_url).database}" TEMPLATE "{make_url(url).database}"')
+        res = ebtl("transfer", TRANSFER, "--method", "ebtl", "--teacher", "T", *TINY, "--name", "S", "--db", copy_url)
+        assert res.exit_code == 0, res.output
+        assert "is a copy of" in res.output and "an id of its own" in res.output
+        with Store.open(copy_url) as copy, Store.open(url) as original:
+            assert original.database_id == original_id != copy.database_id
+            for row in copy.checkpoints(copy.get_run("T")["id"]).to_dict("records"):
+                assert str(copy.artifacts_dir) in str(copy.verify_checkpoint(row))   # the teacher's files, linked
+        res = ebtl("transfer", TRANSFER, "--method", "none", *TINY, "--name", "S2", "--db", url)
+        assert res.exit_code == 0 and "is a copy of" not in res.output, res.output
+    finally:
+        with admin.connect() as conn:
+            conn.exec_driver_sql(f'DROP DATABASE IF EXISTS "{make_url(copy_url).database}" WITH (FORCE)')
+        admin.dispose()

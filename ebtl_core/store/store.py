@@ -38,9 +38,15 @@ from .records import Records
 from .urls import artifacts_base_dir, resolve_db_url, sha256_file, shown_url, sqlite_file, sqlite_path
 
 
-def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any]) -> bool:
-    """Whether ``recorded`` (the file a database id was minted for) still exists, unchanged, as a file
-    other than ``here``: then the database at ``here`` is a copy of it."""
+def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any], conn: Connection | None = None) -> bool:
+    """Whether ``recorded`` (the file, or PostgreSQL database, a database id was minted for) still
+    exists, unchanged, as another one than ``here``: then the database at ``here`` is a copy of it."""
+    if "oid" in here:  # PostgreSQL: a database of this server with the recorded name and oid
+        if recorded.get("oid") == here["oid"] or conn is None:
+            return False   # the same database (perhaps renamed: its oid stays)
+        still = conn.execute(sa.text("SELECT oid FROM pg_database WHERE datname = :name"),
+                             {"name": recorded.get("database")}).scalar_one_or_none()
+        return still is not None and int(still) == recorded.get("oid")
     if (recorded.get("device"), recorded.get("inode")) == (here["device"], here["inode"]):
         return False
     try:
@@ -186,7 +192,14 @@ class Store(Lifecycle, Records, Queries, Liveness):
     FILE_KEY = "database_file"
 
     def _file_identity(self) -> dict[str, Any] | None:
-        """This SQLite file's identity (path, device, inode); None for other databases."""
+        """This database's identity: a SQLite file's (path, device, inode); a PostgreSQL database's
+        (name, oid: ``CREATE DATABASE ... TEMPLATE`` makes a new oid, a rename keeps it; ``path`` is
+        how messages name it); None for other databases."""
+        if self.engine.dialect.name == "postgresql":
+            with self._read() as conn:
+                name, oid = conn.execute(sa.text(
+                    "SELECT current_database(), oid FROM pg_database WHERE datname = current_database()")).one()
+            return {"path": f"PostgreSQL database {name!r}", "database": str(name), "oid": int(oid)}
         path = sqlite_path(self.url)
         if path is None or not path.exists():
             return None
@@ -210,13 +223,12 @@ class Store(Lifecycle, Records, Queries, Liveness):
         with self._read() as conn:
             text = conn.execute(sa.select(t.c.value).where(t.c.key == self.FILE_KEY)).scalar_one_or_none()
         recorded = from_json(text) if text else None
-        if isinstance(recorded, dict) and (recorded.get("device"), recorded.get("inode")) == (here["device"], here["inode"]):
-            if recorded.get("path") == here["path"]:
-                return   # the common case: one small query
+        if isinstance(recorded, dict) and all(recorded.get(k) == v for k, v in here.items()):
+            return   # the common case: one small query
         with self._write("record the database's file") as conn:
             text = conn.execute(sa.select(t.c.value).where(t.c.key == self.FILE_KEY)).scalar_one_or_none()
             recorded = from_json(text) if text else None
-            if isinstance(recorded, dict) and _is_other_file(recorded, here):
+            if isinstance(recorded, dict) and _is_other_file(recorded, here, conn):
                 self._rekey(conn, recorded, here)
             stored = {"key": self.FILE_KEY, "value": to_json(here)}
             if text is None:
