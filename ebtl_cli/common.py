@@ -145,18 +145,25 @@ def _file_kind(mode: int) -> str:
     return "not a regular file"
 
 
+def _mode_of(out: Path, option: str) -> int | None:
+    """``out``'s file mode, not following a symbolic link; None when nothing is there."""
+    import os
+    try:
+        return os.lstat(out).st_mode
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise UserError(f"{option} {out}: {exc.strerror or exc}") from None
+
+
 def check_out_file(out: Path, option: str = "--out") -> None:
     """An output file a command will write or replace: fine when it does not exist or is a regular file;
     anything else (a directory, a FIFO, a device, a socket, a symbolic link) is refused in one line, so
     no write ever replaces or feeds what is not a plain file."""
-    import os
     import stat
-    try:
-        mode = os.lstat(out).st_mode
-    except FileNotFoundError:
+    mode = _mode_of(out, option)
+    if mode is None:
         return
-    except OSError as exc:
-        raise UserError(f"{option} {out}: {exc.strerror or exc}") from None
     if stat.S_ISDIR(mode):
         raise UserError(f"{option} {out} is a directory; give a file name")
     if not stat.S_ISREG(mode):
@@ -175,12 +182,9 @@ def check_out_dir(out: Path, option: str = "--out", replace: bool = False) -> No
     report writes (index.html, report.md, figures/), so that nothing else in it can be lost."""
     import os
     import stat
-    try:
-        mode = os.lstat(out).st_mode
-    except FileNotFoundError:
+    mode = _mode_of(out, option)
+    if mode is None:
         return
-    except OSError as exc:
-        raise UserError(f"{option} {out}: {exc.strerror or exc}") from None
     if not stat.S_ISDIR(mode):
         raise UserError(f"{option} {out} is {'a file' if stat.S_ISREG(mode) else _file_kind(mode)}, not a directory; "
                         f"give a directory name (it is made if missing)")

@@ -38,11 +38,11 @@ from .records import Records
 from .urls import artifacts_base_dir, resolve_db_url, sha256_file, shown_url, sqlite_file, sqlite_path
 
 
-def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any], conn: Connection | None = None) -> bool:
+def _is_other_file(recorded: Mapping[str, Any], here: Mapping[str, Any], conn: Connection) -> bool:
     """Whether ``recorded`` (the file, or PostgreSQL database, a database id was minted for) still
     exists, unchanged, as another one than ``here``: then the database at ``here`` is a copy of it."""
     if "oid" in here:  # PostgreSQL: a database of this server with the recorded name and oid
-        if recorded.get("oid") == here["oid"] or conn is None:
+        if recorded.get("oid") == here["oid"]:
             return False   # the same database (perhaps renamed: its oid stays)
         still = conn.execute(sa.text("SELECT oid FROM pg_database WHERE datname = :name"),
                              {"name": recorded.get("database")}).scalar_one_or_none()
