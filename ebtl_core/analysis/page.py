@@ -32,6 +32,7 @@ class Section:
     missing: str | None = None
     rows: list[dict] = field(default_factory=list)   # the table, for --format json/csv
     verdicts: list = field(default_factory=list)     # claims.Verdict: the paper's claim, what we measure, the verdict
+    data: dict = field(default_factory=dict)         # what a later item draws from this one's (setups: energy histograms)
 
 
 def _fmt_ci(point, low, high, digits=3) -> str:

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import claims, separation, stats, verdicts
+from ebtl_core.analysis import claims, evalcurves, separation, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.figures import _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
@@ -180,24 +180,25 @@ def _study_to_run(env: str, item: str, family: str | None = None) -> str:
     return "`ebtl study run studies/overcooked/<setup>.yaml`" if family == "overcooked" else "a study with such runs"
 
 
-def _q_text(table: pd.DataFrame, method: str, q, sep: str) -> str:
-    """`` q=0.2`` for a legend: a run's stored quantile, left out where every run of its method in
-    ``table`` has the same one (action advising's -1: the method's name says it)."""
-    if q is None or q != q:
-        return ""
-    own = table.loc[table["method"] == method, "q"].dropna().unique()
-    return "" if len(own) == 1 and q == -1 else f"{sep}q={q:g}"
-
-
-#: the report items an env family's runs fill beyond the curves and energy items (an env family's
-#: record declares no report items yet: docs/architecture.md); a family not named gets only those two
-FAMILY_ITEMS = {"minigrid": ("transfer-grid", "guidance", "regularisation", "heatmap")}
-
-
 def _family(table: pd.DataFrame, env: str) -> str | None:
     """The env family (the runs' stored ``env.family``) of ``env``'s runs."""
     fams = table.loc[table["env"] == env, "family"].dropna().unique()
     return str(fams[0]) if len(fams) else None
+
+
+def family_record(name: str | None):
+    """The env family's record (what its reports show: ``report_items``, ``eval_labels``,
+    ``paper_figures``, ``headline_eval``); a default record where the family is not installed here
+    (a database written with a plugin family): its runs get the curves and energy items."""
+    from ebtl_core.envs import FAMILIES, EnvFamily
+    found = FAMILIES.get(name or "")
+    return found if found is not None else EnvFamily(name=name or "?", config=None, make_batched=None,
+                                                      episode_limit_field="", label=str)
+
+
+def _items(record) -> set[str]:
+    """A family's report items as section ids (``transfer_grid`` and ``transfer-grid`` alike)."""
+    return {item.replace("_", "-") for item in record.report_items}
 
 
 #: where q = -1 (guidance in every state: no threshold) is drawn, left of the q axis's 0
@@ -323,56 +324,40 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     return sec
 
 
-def _curves(store, runs: pd.DataFrame, points: int = 40, key: str = "mean_return"):
-    """Per-run evaluation curves interpolated on a common step grid: (grid, [runs, points])."""
-    evs = [store.evaluations(int(r)) for r in runs["id"]]
-    hi = min(e["step"].max() for e in evs)
-    grid = np.linspace(0, hi, points)
-    ys = []
-    for e in evs:
-        y = e["mean_return"] if key == "mean_return" else e["extra"].map(lambda d: (d or {}).get(key, np.nan))
-        ys.append(np.interp(grid, e["step"].to_numpy(float), pd.to_numeric(y).to_numpy(float)))
-    return grid, np.array(ys)
+def _curve_axes(n_teachers: int, n_keys: int):
+    """(fig, axes[teacher][key]): one evaluation key per teacher, at most 3 teachers a row; several keys,
+    a row per teacher (at most 3 keys: the family's ``eval_labels``)."""
+    if n_keys == 1:
+        fig, flat = _panels(n_teachers, 5.4, 3.6)
+        return fig, [[ax] for ax in flat]
+    plt = _plt()
+    fig, axes = plt.subplots(n_teachers, n_keys, figsize=(5.4 * n_keys, 3.6 * n_teachers), squeeze=False)
+    return fig, [list(row) for row in axes]
 
 
 def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
-    sec = Section("curves", f"Evaluation returns, EBTL vs baselines — {env}", "Fig. 3b/4b" if family == "minigrid" else "Fig. 7",
-                  command=cmd(["report", "curves"]))
+    record = family_record(family)
+    sec = Section("curves", f"Evaluation returns, EBTL vs baselines — {env}",
+                  record.paper_figures.get("curves", "Fig. 3b/4b, 7"), command=cmd(["report", "curves"]))
     t = table[table["env"] == env]
     if t["method"].nunique() < 2:
         sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main', family)}"
         return sec
-    keys = [("mean_return", "shaped return" if family == "overcooked" else "evaluation return (success reward)")]
-    if family == "overcooked":
-        keys += [("sparse_return", "sparse return (deliveries only)"), ("correct_deliveries", "correct deliveries per episode")]
-    plt = _plt()
+    keys = list(record.eval_labels.items())[:3]
     teachers = sorted(t["teacher"].dropna().unique()) or [None]
     names = _teacher_names(store, t)
-    fig, axes = plt.subplots(len(teachers), len(keys), figsize=(5.4 * len(keys), 3.6 * len(teachers)), squeeze=False)
+    fig, axes = _curve_axes(len(teachers), len(keys))
     rows = []
     per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
-    styles = ["-", "--", ":", "-."]
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else t[(t["teacher"] == teacher) | t["teacher"].isna()]
         labelled = []
-        # one curve per (method, q, decay): never pooled across configurations
-        groups = sorted(tt.groupby(["method", "q", "decay", "variant"], dropna=False),
-                        key=lambda kv: (method_order(kv[0][0]), str(kv[0][1:])))
-        seen: dict[str, int] = {}
-        for (method, q, decay, variant), g in groups:
+        for label, method, style, g in evalcurves.configurations(table, tt):   # never pooled across configurations
             sub = runs[runs["id"].isin(g["id"])]
-            label = method_name(method) + _q_text(table, method, q, " ")
-            if len({str(d) for (m, _, d, _), _ in groups if m == method}) > 1 and decay == decay and decay is not None:
-                label += f", decay {decay:.0%}"
-            label += f", {variant}" if variant else ""
-            k = seen.get(method, 0)   # a method's k-th curve: line style, then a marker past the 4 styles
-            ls = styles[k % len(styles)]
-            marker = None if k < len(styles) else ["o", "s", "^", "v", "D", "x"][(k - len(styles)) % 6]
-            seen[method] = k + 1
             for ax, (key, ylabel) in zip(axes[ti], keys):
-                grid, ys = _curves(store, sub, key=key)
+                grid, ys = evalcurves.curves(store, sub, key=key)
                 mean, low, high = stats.curve_band(ys, method=INTERVALS)
-                ax.plot(grid, mean, linestyle=ls, marker=marker, markevery=max(1, len(grid) // 10), markersize=4,
+                ax.plot(grid, mean, **style, markevery=max(1, len(grid) // 10), markersize=4,
                         label=f"{label} ({len(ys)} seeds)", color=color(method))
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
                 ax.set_ylabel(ylabel)
@@ -385,7 +370,10 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
         per_teacher[f"teacher {names[teacher]}" if teacher is not None else "all runs"] = pd.concat(labelled)
         if teacher is not None:
             axes[ti][0].set_title(_panel_title(names[teacher]), fontsize=9)
-        axes[ti][-1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)   # beside, not over
+        if len(keys) > 1:
+            axes[ti][-1].legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)   # beside, not over
+    if len(keys) == 1:   # teachers side by side: one legend under them all
+        _legend_below(fig, [row[0] for row in axes])
     fig.suptitle(f"{env} (mean over seeds, 95% t band)", fontsize=9)
     sec.verdicts = [v for v in (verdicts.most_efficient(per_teacher, lambda c: c["configuration"].iloc[0],
                                                         ["method", "q", "decay", "variant"]),) if v]
@@ -395,13 +383,18 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     return sec
 
 
-def item_energy(store, runs, env, out_dir, cmd) -> Section:
+#: the energy histograms' three parts: label and colour (the energy item and the setups figure)
+ENERGY_PARTS = (("source: teacher's training states", "#1f77b4"), ("target: familiar (shared sub-task)", "#ff7f0e"),
+                ("target: unfamiliar", "#9467bd"))
+
+
+def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Section:
     """One panel per teacher: its training-state scores (source) beside the target states its
     students visited, familiar and unfamiliar; per teacher, how well phi separates the two (AUROC
     over each student run's states, and over the teacher's labelled random-policy OOD set) and the
     source-target divergences."""
-    sec = Section("energy", f"Energy-score distributions, source vs target — {env}", "Fig. 3c/4c, 6",
-                  command=cmd(["report", "energy"]))
+    sec = Section("energy", f"Energy-score distributions, source vs target — {env}",
+                  family_record(family).paper_figures.get("energy", "Fig. 3c/4c, 6"), command=cmd(["report", "energy"]))
     chosen = runs[(runs["env"] == env) & runs["teacher_run_id"].notna()]
     per_teacher: dict[int, dict] = {}
     for run in chosen.to_dict("records"):
@@ -435,12 +428,12 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         phi, fam = np.concatenate(e["phi"]), np.concatenate(e["fam"])
         lo, hi = min(src.min(), phi.min()), max(src.max(), phi.max())
         bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 60)
-        for data, label, c in ((src, "source: teacher's training states", "#1f77b4"),
-                               (phi[fam], "target: familiar (shared sub-task)", "#ff7f0e"),
-                               (phi[~fam], "target: unfamiliar", "#9467bd")):
+        hists = {}
+        for (part, data), (label, c) in zip((("source", src), ("familiar", phi[fam]), ("unfamiliar", phi[~fam])), ENERGY_PARTS):
             if len(data):
-                ax.hist(data, bins=bins, density=True, histtype="stepfilled", alpha=0.25, color=c)
-                ax.hist(data, bins=bins, density=True, histtype="step", lw=1.4, color=c, label=f"{label} (n={len(data):,})")
+                hists[part] = (np.histogram(data, bins=bins, density=True)[0], len(data))
+                ax.stairs(hists[part][0], bins, fill=True, alpha=0.25, color=c)
+                ax.stairs(hists[part][0], bins, lw=1.4, color=c, label=f"{label} (n={len(data):,})")
         name, regularised = flags[tid]
         ax.set_title(textwrap.fill(f"{name} ({'energy-regularised' if regularised else 'plain'} teacher), {len(e['runs'])} runs", 60),
                      fontsize=8)
@@ -454,6 +447,10 @@ def item_energy(store, runs, env, out_dir, cmd) -> Section:
         d_all = divergences(src, phi)
         d_fam = divergences(src, phi[fam]) if fam.any() else None
         d_unf = divergences(src, phi[~fam]) if (~fam).any() else None
+        sec.data[tid] = {"name": name, "regularised": regularised, "edges": bins, "hists": hists, "runs": len(e["runs"]),
+                         "auroc": e["auroc"], "kl": {"target": d_all["kullback_leibler"],
+                                                     "familiar": d_fam["kullback_leibler"] if d_fam else float("nan"),
+                                                     "unfamiliar": d_unf["kullback_leibler"] if d_unf else float("nan")}}
         rows.append({"teacher": name, "energy loss": "yes" if regularised else "no",
                      "AUROC, students' states [95% CI]": _fmt_ci(point, low, high),
                      "runs": len(e["runs"]),
@@ -549,12 +546,12 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
         m, q, v = key[0], key[1], (key[3] if len(key) > 3 else "")
         for teacher, runs_of in g.groupby("teacher", sort=False):
             reg = bool(runs_of["regularised"].iloc[0])
-            grid_x, ys = _curves(store, runs_of)
+            grid_x, ys = evalcurves.curves(store, runs_of)
             mean, low, high = stats.curve_band(ys, method=INTERVALS)
             ax.plot(grid_x, mean, ls="-" if reg else "--", color=palette[teacher],
                     label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
             ax.fill_between(grid_x, low, high, alpha=0.08, color=palette[teacher])
-        title = method_name(m) + _q_text(t, m, q, " ") + (f", decay {key[2]:.0%}" if key[2] == key[2] and t["decay"].nunique() > 1 else "")
+        title = method_name(m) + evalcurves.q_text(t, m, q, " ") + (f", decay {key[2]:.0%}" if key[2] == key[2] and t["decay"].nunique() > 1 else "")
         ax.set_title(textwrap.fill(title + (f", {v}" if v else ""), 50), fontsize=8)
         _steps_axis(ax)
     axes[0].set_ylabel("evaluation return")
@@ -675,7 +672,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
         family = _family(table, env)
-        items = FAMILY_ITEMS.get(family, ())
+        items = _items(family_record(family))
         n = int((transfers["env"] == env).sum())
         if "transfer-grid" in items:
             say(f"{env}: relative transfer performance and guidance")
@@ -683,7 +680,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
-        sections.append(item_energy(store, transfers, env, figs, cmd))
+        sections.append(item_energy(store, transfers, env, figs, cmd, family))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]

@@ -49,6 +49,7 @@ class EnvFamily:
     eval_labels: dict[str, str] = field(default_factory=lambda: {"mean_return": "evaluation return"})
     #                                            evaluation keys the curves plot (mean_return or an extra key) -> label
     paper_figures: dict[str, str] = field(default_factory=dict)  # report item -> the paper figure it reproduces
+    headline_eval: str = "mean_return"          # the evaluation key (of eval_labels) the setups item compares
     grid_shape: Callable[[Any], tuple[int, int]] | None = None  # config -> (height, width) of its grid (heatmaps)
 
     def episode_limit(self, config) -> int:

@@ -27,6 +27,13 @@ def label(config: OvercookedConfig) -> str:
     return name
 
 
+def grid_shape(config: OvercookedConfig) -> tuple[int, int]:
+    """(height, width) of the kitchen's grid."""
+    from ebtl_core.envs.overcooked.layouts import LAYOUTS
+    rows = LAYOUTS[config.layout]
+    return len(rows), len(rows[0])
+
+
 def gym_env(seed: int | None = None, render_mode: str | None = None, **fields):
     """One kitchen as a gymnasium env (what the registered ids build; fields are OvercookedConfig's)."""
     from ebtl_core.envs.overcooked.gym_env import OvercookedGymEnv
@@ -76,4 +83,10 @@ FAMILY = EnvFamily(
     name="overcooked", config=OvercookedConfig, make_batched=make_batched, episode_limit_field="episode_length",
     label=label, tasks=_tasks(), gym_entry_point="ebtl_core.envs.overcooked.family:gym_env",
     render_text=render_text, default_arch="mlp", legend=LEGEND, describe=describe, make_on_device=make_on_device,
+    # the paper's Figs. 6-7: per setup, the energy scores (top) over the correct deliveries (bottom)
+    report_items=("setups", "curves", "energy"),
+    eval_labels={"mean_return": "shaped return", "sparse_return": "sparse return (deliveries only)",
+                 "correct_deliveries": "correct deliveries per episode"},
+    paper_figures={"setups": "Figs. 6-7", "curves": "Fig. 7", "energy": "Fig. 6"},
+    headline_eval="correct_deliveries", grid_shape=grid_shape,
 )
