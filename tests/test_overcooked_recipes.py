@@ -193,3 +193,13 @@ def test_overcooked_trunk_features_are_where_the_stations_are(layout):
         obs, *_ = env.step(rng.integers(0, env.num_actions, env.num_envs))
     assert faced_seen > 0
     assert DIRECTIONS == tuple(deltas)
+
+
+def test_setup_names_and_their_order_by_covariate_shift():
+    """The setups figure's columns: the paper's names, ordered Recipe 2→3, 1→3, Recipe+Layout 2→2 per room."""
+    from ebtl_core.envs.overcooked.family import FAMILY
+    targets = [name for name, fields in FAMILY.tasks.items() if fields.get("source_recipes")]
+    named = sorted((FAMILY.setup(name) for name in targets), key=lambda s: (s[0], s[2]))
+    assert [(room, name) for room, name, _ in named] == [
+        (room, name) for room in ("Ring Room", "Simple Room") for name in ("Recipe 2→3", "Recipe 1→3", "Recipe+Layout 2→2")]
+    assert FAMILY.setup("overcooked-simple-O")[2] == ()   # a teacher's task is no setup

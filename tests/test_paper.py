@@ -113,6 +113,13 @@ grids:
         assert title in md, title
     assert "KL(source \\|\\| target)" in md                            # the source-target divergence per setup
     assert check_html(out / "index.html") >= 2
+    # Figs. 6-7: the setup's energy scores over its correct deliveries, before the per-env items, with C6 and C7
+    setups = md.index("## Energy scores and returns across the transfer setups")
+    assert setups < md.index("## Evaluation returns")
+    assert "Simple Room, Recipe 1→3" in md and "AUC of correct_deliveries" in md
+    assert "(C6)" in md and "(C7)" in md
+    layout = json.loads((out / "figures" / "setups.layout.json").read_text())
+    assert layout == {"panels": 2, "rows": 2, "cols": 1}
 
 
 def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):

@@ -45,3 +45,46 @@ def test_regularisation_says_when_no_baseline_ran_with_both_teachers():
     assert "untested" in v.measured
     block = markdown([v])
     assert "**The paper claims** (C4)" in block and "**We measure**" in block and "docs/results.md#the-papers-claims-measured" in block
+
+
+def _config(method: str, aucs: list[float], finals: list[float]):
+    return method, pd.DataFrame({"seed": range(len(aucs)), "auc": aucs, "final": finals}), None
+
+
+def test_c6_needs_ebtl_above_the_best_other_configuration_in_auc_and_final_value_per_setup():
+    ahead = {"Simple Room, Recipe 1→3, teacher t": {
+        "EBTL": _config("ebtl", [3.0, 3.1, 3.2, 3.05, 3.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
+        "No transfer": _config("none", [1.0, 1.1, 1.2, 1.05, 1.15], [2.0, 2.1, 2.2, 2.05, 2.15]),
+        "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
+    v = verdicts.outperforms_everywhere(ahead)
+    assert v.verdict == "agrees" and "1 of the paper's six setups" in v.measured
+    # the best other configuration is chosen per value: AA's AUC beats EBTL's, no transfer's final does not
+    behind = {"s": {"EBTL": _config("ebtl", [1.0, 1.1, 1.2, 1.05, 1.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
+                    "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
+    assert verdicts.outperforms_everywhere(behind).verdict == "mixed"
+    three = {"s": {k: (m, v.iloc[:3], r) for k, (m, v, r) in ahead["Simple Room, Recipe 1→3, teacher t"].items()}}
+    assert verdicts.outperforms_everywhere(three).verdict == "inconclusive"   # 3 vs 3 seeds: p >= 0.1 at best
+    assert verdicts.outperforms_everywhere({"s": {"No transfer": _config("none", [1.0, 2.0], [1.0, 2.0])}}) is None
+
+
+def test_c7_separation_and_a_kl_that_rises_with_the_shift():
+    separating = {"Simple Room, Recipe 2→3": [0.9, 0.92, 0.91], "Simple Room, Recipe 1→3": [0.8, 0.82, 0.81]}
+    rising = {("Simple Room", True): [((0, 1), "Recipe 2→3", 0.1), ((0, 2), "Recipe 1→3", 0.3), ((1, 0), "Recipe+Layout 2→2", 0.9)]}
+    v = verdicts.bimodal_and_shift(separating, rising)
+    assert v.verdict == "agrees" and "Recipe 2→3 0.100 < Recipe 1→3 0.300 < Recipe+Layout 2→2 0.900" in v.measured
+    falling = {("Simple Room", True): [((1, 0), "Recipe+Layout 2→2", 0.2), ((0, 1), "Recipe 2→3", 0.5)]}
+    assert verdicts.bimodal_and_shift(separating, falling).verdict == "mixed"   # separates; the trend disagrees
+    blurred = {"Simple Room, Recipe 1→3": [0.48, 0.5, 0.47]}
+    one = {("Simple Room", False): [((0, 2), "Recipe 1→3", 0.03)]}
+    v = verdicts.bimodal_and_shift(blurred, one)
+    assert v.verdict == "disagrees" and "one setup, no trend to test" in v.measured
+
+
+def test_c8_reads_the_late_slope_of_action_advising_and_ebtl():
+    falls = {"Ring Room, Recipe 1→3": {"aa": [-0.5, -0.6, -0.55], "ebtl": [0.2, 0.1, 0.3]}}
+    assert verdicts.advising_falls(falls).verdict == "agrees"
+    rises = {"Ring Room, Recipe 1→3": {"aa": [0.5, 0.6, 0.55], "ebtl": [0.2, 0.1, 0.3]}}
+    assert verdicts.advising_falls(rises).verdict == "disagrees"
+    noisy = {"Ring Room, Recipe 1→3": {"aa": [-0.5, 0.6, -0.2], "ebtl": [0.2, 0.1, 0.3]}}
+    assert verdicts.advising_falls(noisy).verdict == "inconclusive"
+    assert verdicts.advising_falls({"Ring Room": {"ebtl": [0.1, 0.2]}}) is None   # no action advising runs

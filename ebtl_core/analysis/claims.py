@@ -35,6 +35,10 @@ CLAIMS = {
           "a higher q gives more correct guidance",
     "C4": "energy regularisation of the teacher helps EBTL (most on Locked Room) and not the baselines",
     "C5": "the separation is insensitive to the energy margins (m_in, m_out): ANOVA / Kruskal-Wallis p > 0.1",
+    "C6": "in all six Overcooked setups EBTL outperforms every baseline in sample efficiency and final return",
+    "C7": "in the recipe shifts the target's energy scores are clearly bimodal (familiar / unfamiliar), and the KL "
+          "divergence between source and target scores grows with the shift (Recipe 2→3, 1→3, Recipe+Layout 2→2)",
+    "C8": "in the Ring Room action advising becomes unstable and falls as training goes on, while EBTL stays stable",
 }
 
 

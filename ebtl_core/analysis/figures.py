@@ -12,9 +12,14 @@ import pandas as pd
 from ebtl_core.methods.registry import BUILTIN
 
 #: one colour per method, the same in every figure
-METHOD_COLORS = dict(zip(BUILTIN, ["#7f7f7f", "#1f77b4", "#9467bd", "#8c564b", "#2ca02c", "#d62728"]))
+METHOD_COLORS = {**dict(zip(BUILTIN, ["#7f7f7f", "#1f77b4", "#9467bd", "#8c564b", "#2ca02c", "#d62728"])),
+                 "ebtl_auto": "#e377c2"}
 METHOD_NAMES = {"none": "No transfer", "aa": "Action advising", "finetune": "Fine-tuning",
-                "ksrl": "Kickstarting", "jsrl": "JumpStart RL", "ebtl": "EBTL"}
+                "ksrl": "Kickstarting", "jsrl": "JumpStart RL", "ebtl": "EBTL", "ebtl_auto": "EBTL-auto"}
+#: the energy histograms' three parts: label and colour (the energy item and the setups figure), in
+#: colours no method has: the setups figure shows both
+ENERGY_PARTS = (("source: teacher's training states", "#17becf"), ("target: familiar (shared sub-task)", "#ff7f0e"),
+                ("target: unfamiliar", "#bcbd22"))
 
 
 

@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import claims, evalcurves, separation, stats, verdicts
+from ebtl_core.analysis import claims, evalcurves, separation, setups, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
-from ebtl_core.analysis.figures import _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
+from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
 from ebtl_core.analysis.frame import GUIDANCE, run_frame
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, run_ref
 from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
@@ -383,11 +383,6 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     return sec
 
 
-#: the energy histograms' three parts: label and colour (the energy item and the setups figure)
-ENERGY_PARTS = (("source: teacher's training states", "#1f77b4"), ("target: familiar (shared sub-task)", "#ff7f0e"),
-                ("target: unfamiliar", "#9467bd"))
-
-
 def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Section:
     """One panel per teacher: its training-state scores (source) beside the target states its
     students visited, familiar and unfamiliar; per teacher, how well phi separates the two (AUROC
@@ -670,9 +665,13 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
     sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
+    energy: dict[str, Section] = {}   # per env: the energy item (its histograms feed the setups figure)
+    across: list[str] = []            # envs of families with the setups item (Overcooked's Figs. 6-7)
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
         family = _family(table, env)
         items = _items(family_record(family))
+        if "setups" in items:
+            across.append(env)
         n = int((transfers["env"] == env).sum())
         if "transfer-grid" in items:
             say(f"{env}: relative transfer performance and guidance")
@@ -680,10 +679,17 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
-        sections.append(item_energy(store, transfers, env, figs, cmd, family))
+        energy[env] = item_energy(store, transfers, env, figs, cmd, family)
+        sections.append(energy[env])
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
+    if across:
+        say(f"the setups figure: {len(across)} setup(s)")
+        first = next(i for i, sec in enumerate(sections) if sec.key in ("curves", "energy") and across[0] in sec.title)
+        sections.insert(first, setups.item_setups(store, table, transfers, across, energy,
+                                                  lambda env: family_record(_family(table, env)), figs, cmd,
+                                                  _teacher_names(store, table)))
     if not teachers.empty:
         say(f"teachers ({len(teachers)}), tables and sensitivity")
         sections.append(item_teachers(store, teachers, cmd))

@@ -185,3 +185,81 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
                    "agrees where every ANOVA and Kruskal-Wallis p-value is above 0.1; disagrees otherwise; vacuous "
                    "where it agrees but no (m_in, m_out) group separates familiar from unfamiliar states (95% t "
                    "interval of its teachers' OOD-set AUROC above 0.5): the test then had no separation to detect")
+
+
+def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
+    """C6: per setup (and teacher), EBTL's best configuration against the best other one, by the
+    headline key's AUC and final value (unpaired permutation tests). ``setups``: name ->
+    configuration label -> (method, per-run values with ``auc`` and ``final``, rows)."""
+    parts, words = [], []
+    for name, configs in setups.items():
+        ours = {k: v for k, v in configs.items() if v[0] == "ebtl"}
+        theirs = {k: v for k, v in configs.items() if v[0] != "ebtl"}
+        if not ours or not theirs:
+            continue
+        for value, what in (("auc", "AUC"), ("final", "final")):
+            best_ours = max(ours, key=lambda k: ours[k][1][value].mean())
+            best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
+            a, b = theirs[best_theirs][1][value], ours[best_ours][1][value]
+            s, p = compare(a, b)
+            words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
+            parts.append(f"{name}: {what} {best_ours} {b.mean():.2f} vs best other ({best_theirs}) {a.mean():.2f} "
+                         f"({p_text(p)}; {len(b)} / {len(a)} seeds)")
+    if not words:
+        return None
+    n = len({p.split(":")[0] for p in parts})
+    return Verdict("C6", "; ".join(parts) + f". {n} of the paper's six setups measured here.", combine(words),
+                   "per setup, for the AUC and for the final value: agrees where EBTL's best configuration is above the "
+                   f"best other configuration (unpaired permutation test, p < {ALPHA}); disagrees where it is below; "
+                   "inconclusive otherwise; the claim's 'all six' holds only where six setups are measured and agree")
+
+
+def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, list[tuple]]) -> Verdict | None:
+    """C7: per setup, whether the energy separates familiar from unfamiliar target states (the AUROC's
+    95% t interval above 0.5); per room and kind of teacher, whether KL(source || target) grows with
+    the shift (``kls``: (room, regularised) -> [(shift key, setup, KL)])."""
+    sep = separates(aurocs, "student run(s)' states")
+    if sep is None:
+        return None
+    parts, words = [sep.measured.rstrip(".")], [sep.verdict]
+    for (room, regularised), entries in kls.items():
+        entries = sorted(entries)
+        if len(entries) < 2:
+            parts.append(f"{room or 'all'} ({'energy' if regularised else 'plain'} teacher): one setup, no trend to test")
+            continue
+        values = [kl for _, _, kl in entries]
+        rises = all(b > a for a, b in zip(values, values[1:]))
+        words.append("agrees" if rises else "disagrees")
+        parts.append(f"{room} ({'energy' if regularised else 'plain'} teacher): KL " +
+                     (" < " if rises else ", ").join(f"{s} {kl:.3f}" for _, s, kl in entries))
+    return Verdict("C7", "; ".join(parts) + ".", combine(words),
+                   "separation as C2 (the AUROC's 95% t interval above 0.5 agrees; holding or below 0.5 disagrees); "
+                   "the trend agrees where KL(source || target) rises strictly from the smallest shift to the largest "
+                   "within a room (one estimate per setup: no interval), disagrees otherwise, untested with one setup")
+
+
+def advising_falls(setups: dict[str, dict[str, list[float]]]) -> Verdict | None:
+    """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
+    half of training (per run, per million steps): AA falls where its slopes' 95% t interval lies
+    below 0; EBTL stays stable where its interval does not."""
+    parts, words = [], []
+    for name, slopes in setups.items():
+        if "aa" not in slopes or len(slopes["aa"]) < 2:
+            continue
+        aa = _mean_ci(slopes["aa"])
+        falls = side(aa[1], aa[2], 0.0) < 0
+        text = f"{name}: action advising's late slope {fmt(*aa)} per 1M steps"
+        stable = True
+        if len(slopes.get("ebtl", [])) >= 2:
+            eb = _mean_ci(slopes["ebtl"])
+            stable = side(eb[1], eb[2], 0.0) >= 0
+            text += f", EBTL's {fmt(*eb)}"
+        words.append("agrees" if falls and stable else "disagrees" if side(aa[1], aa[2], 0.0) > 0 or not stable
+                     else "inconclusive")
+        parts.append(text)
+    if not words:
+        return None
+    return Verdict("C8", "; ".join(parts) + ".", combine(words),
+                   "per Ring Room setup, the least-squares slope of each run's evaluations over the second half of "
+                   "training: agrees where action advising's 95% t interval lies below 0 and EBTL's does not; "
+                   "disagrees where action advising's lies above 0 or EBTL's below; inconclusive otherwise")

@@ -50,6 +50,8 @@ class EnvFamily:
     #                                            evaluation keys the curves plot (mean_return or an extra key) -> label
     paper_figures: dict[str, str] = field(default_factory=dict)  # report item -> the paper figure it reproduces
     headline_eval: str = "mean_return"          # the evaluation key (of eval_labels) the setups item compares
+    # a target task's label -> (room, setup name, shift key: sorts setups from the smallest covariate shift)
+    setup: Callable[[str], tuple[str, str, tuple]] | None = None
     grid_shape: Callable[[Any], tuple[int, int]] | None = None  # config -> (height, width) of its grid (heatmaps)
 
     def episode_limit(self, config) -> int:

@@ -66,6 +66,21 @@ def _tasks() -> dict[str, dict]:
     return out
 
 
+def setup(label: str) -> tuple[str, str, tuple]:
+    """(room, the paper's setup name, shift key) of a target task's label: ``overcooked-simple-OTF-fromO``
+    is ("Simple Room", "Recipe 1→3", ...). The key orders the paper's setups by covariate shift:
+    Recipe 2→3, Recipe 1→3, Recipe+Layout 2→2 (a kitchen without every dispenser)."""
+    parts = label.split("-")
+    room = f"{parts[1].capitalize()} Room" if len(parts) > 1 else label
+    source = next((p[4:] for p in parts if p.startswith("from")), None)
+    layout = any(p.startswith("only") for p in parts)
+    if source is None or len(parts) < 3:
+        return room, label, ()
+    target = parts[2]
+    name = f"Recipe{'+Layout' if layout else ''} {len(source)}→{len(target)}"
+    return room, name, (int(layout), len(target) - len(source))
+
+
 LEGEND = ("# counter  . floor  O/T/F onion/tomato/fish dispenser  P pot  D dish dispenser  S serving station  "
           "d dish on a counter  ^ v < > the agent")
 
@@ -88,5 +103,5 @@ FAMILY = EnvFamily(
     eval_labels={"mean_return": "shaped return", "sparse_return": "sparse return (deliveries only)",
                  "correct_deliveries": "correct deliveries per episode"},
     paper_figures={"setups": "Figs. 6-7", "curves": "Fig. 7", "energy": "Fig. 6"},
-    headline_eval="correct_deliveries", grid_shape=grid_shape,
+    headline_eval="correct_deliveries", grid_shape=grid_shape, setup=setup,
 )

@@ -1,0 +1,155 @@
+"""The paper's Figs. 6-7 across setups: for every transfer setup of a family that declares the
+``setups`` report item (Overcooked), one column: above, the teacher's energy scores of its source
+states beside the target states its students visited (familiar / unfamiliar), with the KL divergence;
+below, the family's headline evaluation key (Overcooked: correct deliveries per episode) per method,
+mean and 95% t band over seeds. At most 3 setups a row. With it, a table per setup and configuration
+(that key's AUC and final value, the seed-paired difference to no transfer) and the verdicts on C6,
+C7 and C8.
+
+It draws the energy item's histograms (``Section.data``) rather than reading every step again."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ebtl_core.analysis import evalcurves, stats, verdicts
+from ebtl_core.analysis.figures import ENERGY_PARTS, _plt, _save, _steps_axis, color
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
+
+#: the p-value column of a configuration against no transfer, paired by seed
+P_PAIRED = "p vs no transfer (paired by seed)"
+
+
+def setup_name(record, env: str) -> tuple[str, str, tuple]:
+    """(room, setup, shift key) of a target env: the family's ``setup`` where it has one, else the env
+    label alone (no shift order: C7's trend is then not tested)."""
+    if record.setup is not None:
+        return record.setup(env)
+    return "", env, ()
+
+
+def _columns(energy: dict[str, Section], table: pd.DataFrame, envs: list[str], record_of) -> list[dict]:
+    """One column per (setup, teacher) with energy histograms, in (room, shift) order."""
+    cols = []
+    for env in envs:
+        room, name, shift = setup_name(record_of(env), env)
+        sec = energy.get(env)
+        teachers = sorted(table.loc[table["env"] == env, "teacher"].dropna().unique())
+        for tid in teachers:
+            data = sec.data.get(int(tid)) if sec is not None else None
+            cols.append({"env": env, "room": room, "setup": name, "shift": shift, "teacher": tid,
+                         "energy": data, "label": f"{room + ', ' if room else ''}{name}"})
+    return sorted(cols, key=lambda c: (c["room"], c["shift"], c["setup"], str(c["teacher"])))
+
+
+def _run_values(store, g: pd.DataFrame, key: str) -> pd.DataFrame:
+    rows = [{"seed": r["seed"], **evalcurves.results(store, int(r["id"]), key)} for r in g.to_dict("records")]
+    return pd.DataFrame(rows, columns=["seed", "auc", "final"])
+
+
+def _slope(store, g: pd.DataFrame, key: str) -> list[float]:
+    """Per run: the least-squares slope of ``key`` over the second half of its evaluations, per
+    million steps (C8's "falls as training goes on")."""
+    out = []
+    for r in g.to_dict("records"):
+        e = evalcurves.series(store.evaluations(int(r["id"])), key).sort_values("step")
+        late = e[e["step"] >= e["step"].max() / 2]
+        if len(late) >= 3:
+            out.append(float(np.polyfit(late["step"].to_numpy(float) / 1e6, late["mean_return"].to_numpy(float), 1)[0]))
+    return out
+
+
+def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str], energy: dict[str, Section],
+                record_of, out_dir, cmd, names: dict) -> Section:
+    """Figs. 6-7 over ``envs`` (the target envs of families with the item); ``energy``: the energy
+    item's section per env; ``record_of(env)``: its family record; ``names``: teacher id -> label."""
+    first = record_of(envs[0])
+    key = first.headline_eval
+    ylabel = first.eval_labels.get(key, key)
+    sec = Section("setups", "Energy scores and returns across the transfer setups",
+                  first.paper_figures.get("setups", "Figs. 6-7"), command=cmd(["report", "setups"]))
+    cols = _columns(energy, table, envs, record_of)
+    if not cols:
+        sec.missing = "needs transfer runs with a teacher in at least one setup"
+        return sec
+    plt = _plt()
+    ncols = min(3, len(cols))
+    nrows = -(-len(cols) // ncols)
+    fig, axes = plt.subplots(2 * nrows, ncols, figsize=(5.2 * ncols, 3.3 * 2 * nrows), squeeze=False)
+    for ax in axes.flat[:]:
+        ax.set_visible(False)
+    fig._ebtl_layout = {"panels": 2 * len(cols), "rows": 2 * nrows, "cols": ncols}
+    rows, c6, c8, c7_sep, c7_kl = [], {}, {}, {}, {}
+    for i, col in enumerate(cols):
+        top, bottom = axes[2 * (i // ncols)][i % ncols], axes[2 * (i // ncols) + 1][i % ncols]
+        top.set_visible(True)
+        bottom.set_visible(True)
+        teacher = names.get(col["teacher"], str(col["teacher"]))
+        e = col["energy"]
+        if e is not None:
+            for part, (label, c) in zip(("source", "familiar", "unfamiliar"), ENERGY_PARTS):
+                if part in e["hists"]:
+                    dens, n = e["hists"][part]
+                    top.stairs(dens, e["edges"], fill=True, alpha=0.25, color=c)
+                    top.stairs(dens, e["edges"], lw=1.3, color=c, label=label)
+            kl = e["kl"]
+            top.set_title(f"{col['label']}\nKL(source || target) {kl['target']:.3f}; familiar {kl['familiar']:.3f}, "
+                          f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
+            c7_sep[f"{col['label']} ({'energy' if e['regularised'] else 'plain'} teacher)"] = e["auroc"]
+            if col["shift"] != ():
+                c7_kl.setdefault((col["room"], e["regularised"]), []).append((col["shift"], col["setup"], kl["target"]))
+        else:
+            top.set_title(f"{col['label']}\n(no step records with phi)", fontsize=8)
+        top.set_xlabel("energy score phi(s)", fontsize=8)
+        top.set_ylabel("density", fontsize=8)
+        tt = table[(table["env"] == col["env"]) & ((table["teacher"] == col["teacher"]) | table["teacher"].isna())]
+        none = _run_values(store, tt[tt["method"] == "none"], key).set_index("seed")
+        per_config = {}
+        for label, method, style, g in evalcurves.configurations(table, tt):
+            sub = runs[runs["id"].isin(g["id"])]
+            grid, ys = evalcurves.curves(store, sub, key=key)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            bottom.plot(grid, mean, **style, markevery=max(1, len(grid) // 10), markersize=4, color=color(method), label=label)
+            bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))
+            vals = _run_values(store, g, key)
+            per_config[label] = (method, vals, g)
+            row = {"setup": col["label"], "teacher": teacher, "configuration": label,
+                   f"AUC of {key} [95% CI]": _fmt_ci(*stats.interval(vals["auc"], "mean", method=INTERVALS)),
+                   f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS))}
+            if method != "none" and len(none):
+                paired = vals.merge(none.reset_index(), on="seed", suffixes=("", "_none"))
+                diff = paired["auc"] - paired["auc_none"]
+                row["AUC − no transfer's, same seed [95% CI]"] = _fmt_ci(*stats.interval(diff, "mean", method=INTERVALS))
+                p = stats.permutation_p(paired["auc_none"], paired["auc"], paired=True)
+                row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
+            else:
+                row["AUC − no transfer's, same seed [95% CI]"] = row[P_PAIRED] = "–"
+            row["seeds"] = len(vals)
+            rows.append(row)
+        c6[f"{col['label']}, teacher {teacher}"] = per_config
+        if col["room"].lower().startswith("ring"):
+            c8[f"{col['label']}, teacher {teacher}"] = {m: _slope(store, g, key) for _, (m, _, g) in per_config.items()
+                                                        if m in ("aa", "ebtl")}
+        bottom.set_ylabel(ylabel, fontsize=8)
+        bottom.set_title(f"teacher {teacher}", fontsize=8)
+        _steps_axis(bottom)
+    axes[0][0].legend(fontsize=6)   # the energy parts, once; the methods under the figure
+    handles: dict[str, object] = {}
+    for ax in axes[1::2].flat:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=min(len(handles), 4), fontsize=7, frameon=False)
+    fig.suptitle(f"Energy scores (top) and {ylabel} (bottom; mean over seeds, 95% t band) per setup", fontsize=9)
+    sec.figures.append(_save(fig, out_dir, "setups"))
+    sec.verdicts = [v for v in (verdicts.outperforms_everywhere(c6), verdicts.bimodal_and_shift(c7_sep, c7_kl),
+                                verdicts.advising_falls(c8)) if v]
+    sec.rows = rows
+    sec.body = (_table(rows, list(rows[0])) +
+                f"\nPer setup (target task) and teacher: the {ylabel} of each configuration's runs, its AUC (the mean "
+                "over training, trapezoids between evaluations) and final value with 95% t intervals over seeds, and "
+                "the AUC minus the same seed's no-transfer AUC with a paired permutation test. The energy panels are "
+                "the energy item's histograms (source: the teacher's kept training states; target: every recorded "
+                "step of the students, by the env's familiar label) and its KL estimator.\n")
+    sec.runs = sorted(table.loc[table["env"].isin(envs), "name"])
+    return sec
