@@ -44,7 +44,7 @@ from ebtl_core.store import StoreError
 ABBREV = {"transfer.method": "", "seed": "s", "transfer.ebtl.q": "q", "transfer.ebtl.decay_fraction": "d",
           "transfer.aa.decay_fraction": "d", "teacher.seed": "ts"}
 #: env steps per second per process when the database has no finished run of the kind to measure
-FALLBACK_STEPS_PER_S = {"minigrid": 3500.0, "overcooked": 1500.0}
+FALLBACK_STEPS_PER_S = {"minigrid": 3500.0, "overcooked": 3500.0}
 #: the plan's fixed costs, measured on a 2-core machine (docs/studies.md, "Time estimates"): a `study
 #: run` process's start (importing torch, reading and validating the study, planning), and each run's
 #: own (building its env and nets, loading its teacher, its first evaluation, its final checkpoint and
