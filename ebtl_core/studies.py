@@ -510,9 +510,12 @@ def throughput(store, family: str, kind: str) -> tuple[float, bool]:
     """Env steps/s per process of a run's budget (its fixed RUN_START_S left out), from this database's
     finished runs of the family and kind; else FALLBACK_STEPS_PER_S. Returns (rate, measured)."""
     import pandas as pd
-    runs = store.list_runs(kind=kind, status="finished")
-    if not runs.empty:
-        runs = runs[runs["env"].str.startswith(family)]
+    import yaml
+    runs = store.list_runs(kind=kind, status="finished",
+                           columns=["recipe_text", "current_step", "started_at", "finished_at"])
+    if not runs.empty:   # the family each run was built from (its stored recipe), not a guess from its label
+        load = getattr(yaml, "CSafeLoader", yaml.SafeLoader)   # libyaml where installed: pure-Python parsing took ~15 ms a run here
+        runs = runs[[((yaml.load(t, Loader=load) or {}).get("env") or {}).get("family") == family for t in runs["recipe_text"]]]
     if not runs.empty:
         secs = (pd.to_datetime(runs["finished_at"]) - pd.to_datetime(runs["started_at"])).dt.total_seconds()
         ok = secs > 0

@@ -15,7 +15,6 @@ from typer.testing import CliRunner
 
 from ebtl_cli.main import app
 from ebtl_core.analysis.heatmap import (
-    OVERCOOKED_SHAPES,
     cell_means,
     cell_quantiles,
     cell_quantiles_with_counts,
@@ -91,10 +90,9 @@ def test_grid_shapes_from_the_recipe_match_the_envs():
 
     assert grid_shape_of("env: {family: minigrid, room_size: 3}\n") == (9, 9)
     assert grid_shape_of("env: {family: minigrid, room_size: 5}\n") == (grid_side(5), grid_side(5))
-    assert set(OVERCOOKED_SHAPES) == set(LAYOUTS)
-    for name, shape in OVERCOOKED_SHAPES.items():
-        assert grid_shape_of(f"env: {{family: overcooked, layout: {name}}}\n") == shape
-        assert shape == (get_layout(name).height, get_layout(name).width)
+    for name, rows in LAYOUTS.items():   # the family's grid_shape: the kitchen as layouts.py draws it
+        assert grid_shape_of(f"env: {{family: overcooked, layout: {name}}}\n") == (len(rows), len(rows[0]))
+        assert grid_shape_of(f"env: {{family: overcooked, layout: {name}}}\n") == (get_layout(name).height, get_layout(name).width)
     cells = pd.DataFrame({"cell_x": [0, 4], "cell_y": [2, 1]})
     assert grid_shape_of("env: {family: other}\n", cells) == (3, 5)
 

@@ -25,10 +25,6 @@ import pandas as pd
 
 from ebtl_core.analysis.config import flat_config
 
-#: (height, width) of the Overcooked kitchens, as ``LAYOUTS`` in ebtl_core/envs/overcooked/layouts.py
-#: draws them (analysis does not import envs; tests/test_heatmap.py checks the two agree).
-OVERCOOKED_SHAPES: dict[str, tuple[int, int]] = {"simple": (7, 7), "ring": (8, 8)}
-
 #: The step columns a heatmap reads.
 STEP_COLUMNS = ["phi", "familiar", "cell_x", "cell_y"]
 
@@ -165,20 +161,19 @@ def plot_heatmaps(maps: Mapping[str, np.ndarray], out: Path, *, title: str | Non
 
 
 def grid_shape_of(recipe_text: str, cells: pd.DataFrame | None = None) -> tuple[int, int]:
-    """``(height, width)`` of a run's grid from its resolved recipe: MiniGrid side 2 * room_size + 3,
-    Overcooked the layout's size; another env family: the smallest grid holding the recorded ``cells``."""
-    cfg = flat_config(recipe_text)
-    family = cfg.get("env.family")
-    if family == "minigrid":
-        side = 2 * int(cfg.get("env.room_size", 3)) + 3
-        return side, side
-    if family == "overcooked":
-        layout = cfg.get("env.layout")
-        if layout not in OVERCOOKED_SHAPES:
-            raise ValueError(f"unknown Overcooked layout {layout!r}; known: {', '.join(sorted(OVERCOOKED_SHAPES))}")
-        return OVERCOOKED_SHAPES[layout]
+    """``(height, width)`` of a run's grid from its resolved recipe: its env family's ``grid_shape``
+    of the recipe's env section (MiniGrid: side 2 * room_size + 3; Overcooked: the kitchen's size);
+    a family without one, or not installed here: the smallest grid holding the recorded ``cells``."""
+    import yaml
+
+    from ebtl_core.envs import FAMILIES
+    env = dict((yaml.safe_load(recipe_text) or {}).get("env") or {})
+    fam = FAMILIES.get(env.get("family"))
+    if fam is not None and fam.grid_shape is not None:
+        # the stored recipe was validated when its run was made: read it without validating again
+        return tuple(int(v) for v in fam.grid_shape(fam.config.model_construct(**env)))
     if cells is None or cells.empty or cells["cell_x"].isna().all():
-        raise ValueError(f"cannot tell the grid size of env family {family!r}")
+        raise ValueError(f"cannot tell the grid size of env family {env.get('family')!r}")
     return int(cells["cell_y"].max()) + 1, int(cells["cell_x"].max()) + 1
 
 
