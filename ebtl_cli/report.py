@@ -350,6 +350,7 @@ def _item(name: str):
         "transfer-grid": "Relative transfer performance (%) over q x decay schedule (paper Fig. 3a/4a top).",
         "guidance": "Correct and incorrect guidance rates per q (paper Fig. 3a/4a bottom).",
         "curves": "Evaluation returns of EBTL and the baselines with 95% bands (paper Fig. 3b/4b, 7).",
+        "auto": "EBTL-auto (no q) against the best fixed-q EBTL cell and no transfer; its label-free D against the AUROC.",
         "setups": "Per Overcooked setup: energy scores over correct deliveries per method, with C6-C8 (paper Figs. 6-7).",
         "regularisation": "Students of energy-regularised vs plain teachers (paper Fig. 5a).",
         "heatmap": "Average energy quantile per agent cell (paper Fig. 5b).",
@@ -359,5 +360,5 @@ def _item(name: str):
     return command
 
 
-for _name in ("transfer-grid", "guidance", "curves", "setups", "regularisation", "heatmap", "tables", "teachers"):
+for _name in ("transfer-grid", "guidance", "curves", "setups", "auto", "regularisation", "heatmap", "tables", "teachers"):
     report_app.command(_name)(_item(_name))

@@ -355,3 +355,34 @@ def test_provenance_masks_the_password_and_pooled_teacher_seeds_are_said(monkeyp
     monkeypatch.setattr(paper, "_pooled_teachers", lambda store, ids: {1: (1, "t"), 2: (1, "t")})
     assert "student and teacher seeds together" in paper.seed_note(Store(), runs, True)
     assert paper._cell_text("a|b\nc") == "a\\|b c"
+
+
+def test_report_paper_sets_ebtl_auto_beside_the_best_fixed_q_and_no_transfer(tmp_path, monkeypatch):
+    """Issue 29's item: EBTL-auto against the best fixed-q cell (chosen after the fact) and no transfer,
+    seed-paired, with the A1 verdict ("Our goal", not the paper's) and D against the AUROC over runs."""
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = f"sqlite:///{tmp_path / 'a.db'}"
+    study = tmp_path / "auto.yaml"
+    study.write_text(f"""
+name: paper-auto
+recipe: {ROOT / 'recipes/minigrid/alt_goal/transfer.yaml'}
+teacher: {{recipe: {ROOT / 'recipes/minigrid/alt_goal/teacher.yaml'},
+          set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256, energy.ood_episodes: 8}}}}
+set: {{train.steps: 256, train.eval_episodes: 2, train.eval_every: 128}}
+grids:
+  - {{transfer.method: [none, ebtl_auto], seed: [0, 1]}}
+  - {{transfer.method: [ebtl], transfer.ebtl.q: [0.2, 0.5], seed: [0, 1]}}
+""")
+    res = ebtl("study", "run", study, "--db", db)
+    assert res.exit_code == 0, res.output
+    res = ebtl("report", "paper", study, "--out", tmp_path / "r", "--db", db)
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "r" / "report.md").read_text()
+    part = md[md.index("## The threshold-free gate (EBTL-auto) against the best fixed q"):]
+    part = part[:part.index("\n## ")]
+    assert "**Our goal** (A1)" in part and "**Verdict: " in part
+    assert part.count("(best fixed q, chosen after the fact)") == 1          # one of the two q cells
+    assert re.search(r"\| EBTL-auto \| [0-9.]+ \[.*\] \| [0-9.]+ \| ([0-9.]+|–) \| -?[0-9.]+ \[.*\] \(p = [0-9.]+, 2 pairs\)", part)
+    assert "| nan |" not in part
+    assert "Spearman rho" in part and "over 6 runs of this env" in part      # 4 EBTL + 2 EBTL-auto runs
+    assert json.loads((tmp_path / "r" / "figures" / "auto_minigrid-alt_goal-target.layout.json").read_text())["panels"] == 2

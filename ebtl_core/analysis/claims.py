@@ -39,7 +39,12 @@ CLAIMS = {
     "C7": "in the recipe shifts the target's energy scores are clearly bimodal (familiar / unfamiliar), and the KL "
           "divergence between source and target scores grows with the shift (Recipe 2→3, 1→3, Recipe+Layout 2→2)",
     "C8": "in the Ring Room action advising becomes unstable and falls as training goes on, while EBTL stays stable",
+    # this project's own goals (not the paper's claims): "Our goal" on the page
+    "A1": "EBTL-auto, which needs no q, is within the 95% interval of the best fixed-q EBTL cell chosen after the "
+          "fact, and never significantly below no transfer where that best cell is not (issue 29)",
 }
+#: the ids in CLAIMS that are this project's goals rather than the paper's claims
+OWN_GOALS = {"A1"}
 
 
 def slug(title: str) -> str:
@@ -59,7 +64,8 @@ class Verdict:
     rule: str       # how the verdict follows from the numbers
 
     def markdown(self) -> str:
-        return (f"- **The paper claims** ({self.claim}): {CLAIMS[self.claim]}.\n"
+        whose = "Our goal" if self.claim in OWN_GOALS else "The paper claims"
+        return (f"- **{whose}** ({self.claim}): {CLAIMS[self.claim]}.\n"
                 f"- **We measure**: {self.measured}\n"
                 f"- **Verdict: {self.verdict}**. Rule: {self.rule}\n")
 

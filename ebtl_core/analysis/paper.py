@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import claims, evalcurves, separation, setups, stats, verdicts
+from ebtl_core.analysis import auto_gate, claims, evalcurves, separation, setups, stats, verdicts
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
@@ -400,10 +400,13 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         fam = st["familiar"].fillna(False).astype(bool).to_numpy()
         phi = st["phi"].to_numpy(float)
         entry = per_teacher.setdefault(int(run["teacher_run_id"]),
-                                       {"phi": [], "fam": [], "auroc": [], "runs": [], "sep": [], "windows": []})
+                                       {"phi": [], "fam": [], "auroc": [], "runs": [], "sep": [], "windows": [],
+                                        "per_run": []})
         entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
         entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
         sep = store.metrics(run["id"], "separation")  # EBTL-family runs: the label-free D per update
+        entry["per_run"].append({"id": int(run["id"]), "method": run["method"], "auroc": entry["auroc"][-1],
+                                 "separation": float(sep["value"].mean()) if sep["value"].notna().any() else float("nan")})
         if sep["value"].notna().any():
             entry["sep"].append(float(sep["value"].mean()))
             horizon = int(run.get("current_step") or 0) or int(st["global_step"].max()) + 1
@@ -443,6 +446,7 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         d_fam = divergences(src, phi[fam]) if fam.any() else None
         d_unf = divergences(src, phi[~fam]) if (~fam).any() else None
         sec.data[tid] = {"name": name, "regularised": regularised, "edges": bins, "hists": hists, "runs": len(e["runs"]),
+                         "per_run": e["per_run"],
                          "auroc": e["auroc"], "kl": {"target": d_all["kullback_leibler"],
                                                      "familiar": d_fam["kullback_leibler"] if d_fam else float("nan"),
                                                      "unfamiliar": d_unf["kullback_leibler"] if d_unf else float("nan")}}
@@ -681,6 +685,9 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
         energy[env] = item_energy(store, transfers, env, figs, cmd, family)
         sections.append(energy[env])
+        if (table.loc[table["env"] == env, "method"] == auto_gate.AUTO).any():
+            say(f"{env}: the threshold-free gate against the best fixed q")
+            sections.append(auto_gate.item_auto(store, table, env, energy[env], figs, cmd, _teacher_names(store, table)))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]

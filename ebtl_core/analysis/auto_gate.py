@@ -1,0 +1,139 @@
+"""The threshold-free gate (``ebtl_auto``, issue 29) against what a user could not have chosen: per
+target env and teacher, EBTL-auto beside the best fixed-q EBTL configuration chosen after the fact
+(the highest mean AUC) and no transfer, by seed-paired AUC differences; and whether the label-free
+separation D it gates on agrees with the ground-truth AUROC of the same runs' states (Spearman's rho
+over every EBTL-family run with both).
+
+It reads the run table and the energy item's per-run AUROC and D (``Section.data``)."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ebtl_core.analysis import stats
+from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text
+from ebtl_core.analysis.evalcurves import configurations
+from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
+
+AUTO = "ebtl_auto"
+
+
+def _paired(a: pd.DataFrame, b: pd.DataFrame) -> tuple[tuple, float, int]:
+    """(mean [95% t] of b - a by seed, paired permutation p, pairs) of two configurations' runs."""
+    m = a[["seed", "auc"]].merge(b[["seed", "auc"]], on="seed", suffixes=("_a", "_b"))
+    diff = m["auc_b"] - m["auc_a"]
+    return stats.interval(diff, "mean", method=INTERVALS), stats.permutation_p(m["auc_a"], m["auc_b"], paired=True), len(m)
+
+
+def _teacher_rows(t: pd.DataFrame, teacher: str):
+    """(auto, best fixed-q EBTL configuration and its label, none, every configuration) of one teacher."""
+    tt = t[(t["teacher"] == teacher) | t["teacher"].isna()]
+    configs = list(configurations(t, tt))
+    ebtl = [(label, g) for label, method, _, g in configs if method == "ebtl"]
+    best = max(ebtl, key=lambda lg: lg[1]["auc"].mean()) if ebtl else (None, None)
+    return tt[tt["method"] == AUTO], best, tt[tt["method"] == "none"], configs, len(ebtl)
+
+
+def _mean_text(g: pd.DataFrame, column: str, method: str) -> str:
+    """A guidance rate's mean over seeds; "–" for no transfer or where no run was guided at all."""
+    value = g[column].mean() if method != "none" else float("nan")
+    return "–" if value != value else f"{value:.3f}"
+
+
+def _verdict(name: str, auto, best, best_label, none, n_fixed) -> tuple[str, str]:
+    """A1 for one teacher: (verdict word, what was measured)."""
+    point, low, high = stats.interval(best["auc"], "mean", method=INTERVALS)
+    mean = float(auto["auc"].mean())
+    within = mean >= low if low == low else mean >= point   # above the interval meets the goal too
+    s_best, p_best = compare(none["auc"], best["auc"], paired=True)
+    s_auto, p_auto = compare(none["auc"], auto["auc"], paired=True)
+    guard = s_best < 0 or s_auto >= 0        # below no transfer is allowed only where the best cell is too
+    word = "agrees" if within and guard else "disagrees"
+    text = (f"{name}: EBTL-auto AUC {mean:.3f} vs the best of {n_fixed} fixed-q cell(s) ({best_label}) "
+            f"{fmt(point, low, high)}; vs no transfer {none['auc'].mean():.3f}: EBTL-auto {p_text(p_auto)}, "
+            f"the best cell {p_text(p_best)} (paired)")
+    return word, text
+
+
+def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_dir, cmd, names: dict) -> Section:
+    sec = Section("auto", f"The threshold-free gate (EBTL-auto) against the best fixed q — {env}",
+                  "beyond the paper (its limitation: a threshold to choose)", command=cmd(["report", "auto"]))
+    t = table[table["env"] == env]
+    teachers = sorted(t.loc[t["method"] == AUTO, "teacher"].dropna().unique())
+    rows, words, parts, panels = [], [], [], []
+    for teacher in teachers:
+        auto, (best_label, best), none, configs, n_fixed = _teacher_rows(t, teacher)
+        name = names.get(teacher, str(teacher))
+        for label, method, _, g in configs:
+            if method not in (AUTO, "none", "ebtl") or (method == "ebtl" and label != best_label):
+                continue
+            row = {"teacher": name, "configuration": label + (" (best fixed q, chosen after the fact)" if method == "ebtl" else ""),
+                   "AUC [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
+                   "guided fraction": _mean_text(g, "guided_fraction", method),
+                   "correct rate": _mean_text(g, "correct_rate", method)}
+            for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
+                if method == AUTO and other is not None and len(other):
+                    ci, p, n = _paired(other, g)
+                    row[f"AUC − {what}, same seed [95% CI]"] = f"{_fmt_ci(*ci)} ({p_text(p)}, {n} pairs)"
+                else:
+                    row[f"AUC − {what}, same seed [95% CI]"] = "–"
+            row["seeds"] = len(g)
+            rows.append(row)
+            panels.append((name, label, method, g))
+        if best is not None and len(none) and len(auto):
+            word, text = _verdict(name, auto, best, best_label, none, n_fixed)
+            words.append(word)
+            parts.append(text)
+    if not rows:
+        sec.missing = "needs EBTL-auto runs with a teacher (and fixed-q EBTL and no-transfer runs beside them)"
+        return sec
+    per_run = pd.DataFrame([r for d in (energy.data.values() if energy is not None else []) for r in d["per_run"]],
+                           columns=["id", "method", "auroc", "separation"]).dropna()
+    rho = stats_rho(per_run)
+    fig, axes = _panels(len(teachers) + (1 if len(per_run) >= 3 else 0), 5.0, 3.6)
+    for ax, teacher in zip(axes, teachers):
+        name = names.get(teacher, str(teacher))
+        mine = [(label, method, g) for n, label, method, g in panels if n == name]
+        for x, (label, method, g) in enumerate(mine):
+            point, low, high = stats.interval(g["auc"], "mean", method=INTERVALS)
+            ax.errorbar([x], [point], yerr=[[point - low if low == low else 0], [high - point if high == high else 0]],
+                        fmt="o", capsize=4, color=color(method))
+            ax.scatter(np.full(len(g), x) + 0.12, g["auc"], s=8, alpha=0.5, color=color(method))
+        ax.set_xticks(range(len(mine)), [label for label, _, _ in mine], fontsize=7, rotation=15)
+        ax.set_ylabel("AUC (mean, 95% t; dots: seeds)")
+        ax.set_title(_panel_title(name), fontsize=8)
+    if len(per_run) >= 3:
+        ax = axes[len(teachers)]
+        for method, g in per_run.groupby("method"):
+            ax.scatter(g["separation"], g["auroc"], s=12, alpha=0.7, color=color(method), label=method)
+        ax.axvline(2.0, color="#2ca02c", ls=":", lw=1)
+        ax.axhline(0.5, color="#d62728", ls=":", lw=1)
+        ax.set_xlabel("separation D per run (label-free; dotted: D = 2, the gate)")
+        ax.set_ylabel("AUROC of phi (familiar labels)")
+        ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
+        ax.legend(fontsize=6)
+    sec.figures.append(_save(fig, out_dir, f"auto_{env}"))
+    if words:
+        sec.verdicts = [Verdict("A1", "; ".join(parts) + ".", combine(words),
+                                "per teacher: agrees where EBTL-auto's mean AUC is at or above the lower bound of the "
+                                "best fixed-q cell's 95% t interval (that cell chosen after the fact, by mean AUC) and, "
+                                "where the best cell is not significantly below no transfer, EBTL-auto is not either "
+                                f"(paired permutation tests, p < {ALPHA}); disagrees otherwise")]
+    sec.rows = rows
+    sec.body = (_table(rows, list(rows[0])) +
+                f"\nGuided fraction: teacher actions / steps; correct rate: those in familiar states / teacher actions. "
+                f"The label-free D against the ground truth: Spearman rho {fmt(rho[0], float('nan'), float('nan'), 2)} "
+                f"({p_text(rho[1])}) between each EBTL-family run's mean D over its updates and the AUROC of its own "
+                f"states' phi, over {len(per_run)} runs of this env.\n")
+    sec.runs = sorted(t.loc[t["method"].isin([AUTO, "none", "ebtl"]), "name"])
+    return sec
+
+
+def stats_rho(per_run: pd.DataFrame) -> tuple[float, float]:
+    """Spearman's rho of D and AUROC over runs, and its p-value (NaN with fewer than 3 runs)."""
+    if len(per_run) < 3 or per_run["separation"].nunique() < 2 or per_run["auroc"].nunique() < 2:
+        return float("nan"), float("nan")
+    from scipy.stats import spearmanr
+    r = spearmanr(per_run["separation"], per_run["auroc"])
+    return float(r.statistic), float(r.pvalue)
