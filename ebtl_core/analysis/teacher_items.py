@@ -154,7 +154,9 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                 if not recorded.all():
                     row["collapsed"] += f" ({int((~recorded).sum())} not recorded)"
         reached = g["first_09"].dropna()
-        row["first eval >= 0.9 (median)"] = f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached) else f"never (0/{len(g)})"
+        row["first eval >= 0.9 (median)"] = ("–" if g["final_is_return"].all() else   # no success rate to reach
+                                             f"{reached.median():,.0f} ({len(reached)}/{len(g)} seeds)" if len(reached)
+                                             else f"never (0/{len(g)})")
         row["seeds"] = len(g)
         rows.append(row)
     sec.rows, sec.body = rows, (_table(rows, list(rows[0])) +
