@@ -187,13 +187,9 @@ def _family(table: pd.DataFrame, env: str) -> str | None:
 
 
 def family_record(name: str | None):
-    """The env family's record (what its reports show: ``report_items``, ``eval_labels``,
-    ``paper_figures``, ``headline_eval``); a default record where the family is not installed here
-    (a database written with a plugin family): its runs get the curves and energy items."""
-    from ebtl_core.envs import FAMILIES, EnvFamily
-    found = FAMILIES.get(name or "")
-    return found if found is not None else EnvFamily(name=name or "?", config=None, make_batched=None,
-                                                      episode_limit_field="", label=str)
+    """The env family's record (``ebtl_core.envs.family_record``: a default where it is not installed)."""
+    from ebtl_core.envs import family_record as record
+    return record(name)
 
 
 def _items(record) -> set[str]:
@@ -699,7 +695,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                                                   _teacher_names(store, table)))
     if not teachers.empty:
         say(f"teachers ({len(teachers)}), tables and sensitivity")
-        sections.append(item_teachers(store, teachers, cmd))
+        sections.append(item_teachers(store, teachers, cmd, figs))
         sections.append(item_tables(store, transfers, teachers))
         sections.append(item_sensitivity(store, teachers, cmd))
     known = {r["name"]: r for r in [*runs.to_dict("records"), *teachers.to_dict("records")]}

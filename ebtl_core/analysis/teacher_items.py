@@ -76,6 +76,32 @@ def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame) -> Secti
     return sec
 
 
+def _teacher_curves(store, frame: pd.DataFrame, by: list[str], out_dir):
+    """One panel per source env: each teacher configuration's evaluations of its family's headline key
+    over training (mean over seeds, 95% t band): whether a teacher had plateaued where it stopped."""
+    from ebtl_core.analysis import evalcurves
+    from ebtl_core.analysis.figures import _legend_below, _panels, _save, _steps_axis
+    from ebtl_core.envs import family_record
+    envs = sorted(frame["env"].unique())
+    fig, axes = _panels(len(envs), 5.2, 3.4)
+    for ax, env in zip(axes, envs):
+        sub = frame[frame["env"] == env]
+        record = family_record(sub["family"].iloc[0])
+        key = record.headline_eval
+        for keys, g in sub.groupby([k for k in by if k != "env"], sort=True):
+            grid, ys = evalcurves.curves(store, g, key=key)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            label = ", ".join(f"{k} {v:,}" if k == "steps" else f"{k} {v}"
+                              for k, v in zip([k for k in by if k != "env"], keys if isinstance(keys, tuple) else (keys,)))
+            line = ax.plot(grid, mean, label=f"{label} ({len(ys)} seed{'s' * (len(ys) > 1)})")[0]
+            ax.fill_between(grid, low, high, alpha=0.12, color=line.get_color())
+        ax.set_ylabel(record.eval_labels.get(key, key), fontsize=8)
+        ax.set_title(f"{env}: the teachers on their source task", fontsize=8)
+        _steps_axis(ax)
+    _legend_below(fig, axes, ncol=1)
+    return _save(fig, out_dir, "teachers")
+
+
 def _network(cfg: dict) -> str:
     """The network a run built: ``model.arch``, with ``auto`` resolved to its env family's default."""
     from ebtl_core.envs import FAMILIES
@@ -99,7 +125,7 @@ def _head_saturation(store, teacher: dict) -> float | None:
     return teacher_metric(store, int(teacher["id"]), HEAD_SATURATION)
 
 
-def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
+def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
     """Teachers over seeds: source-task success and how well their energy separates familiar from
     unfamiliar target states (AUROC on each teacher's labelled OOD set), per configuration."""
     sec = Section("teachers", "Teachers over seeds: source success and energy separation",
@@ -118,7 +144,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
         phi = ood["phi"].to_numpy(float) if len(ood) else np.zeros(0)
         regularised = bool(cfg.get("energy.regularize"))
         saturation = _head_saturation(store, t)
-        per.append({"env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
+        per.append({"id": int(t["id"]), "family": cfg.get("env.family"), "env": t["env"], "energy loss": (f"yes, lambda {cfg.get('energy.weight')}, margins "
                                                      f"({cfg.get('energy.m_in')}, {cfg.get('energy.m_out')})") if regularised else "no",
                     "steps": t["current_step"], "seed": t["seed"], "network": _network(cfg),
                     "final_success": float(succ.iloc[-1]) if succ is not None else float(ev["mean_return"].iloc[-1]),
@@ -169,6 +195,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd) -> Section:
                                 "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
                                 f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
                                 "(a saturated tanh passes no gradient).\n")
+    if out_dir is not None:
+        sec.figures.append(_teacher_curves(store, frame, by, out_dir))
     sec.runs = sorted(teachers["name"])
     return sec
 

@@ -116,6 +116,14 @@ def family(name_or_config) -> EnvFamily:
     return found
 
 
+def family_record(name: str | None) -> EnvFamily:
+    """The family called ``name``, or where it is not installed here (a database written with a plugin
+    family) a default record: what reports read of a family (its items, evaluation keys, figures)."""
+    found = FAMILIES.get(name or "")
+    return found if found is not None else EnvFamily(name=name or "?", config=BaseModel, make_batched=None,
+                                                      episode_limit_field="", label=str)
+
+
 def make_env(config, seed: int, num_envs: int | None = None, device=None) -> BatchedEnv:
     """Build the batched env a config describes (``num_envs`` overrides the config's copies). With a
     ``device`` (a torch device), the family's on-device form where it has one for this config (its
@@ -161,5 +169,5 @@ def make_task(name: str, seed: int | None = None, **overrides):
 
 _discover()
 
-__all__ = ["BatchedEnv", "EnvFamily", "FAMILIES", "register_family", "family", "make_env", "episode_limit",
+__all__ = ["BatchedEnv", "EnvFamily", "FAMILIES", "register_family", "family", "family_record", "make_env", "episode_limit",
            "env_label", "networks", "tasks", "gym_id", "make_task"]
