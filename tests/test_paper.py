@@ -121,7 +121,8 @@ grids:
     layout = json.loads((out / "figures" / "setups.layout.json").read_text())
     assert layout == {"panels": 2, "rows": 2, "cols": 1}
     # the teacher's own curve of correct deliveries on its source task (did it plateau where it stopped?)
-    assert (out / "figures" / "teachers.png").is_file() and "first eval &gt;= 0.9" not in md.replace("–", "")
+    assert (out / "figures" / "teachers.png").is_file()
+    assert "never (0/" not in md   # no success rate to reach: "–", not "never"
 
 
 def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):
