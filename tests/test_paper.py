@@ -389,3 +389,15 @@ grids:
     assert "| nan |" not in part
     assert "Spearman rho" in part and "over 6 runs of this env" in part      # 4 EBTL + 2 EBTL-auto runs
     assert json.loads((tmp_path / "r" / "figures" / "auto_minigrid-alt_goal-target.layout.json").read_text())["panels"] == 2
+
+
+def test_a_teacher_without_its_own_no_transfer_runs_borrows_another_teachers():
+    """No transfer never asks its teacher: a study that trains it beside the plain teacher only is the
+    baseline of the energy teacher's students too (the lowest-id teacher's, never both)."""
+    import pandas as pd
+
+    from ebtl_core.analysis.evalcurves import of_teacher
+    t = pd.DataFrame({"id": [1, 2, 3, 4, 5], "teacher": [7, 7, 8, 9, 9], "method": ["none", "ebtl", "ebtl", "none", "aa"]})
+    assert of_teacher(t, 8)["id"].tolist() == [3, 1]        # teacher 7's no transfer, not 9's as well
+    assert of_teacher(t, 9)["id"].tolist() == [4, 5]        # its own
+    assert of_teacher(t[t["method"] != "none"], 8)["id"].tolist() == [3]

@@ -12,7 +12,7 @@ import pandas as pd
 
 from ebtl_core.analysis import stats
 from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text
-from ebtl_core.analysis.evalcurves import configurations
+from ebtl_core.analysis.evalcurves import configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
 
@@ -28,7 +28,7 @@ def _paired(a: pd.DataFrame, b: pd.DataFrame) -> tuple[tuple, float, int]:
 
 def _teacher_rows(t: pd.DataFrame, teacher: str):
     """(auto, best fixed-q EBTL configuration and its label, none, every configuration) of one teacher."""
-    tt = t[(t["teacher"] == teacher) | t["teacher"].isna()]
+    tt = of_teacher(t, teacher)
     configs = list(configurations(t, tt))
     ebtl = [(label, g) for label, method, _, g in configs if method == "ebtl"]
     best = max(ebtl, key=lambda lg: lg[1]["auc"].mean()) if ebtl else (None, None)

@@ -68,3 +68,17 @@ def configurations(table: pd.DataFrame, runs: pd.DataFrame) -> Iterator[tuple[st
         style = {"linestyle": STYLES[k % len(STYLES)],
                  "marker": None if k < len(STYLES) else MARKERS[(k - len(STYLES)) % len(MARKERS)]}
         yield label, method, style, g
+
+
+def of_teacher(table: pd.DataFrame, teacher) -> pd.DataFrame:
+    """The rows of ``table`` (one env's runs) a teacher's panel shows: its students, runs without a
+    teacher, and no-transfer runs: its own, else those of the lowest-id other teacher with them (no
+    transfer never asks its teacher, so its training is the same under any; only its recorded phi
+    differs). A study that trains no transfer beside one teacher is then compared under every teacher."""
+    own = table[(table["teacher"] == teacher) | table["teacher"].isna()]
+    if (own["method"] == "none").any():
+        return own
+    none = table[table["method"] == "none"]
+    if none.empty or none["teacher"].isna().all():
+        return own
+    return pd.concat([own, none[none["teacher"] == none["teacher"].dropna().min()]])

@@ -346,7 +346,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     rows = []
     per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
     for ti, teacher in enumerate(teachers):
-        tt = t if teacher is None else t[(t["teacher"] == teacher) | t["teacher"].isna()]
+        tt = t if teacher is None else evalcurves.of_teacher(t, teacher)
         labelled = []
         for label, method, style, g in evalcurves.configurations(table, tt):   # never pooled across configurations
             sub = runs[runs["id"].isin(g["id"])]

@@ -102,7 +102,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             top.set_title(f"{col['label']}\n(no step records with phi)", fontsize=8)
         top.set_xlabel("energy score phi(s)", fontsize=8)
         top.set_ylabel("density", fontsize=8)
-        tt = table[(table["env"] == col["env"]) & ((table["teacher"] == col["teacher"]) | table["teacher"].isna())]
+        tt = evalcurves.of_teacher(table[table["env"] == col["env"]], col["teacher"])
         none = _run_values(store, tt[tt["method"] == "none"], key).set_index("seed")
         per_config = {}
         for label, method, style, g in evalcurves.configurations(table, tt):
