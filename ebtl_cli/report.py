@@ -268,11 +268,17 @@ IQM's from its bootstrap: they hold their coverage with 3 to 10 seeds, where a p
 seeds is [min, max]), and the seed count. **p-values**: permutation tests, paired by seed where a method
 is compared with no transfer."""
 
-def _paper_runs(store, studies):
-    """Finished runs of the studies (teachers included), with their teachers."""
+def _paper_runs(store, studies, counts: dict | None = None):
+    """Finished runs of the studies (teachers included), with their teachers; ``counts`` (a dict)
+    gets each study's (finished, planned) runs: a page built while a study runs says so."""
     import pandas as pd
     from ebtl_core.studies import load_study, study_runs
-    frames = [study_runs(load_study(s), store) for s in studies]
+    frames = []
+    for s in studies:
+        study = load_study(s)
+        frames.append(study_runs(study, store))
+        if counts is not None:
+            counts[s] = (len(frames[-1]), len(study.items))
     frames = [f for f in frames if not f.empty]
     if not frames:
         raise UserError(f"the studies have no finished runs yet; `ebtl study status {studies[0]}` shows them")
@@ -290,7 +296,8 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
             raise UserError("name one or more study files, e.g. `ebtl report paper studies/alt_goal_main.yaml`")
         check_out_dir(out, replace=True)
         with read_store(db) as store:
-            runs = _paper_runs(store, [str(s) for s in studies])
+            counts: dict = {}
+            runs = _paper_runs(store, [str(s) for s in studies], counts)
             t0 = time.monotonic()
 
             def progress(message: str) -> None:   # one line per step on stderr: a big report takes minutes
@@ -310,7 +317,7 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                                         on_progress=progress, db=store.display_url, pictures=env_pictures(teachers_first))
                 write_report(sections, building, title, PAPER_DEFINITIONS,
                              provenance=provenance(store, runs, whole, pool_teacher_seeds) + "\n" +
-                             study_summary([str(s) for s in studies]))
+                             study_summary([str(s) for s in studies], counts))
         index, md = out / "index.html", out / "report.md"
         filled = sum(1 for s in sections if s.figures or (s.body and not s.missing))
         console.print(f"wrote {index} and {md}: {filled} of {len(sections)} items filled", highlight=False)

@@ -123,6 +123,7 @@ grids:
     # the teacher's own curve of correct deliveries on its source task (did it plateau where it stopped?)
     assert (out / "figures" / "teachers.png").is_file()
     assert "never (0/" not in md   # no success rate to reach: "–", not "never"
+    assert "runs: all 5 planned runs finished" in md          # the page says how much of the study it holds
 
 
 def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):

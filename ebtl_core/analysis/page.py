@@ -103,10 +103,11 @@ def _description(text: str) -> str:
     return " ".join(lines)
 
 
-def study_summary(paths: list[str]) -> str:
+def study_summary(paths: list[str], counts: dict[str, tuple[int, int]] | None = None) -> str:
     """What the studies run, as markdown: per study file its leading comment, what it changes from its
-    recipes (``set:`` of every run, the teacher's ``set:``) and what its grids vary. An ablation's
-    page says what was ablated by the file's own settings, not by a word on the page."""
+    recipes (``set:`` of every run, the teacher's ``set:``) and what its grids vary; with ``counts``
+    (path -> finished, planned runs) how many of its runs the page holds, in bold where not all. An
+    ablation's page says what was ablated by the file's own settings, not by a word on the page."""
     import yaml
 
     from ebtl_core.shipped import resolve
@@ -134,6 +135,11 @@ def study_summary(paths: list[str]) -> str:
         line += ("\n  - changes from its recipes: " + (", ".join(map(_code, changes)) if changes else "nothing (the recipes as shipped)"))
         if axes:
             line += "\n  - varies: " + "; ".join(f"{_code(k)} over {', '.join(_yaml_value(v) for v in vs)}" for k, vs in axes.items())
+        if counts and arg in counts:
+            done, planned = counts[arg]
+            line += (f"\n  - runs: all {planned} planned runs finished" if done >= planned else
+                     f"\n  - runs: **{done} of its {planned} planned runs finished when this page was built** (the study "
+                     f"was still running: `ebtl study status {arg}`)")
         out.append(line)
     return "\n".join(out) + "\n"
 
