@@ -364,3 +364,16 @@ def test_a_students_hash_with_its_teacher_run_is_the_fully_resolved_recipes():
             for tid in (7, 123):
                 assert item.recipe_hash(tid) == item.resolve(tid).hash(), (name, item.name, tid)
                 assert item.resolve(tid).transfer.teacher == str(tid)
+
+
+def test_the_rebuild_script_covers_every_committed_report_with_studies_that_exist():
+    """studies/rebuild_reports.sh rebuilds each page under docs/report/ from its studies: none left out,
+    none named that is not shipped."""
+    import re
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "studies/rebuild_reports.sh").read_text()
+    pages = dict(m.groups() for m in re.finditer(r'^\s+"([^":]+):([^"]+)"$', text, re.M))
+    committed = {str(p.parent.relative_to(root / "docs/report")) for p in (root / "docs/report").rglob("report.md")}
+    assert set(pages) >= committed - {d for d in committed if d.startswith("overcooked") or d.startswith("auto")}
+    for files in pages.values():
+        assert all((root / f).is_file() for f in files.split()), files

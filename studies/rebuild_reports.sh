@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Rebuild every committed report under docs/report/ from an empty (or partly filled) database: each
+# study, then its page. Studies share runs by configuration on one database, so the ~277M env steps the
+# studies list add up to ~210M distinct ones: ~17 h of one core here (3,500 steps/s), about half that
+# with --jobs 2 on two free cores. Resumable: run it again and every finished run is skipped, a stopped
+# one resumes (`ebtl study status FILE --db DB` shows where each stands).
+#   studies/rebuild_reports.sh [DB] [JOBS]      DB default sqlite:///runs/reports.db, JOBS default 1
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DB="${1:-sqlite:///runs/reports.db}"
+JOBS="${2:-1}"
+mkdir -p runs
+# report directory = the studies its page is built from (the first one names it); supersets first, so
+# the smaller studies find their runs already trained
+PAGES=(
+  "alt_goal_main_10seeds:studies/alt_goal_main_10seeds.yaml"
+  "alt_goal_main:studies/alt_goal_main.yaml"
+  "alt_goal_teachers:studies/alt_goal_teachers.yaml"
+  "alt_goal_grid:studies/alt_goal_grid.yaml"
+  "alt_goal_q:studies/alt_goal_q.yaml"
+  "alt_goal_grid_confirm:studies/alt_goal_grid_confirm.yaml"
+  "locked_room_main10:studies/locked_room_main10.yaml"
+  "locked_room_main:studies/locked_room_main.yaml"
+  "locked_room_teachers:studies/locked_room_teachers.yaml"
+  "locked_room_q:studies/locked_room_q.yaml"
+  "energy_margins:studies/energy_margins.yaml"
+  "ablations/alt_goal_5x5:studies/ablations/alt_goal_5x5.yaml"
+  "ablations/alt_goal_arch:studies/ablations/alt_goal_arch.yaml"
+  "ablations/alt_goal_energy_towers:studies/ablations/alt_goal_energy_towers.yaml studies/ablations/alt_goal_arch.yaml"
+  "ablations/alt_goal_finetune_unfrozen:studies/ablations/alt_goal_finetune_unfrozen.yaml"
+  "ablations/alt_goal_greedy_eval:studies/ablations/alt_goal_greedy_eval.yaml"
+  "ablations/alt_goal_minigrid_reward:studies/ablations/alt_goal_minigrid_reward.yaml"
+  "ablations/alt_goal_q_gap_teacher:studies/ablations/alt_goal_q_gap_teacher.yaml"
+  "ablations/energy_margins_gap:studies/ablations/energy_margins_gap.yaml"
+  "ablations/locked_room_margins_gap:studies/ablations/locked_room_margins_gap.yaml studies/locked_room_main.yaml"
+)
+export OMP_NUM_THREADS=1
+for page in "${PAGES[@]}"; do
+  dir="${page%%:*}"; files="${page#*:}"
+  for f in $files; do ebtl study run "$f" --db "$DB" --jobs "$JOBS"; done
+  # shellcheck disable=SC2086  # files is a list of study paths
+  ebtl report paper $files --out "docs/report/$dir" --db "$DB"
+done
