@@ -116,7 +116,7 @@ grids:
     # Figs. 6-7: the setup's energy scores over its correct deliveries, before the per-env items, with C6 and C7
     setups = md.index("## Energy scores and returns across the transfer setups")
     assert setups < md.index("## Evaluation returns")
-    assert "Simple Room, Recipe 1→3" in md and "AUC of correct_deliveries" in md
+    assert "Simple Room, Recipe 1→3, 0.8K steps" in md and "AUC of correct_deliveries" in md   # its horizon named
     assert "(C6)" in md and "(C7)" in md
     layout = json.loads((out / "figures" / "setups.layout.json").read_text())
     assert layout == {"panels": 2, "rows": 2, "cols": 1}

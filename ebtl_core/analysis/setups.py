@@ -34,11 +34,14 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, envs: list[str], r
     for env in envs:
         room, name, shift = setup_name(record_of(env), env)
         sec = energy.get(env)
-        teachers = sorted(table.loc[table["env"] == env, "teacher"].dropna().unique())
+        rows = table[table["env"] == env]
+        teachers = sorted(rows["teacher"].dropna().unique())
+        n = float(rows["steps"].max())
+        steps = f", {n / 1e6:.3g}M steps" if n >= 1e6 else f", {n / 1e3:.3g}K steps"   # a reduced horizon shows in every label
         for tid in teachers:
             data = sec.data.get(int(tid)) if sec is not None else None
             cols.append({"env": env, "room": room, "setup": name, "shift": shift, "teacher": tid,
-                         "energy": data, "label": f"{room + ', ' if room else ''}{name}"})
+                         "energy": data, "label": f"{room + ', ' if room else ''}{name}{steps}"})
     return sorted(cols, key=lambda c: (c["room"], c["shift"], c["setup"], str(c["teacher"])))
 
 
