@@ -397,8 +397,10 @@ def test_a_teacher_without_its_own_no_transfer_runs_borrows_another_teachers():
     baseline of the energy teacher's students too (the lowest-id teacher's, never both)."""
     import pandas as pd
 
-    from ebtl_core.analysis.evalcurves import of_teacher
-    t = pd.DataFrame({"id": [1, 2, 3, 4, 5], "teacher": [7, 7, 8, 9, 9], "method": ["none", "ebtl", "ebtl", "none", "aa"]})
-    assert of_teacher(t, 8)["id"].tolist() == [3, 1]        # teacher 7's no transfer, not 9's as well
+    from ebtl_core.analysis.evalcurves import baseline, of_teacher
+    t = pd.DataFrame({"id": [1, 2, 3, 4, 5, 6], "teacher": [7, 7, 8, 9, 9, 6], "method": ["none", "ebtl", "ebtl", "none", "aa", "none"],
+                      "setting": ["", "", "", "", "", ""], "steps": [100, 100, 100, 100, 100, 50]})
+    assert of_teacher(t, 8)["id"].tolist() == [3, 1]        # teacher 7's no transfer, not 9's as well; 6's has another budget
     assert of_teacher(t, 9)["id"].tolist() == [4, 5]        # its own
     assert of_teacher(t[t["method"] != "none"], 8)["id"].tolist() == [3]
+    assert baseline(t, t[t["id"] == 3])["id"].tolist() == [1, 4]   # the same setting and budget only

@@ -51,14 +51,19 @@ def _config(method: str, aucs: list[float], finals: list[float]):
     return method, pd.DataFrame({"seed": range(len(aucs)), "auc": aucs, "final": finals}), None
 
 
-def test_c6_needs_ebtl_above_the_best_other_configuration_in_auc_and_final_value_per_setup():
+def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six_setups():
     ahead = {"Simple Room, Recipe 1→3, teacher t": {
         "EBTL": _config("ebtl", [3.0, 3.1, 3.2, 3.05, 3.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
+        "EBTL-auto": _config("ebtl_auto", [9.0, 9.1, 9.2, 9.05, 9.15], [9.0, 9.1, 9.2, 9.05, 9.15]),   # no baseline
         "No transfer": _config("none", [1.0, 1.1, 1.2, 1.05, 1.15], [2.0, 2.1, 2.2, 2.05, 2.15]),
         "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
     v = verdicts.outperforms_everywhere(ahead)
-    assert v.verdict == "agrees" and "1 of the paper's six setups" in v.measured
-    # the best other configuration is chosen per value: AA's AUC beats EBTL's, no transfer's final does not
+    assert v.verdict == "agrees in part" and "1 of the paper's six setups" in v.measured   # one setup of six
+    assert "EBTL-auto" not in v.measured and "chosen on these seeds" in v.measured
+    six = {f"setup {i}, teacher t{j}": ahead["Simple Room, Recipe 1→3, teacher t"] for i in range(6) for j in range(2)}
+    v = verdicts.outperforms_everywhere(six)
+    assert v.verdict == "agrees" and "6 of the paper's six setups" in v.measured      # two teachers: still six setups
+    # the best baseline is chosen per value: AA's AUC beats EBTL's, its final value does not
     behind = {"s": {"EBTL": _config("ebtl", [1.0, 1.1, 1.2, 1.05, 1.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
                     "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
     assert verdicts.outperforms_everywhere(behind).verdict == "mixed"
@@ -68,23 +73,28 @@ def test_c6_needs_ebtl_above_the_best_other_configuration_in_auc_and_final_value
 
 
 def test_c7_separation_and_a_kl_that_rises_with_the_shift():
-    separating = {"Simple Room, Recipe 2→3": [0.9, 0.92, 0.91], "Simple Room, Recipe 1→3": [0.8, 0.82, 0.81]}
-    rising = {("Simple Room", True): [((0, 1), "Recipe 2→3", 0.1), ((0, 2), "Recipe 1→3", 0.3), ((1, 0), "Recipe+Layout 2→2", 0.9)]}
+    separating = {"Simple Room, Recipe 2→3, teacher a": [0.9, 0.92, 0.91], "Simple Room, Recipe 1→3, teacher b": [0.8, 0.82, 0.81]}
+    rising = {("Simple Room", True): {((0, 1), "Recipe 2→3"): [0.1], ((0, 2), "Recipe 1→3"): [0.3],
+                                      ((1, 0), "Recipe+Layout 2→2"): [0.8, 1.0]}}   # two teachers: their mean
     v = verdicts.bimodal_and_shift(separating, rising)
     assert v.verdict == "agrees" and "Recipe 2→3 0.100 < Recipe 1→3 0.300 < Recipe+Layout 2→2 0.900" in v.measured
-    falling = {("Simple Room", True): [((1, 0), "Recipe+Layout 2→2", 0.2), ((0, 1), "Recipe 2→3", 0.5)]}
-    assert verdicts.bimodal_and_shift(separating, falling).verdict == "mixed"   # separates; the trend disagrees
-    blurred = {"Simple Room, Recipe 1→3": [0.48, 0.5, 0.47]}
-    one = {("Simple Room", False): [((0, 2), "Recipe 1→3", 0.03)]}
+    falling = {("Simple Room", True): {((1, 0), "Recipe+Layout 2→2"): [0.2], ((0, 1), "Recipe 2→3"): [0.5]}}
+    v = verdicts.bimodal_and_shift(separating, falling)
+    assert v.verdict == "mixed" and "two setups" in v.measured   # separates; the trend disagrees
+    blurred = {"Simple Room, Recipe 1→3, teacher a": [0.48, 0.5, 0.47]}
+    one = {("Simple Room", False): {((0, 2), "Recipe 1→3"): [0.03]}}
     v = verdicts.bimodal_and_shift(blurred, one)
     assert v.verdict == "disagrees" and "one setup, no trend to test" in v.measured
 
 
-def test_c8_reads_the_late_slope_of_action_advising_and_ebtl():
-    falls = {"Ring Room, Recipe 1→3": {"aa": [-0.5, -0.6, -0.55], "ebtl": [0.2, 0.1, 0.3]}}
-    assert verdicts.advising_falls(falls).verdict == "agrees"
-    rises = {"Ring Room, Recipe 1→3": {"aa": [0.5, 0.6, 0.55], "ebtl": [0.2, 0.1, 0.3]}}
-    assert verdicts.advising_falls(rises).verdict == "disagrees"
-    noisy = {"Ring Room, Recipe 1→3": {"aa": [-0.5, 0.6, -0.2], "ebtl": [0.2, 0.1, 0.3]}}
-    assert verdicts.advising_falls(noisy).verdict == "inconclusive"
-    assert verdicts.advising_falls({"Ring Room": {"ebtl": [0.1, 0.2]}}) is None   # no action advising runs
+def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration():
+    def ring(aa, ebtl, **more):
+        return {"Ring Room, Recipe 1→3": {"Action advising": ("aa", aa), "EBTL": ("ebtl", ebtl), **more}}
+    assert verdicts.advising_falls(ring([-0.5, -0.6, -0.55], [0.2, 0.1, 0.3])).verdict == "agrees"
+    assert verdicts.advising_falls(ring([0.5, 0.6, 0.55], [0.2, 0.1, 0.3])).verdict == "disagrees"
+    assert verdicts.advising_falls(ring([-0.5, 0.6, -0.2], [0.2, 0.1, 0.3])).verdict == "inconclusive"
+    # a second EBTL configuration that falls too: EBTL is not stable
+    v = verdicts.advising_falls(ring([-0.5, -0.6, -0.55], [0.2, 0.1, 0.3], **{"EBTL q=0.9": ("ebtl", [-0.5, -0.6, -0.55])}))
+    assert v.verdict == "disagrees" and "EBTL q=0.9" in v.measured
+    assert verdicts.advising_falls({"Ring Room": {"EBTL": ("ebtl", [0.1, 0.2])}}) is None          # no AA runs
+    assert verdicts.advising_falls({"Ring Room": {"AA": ("aa", [-0.5, -0.6, -0.55])}}) is None      # no EBTL: untested

@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text
-from ebtl_core.analysis.evalcurves import configurations, of_teacher
+from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text, paired_by_seed
+from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
 
@@ -21,18 +21,18 @@ AUTO = "ebtl_auto"
 
 def _paired(a: pd.DataFrame, b: pd.DataFrame) -> tuple[tuple, float, int]:
     """(mean [95% t] of b - a by seed, paired permutation p, pairs) of two configurations' runs."""
-    m = a[["seed", "auc"]].merge(b[["seed", "auc"]], on="seed", suffixes=("_a", "_b"))
-    diff = m["auc_b"] - m["auc_a"]
-    return stats.interval(diff, "mean", method=INTERVALS), stats.permutation_p(m["auc_a"], m["auc_b"], paired=True), len(m)
+    x, y = paired_by_seed(a, b)
+    return stats.interval(y - x, "mean", method=INTERVALS), stats.permutation_p(x, y, paired=True), len(x)
 
 
-def _teacher_rows(t: pd.DataFrame, teacher: str):
-    """(auto, best fixed-q EBTL configuration and its label, none, every configuration) of one teacher."""
+def _teacher_rows(t: pd.DataFrame, teacher):
+    """One teacher's panel: (its configurations, the best fixed-q EBTL one (label, rows) chosen after the
+    fact by mean AUC, how many fixed-q cells it was chosen from)."""
     tt = of_teacher(t, teacher)
     configs = list(configurations(t, tt))
     ebtl = [(label, g) for label, method, _, g in configs if method == "ebtl"]
     best = max(ebtl, key=lambda lg: lg[1]["auc"].mean()) if ebtl else (None, None)
-    return tt[tt["method"] == AUTO], best, tt[tt["method"] == "none"], configs, len(ebtl)
+    return tt, configs, best, len(ebtl)
 
 
 def _mean_text(g: pd.DataFrame, column: str, method: str) -> str:
@@ -41,19 +41,19 @@ def _mean_text(g: pd.DataFrame, column: str, method: str) -> str:
     return "–" if value != value else f"{value:.3f}"
 
 
-def _verdict(name: str, auto, best, best_label, none, n_fixed) -> tuple[str, str]:
-    """A1 for one teacher: (verdict word, what was measured)."""
-    point, low, high = stats.interval(best["auc"], "mean", method=INTERVALS)
-    mean = float(auto["auc"].mean())
-    within = mean >= low if low == low else mean >= point   # above the interval meets the goal too
-    s_best, p_best = compare(none["auc"], best["auc"], paired=True)
-    s_auto, p_auto = compare(none["auc"], auto["auc"], paired=True)
-    guard = s_best < 0 or s_auto >= 0        # below no transfer is allowed only where the best cell is too
+def _verdict(name: str, label: str, auto, best, best_label, none, n_fixed) -> tuple[str, str]:
+    """A1 for one EBTL-auto configuration, by seed-paired AUC differences: (verdict word, measured)."""
+    to_best, _, n_best = _paired(best, auto)
+    best_none, _, n_bn = _paired(none, best)
+    auto_none, _, n_an = _paired(none, auto)
+    if min(n_best, n_bn, n_an) < 2 or to_best[1] != to_best[1]:
+        return "inconclusive", f"{name}, {label}: fewer than two seeds paired with the best cell and no transfer"
+    within = to_best[2] >= 0                              # not detectably below the best cell
+    guard = best_none[2] < 0 or auto_none[2] >= 0         # below no transfer only where the best cell is too
     word = "agrees" if within and guard else "disagrees"
-    text = (f"{name}: EBTL-auto AUC {mean:.3f} vs the best of {n_fixed} fixed-q cell(s) ({best_label}) "
-            f"{fmt(point, low, high)}; vs no transfer {none['auc'].mean():.3f}: EBTL-auto {p_text(p_auto)}, "
-            f"the best cell {p_text(p_best)} (paired)")
-    return word, text
+    return word, (f"{name}, {label}: AUC minus the best of {n_fixed} fixed-q cell(s) ({best_label}), same seed, "
+                  f"{fmt(*to_best)} ({n_best} pairs); minus no transfer's {fmt(*auto_none)}, the best cell's "
+                  f"{fmt(*best_none)}")
 
 
 def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_dir, cmd, names: dict) -> Section:
@@ -63,13 +63,14 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
     teachers = sorted(t.loc[t["method"] == AUTO, "teacher"].dropna().unique())
     rows, words, parts, panels = [], [], [], []
     for teacher in teachers:
-        auto, (best_label, best), none, configs, n_fixed = _teacher_rows(t, teacher)
+        tt, configs, (best_label, best), n_fixed = _teacher_rows(t, teacher)
         name = names.get(teacher, str(teacher))
         for label, method, _, g in configs:
             if method not in (AUTO, "none", "ebtl") or (method == "ebtl" and label != best_label):
                 continue
+            none = baseline(tt, g)   # the same setting and budget
             row = {"teacher": name, "configuration": label + (" (best fixed q, chosen after the fact)" if method == "ebtl" else ""),
-                   "AUC [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
+                   "AUC (evaluation return) [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
                    "guided fraction": _mean_text(g, "guided_fraction", method),
                    "correct rate": _mean_text(g, "correct_rate", method)}
             for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
@@ -81,16 +82,17 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
             row["seeds"] = len(g)
             rows.append(row)
             panels.append((name, label, method, g))
-        if best is not None and len(none) and len(auto):
-            word, text = _verdict(name, auto, best, best_label, none, n_fixed)
-            words.append(word)
-            parts.append(text)
+            if method == AUTO and best is not None and len(none):
+                word, text = _verdict(name, label, g, best, best_label, baseline(tt, best), n_fixed)
+                words.append(word)
+                parts.append(text)
     if not rows:
         sec.missing = "needs EBTL-auto runs with a teacher (and fixed-q EBTL and no-transfer runs beside them)"
         return sec
-    per_run = pd.DataFrame([r for d in (energy.data.values() if energy is not None else []) for r in d["per_run"]],
-                           columns=["id", "method", "auroc", "separation"]).dropna()
+    per_run = pd.DataFrame([{**r, "teacher": d["name"]} for d in (energy.data.values() if energy is not None else [])
+                            for r in d["per_run"]], columns=["id", "method", "auroc", "separation", "teacher"]).dropna()
     rho = stats_rho(per_run)
+    within = {name: stats_rho(g) for name, g in per_run.groupby("teacher")} if len(per_run) else {}
     fig, axes = _panels(len(teachers) + (1 if len(per_run) >= 3 else 0), 5.0, 3.6)
     for ax, teacher in zip(axes, teachers):
         name = names.get(teacher, str(teacher))
@@ -109,23 +111,28 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
             ax.scatter(g["separation"], g["auroc"], s=12, alpha=0.7, color=color(method), label=method)
         ax.axvline(2.0, color="#2ca02c", ls=":", lw=1)
         ax.axhline(0.5, color="#d62728", ls=":", lw=1)
-        ax.set_xlabel("separation D per run (label-free; dotted: D = 2, the gate)")
+        ax.set_xlabel("separation D per run (label-free; dotted: D = 2, the gate's default bar)")
         ax.set_ylabel("AUROC of phi (familiar labels)")
         ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
         ax.legend(fontsize=6)
     sec.figures.append(_save(fig, out_dir, f"auto_{env}"))
     if words:
         sec.verdicts = [Verdict("A1", "; ".join(parts) + ".", combine(words),
-                                "per teacher: agrees where EBTL-auto's mean AUC is at or above the lower bound of the "
-                                "best fixed-q cell's 95% t interval (that cell chosen after the fact, by mean AUC) and, "
-                                "where the best cell is not significantly below no transfer, EBTL-auto is not either "
-                                f"(paired permutation tests, p < {ALPHA}); disagrees otherwise")]
+                                "per teacher and EBTL-auto configuration, by seed-paired AUC differences with 95% t "
+                                "intervals: agrees where the difference to the best fixed-q cell (chosen after the fact, "
+                                "by mean AUC over the same seeds: a choice that favours the cell) is not below 0 (its "
+                                "interval reaches 0 or above) and, where the best cell's difference to no transfer is "
+                                "not below 0, EBTL-auto's is not either; disagrees otherwise; inconclusive with fewer "
+                                "than two pairs")]
     sec.rows = rows
     sec.body = (_table(rows, list(rows[0])) +
                 f"\nGuided fraction: teacher actions / steps; correct rate: those in familiar states / teacher actions. "
                 f"The label-free D against the ground truth: Spearman rho {fmt(rho[0], float('nan'), float('nan'), 2)} "
                 f"({p_text(rho[1])}) between each EBTL-family run's mean D over its updates and the AUROC of its own "
-                f"states' phi, over {len(per_run)} runs of this env.\n")
+                f"states' phi, over {len(per_run)} runs of this env (pooled over teachers it mostly measures the gap "
+                f"between them, and its p-value treats the runs as independent); within each teacher: "
+                + "; ".join(f"{n}: rho {fmt(r, float('nan'), float('nan'), 2)} ({p_text(pv)}, "
+                            f"{int((per_run['teacher'] == n).sum())} runs)" for n, (r, pv) in within.items()) + ".\n")
     sec.runs = sorted(t.loc[t["method"].isin([AUTO, "none", "ebtl"]), "name"])
     return sec
 

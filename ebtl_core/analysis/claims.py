@@ -16,6 +16,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from ebtl_core.analysis import stats
 
@@ -103,6 +104,15 @@ def compare(a, b, paired: bool = False) -> tuple[int, float]:
     if p != p or p >= ALPHA:
         return 0, p
     return (1 if b.mean() > a.mean() else -1), p
+
+
+def paired_by_seed(a, b, value: str = "auc") -> tuple[np.ndarray, np.ndarray]:
+    """``value`` of two configurations' runs (frames with ``seed``) matched by seed: (a's, b's), the
+    seeds both have, NaNs dropped; a seed with several runs on a side (it should not) keeps its mean."""
+    left = a.groupby("seed")[value].mean()
+    right = b.groupby("seed")[value].mean()
+    both = pd.concat([left, right], axis=1, keys=["a", "b"], join="inner").dropna()
+    return both["a"].to_numpy(float), both["b"].to_numpy(float)
 
 
 def combine(words: list[str]) -> str:

@@ -19,7 +19,8 @@ def series(evals: pd.DataFrame, key: str = "mean_return") -> pd.DataFrame:
     if key == "mean_return" or evals.empty:
         return evals
     values = evals["extra"].map(lambda d: (d or {}).get(key, np.nan))
-    return evals.assign(mean_return=pd.to_numeric(values, errors="coerce"))
+    out = evals.assign(mean_return=pd.to_numeric(values, errors="coerce"))
+    return out[out["mean_return"].notna()]   # an evaluation without the key is no point of its curve
 
 
 def curves(store, runs: pd.DataFrame, points: int = 40, key: str = "mean_return"):
@@ -72,13 +73,23 @@ def configurations(table: pd.DataFrame, runs: pd.DataFrame) -> Iterator[tuple[st
 
 def of_teacher(table: pd.DataFrame, teacher) -> pd.DataFrame:
     """The rows of ``table`` (one env's runs) a teacher's panel shows: its students, runs without a
-    teacher, and no-transfer runs: its own, else those of the lowest-id other teacher with them (no
-    transfer never asks its teacher, so its training is the same under any; only its recorded phi
-    differs). A study that trains no transfer beside one teacher is then compared under every teacher."""
+    teacher, and no-transfer runs: its own, else those of the lowest-id other teacher that has them
+    for the students' settings and budgets (no transfer never asks its teacher, so its training is the
+    same under any; only its recorded phi differs): a study that trains no transfer beside one teacher
+    is then compared under every teacher."""
     own = table[(table["teacher"] == teacher) | table["teacher"].isna()]
     if (own["method"] == "none").any():
         return own
-    none = table[table["method"] == "none"]
-    if none.empty or none["teacher"].isna().all():
+    students = own[own["method"] != "none"]
+    none = table[(table["method"] == "none") & table["teacher"].notna()
+                 & table["setting"].isin(students["setting"]) & table["steps"].isin(students["steps"])]
+    if none.empty:
         return own
-    return pd.concat([own, none[none["teacher"] == none["teacher"].dropna().min()]])
+    return pd.concat([own, none[none["teacher"] == none["teacher"].min()]])
+
+
+def baseline(rows: pd.DataFrame, g: pd.DataFrame) -> pd.DataFrame:
+    """The no-transfer runs of ``rows`` that are the baseline of configuration ``g``: the same setting
+    (every non-method key that tells runs apart) and budget, as the transfer grid pairs them."""
+    none = rows[rows["method"] == "none"]
+    return none[none["setting"].isin(g["setting"]) & none["steps"].isin(g["steps"])]

@@ -171,7 +171,10 @@ def grid_shape_of(recipe_text: str, cells: pd.DataFrame | None = None) -> tuple[
     fam = FAMILIES.get(env.get("family"))
     if fam is not None and fam.grid_shape is not None:
         # the stored recipe was validated when its run was made: read it without validating again
-        return tuple(int(v) for v in fam.grid_shape(fam.config.model_construct(**env)))
+        try:
+            return tuple(int(v) for v in fam.grid_shape(fam.config.model_construct(**env)))
+        except (KeyError, AttributeError, TypeError, ValueError):
+            pass   # a layout (or field) this install does not know: the recorded cells tell the grid
     if cells is None or cells.empty or cells["cell_x"].isna().all():
         raise ValueError(f"cannot tell the grid size of env family {env.get('family')!r}")
     return int(cells["cell_y"].max()) + 1, int(cells["cell_x"].max()) + 1

@@ -43,6 +43,7 @@ from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, run_ref
 from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
+from ebtl_core.envs import family_record
 from ebtl_core.methods.registry import method_order
 
 #: the p-value column of a method against no transfer, paired by seed
@@ -184,12 +185,6 @@ def _family(table: pd.DataFrame, env: str) -> str | None:
     """The env family (the runs' stored ``env.family``) of ``env``'s runs."""
     fams = table.loc[table["env"] == env, "family"].dropna().unique()
     return str(fams[0]) if len(fams) else None
-
-
-def family_record(name: str | None):
-    """The env family's record (``ebtl_core.envs.family_record``: a default where it is not installed)."""
-    from ebtl_core.envs import family_record as record
-    return record(name)
 
 
 def _items(record) -> set[str]:
@@ -345,6 +340,8 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     fig, axes = _curve_axes(len(teachers), len(keys))
     rows = []
     per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
+    # one line style per configuration label over every teacher's panel (one legend serves them all)
+    styles = {label: style for label, _, style, _ in evalcurves.configurations(table, t)}
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else evalcurves.of_teacher(t, teacher)
         labelled = []
@@ -353,7 +350,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
             for ax, (key, ylabel) in zip(axes[ti], keys):
                 grid, ys = evalcurves.curves(store, sub, key=key)
                 mean, low, high = stats.curve_band(ys, method=INTERVALS)
-                ax.plot(grid, mean, **style, markevery=max(1, len(grid) // 10), markersize=4,
+                ax.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
                         label=f"{label} ({len(ys)} seeds)", color=color(method))
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
                 ax.set_ylabel(ylabel)

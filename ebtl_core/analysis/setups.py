@@ -13,7 +13,8 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats, verdicts
-from ebtl_core.analysis.figures import ENERGY_PARTS, _plt, _save, _steps_axis, color
+from ebtl_core.analysis.claims import paired_by_seed
+from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save, _steps_axis, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
 
 #: the p-value column of a configuration against no transfer, paired by seed
@@ -47,7 +48,7 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, envs: list[str], r
 
 def _run_values(store, g: pd.DataFrame, key: str) -> pd.DataFrame:
     rows = [{"seed": r["seed"], **evalcurves.results(store, int(r["id"]), key)} for r in g.to_dict("records")]
-    return pd.DataFrame(rows, columns=["seed", "auc", "final"])
+    return pd.DataFrame(rows, columns=["seed", "auc", "final"]).dropna()   # a run that never recorded the key: no seed of it
 
 
 def _slope(store, g: pd.DataFrame, key: str) -> list[float]:
@@ -83,6 +84,8 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
         ax.set_visible(False)
     fig._ebtl_layout = {"panels": 2 * len(cols), "rows": 2 * nrows, "cols": ncols}
     rows, c6, c8, c7_sep, c7_kl = [], {}, {}, {}, {}
+    # one line style per configuration label over every column (a label looks the same everywhere)
+    styles = {label: style for label, _, style, _ in evalcurves.configurations(table, table[table["env"].isin(envs)])}
     for i, col in enumerate(cols):
         top, bottom = axes[2 * (i // ncols)][i % ncols], axes[2 * (i // ncols) + 1][i % ncols]
         top.set_visible(True)
@@ -98,32 +101,32 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             kl = e["kl"]
             top.set_title(f"{col['label']}\nKL(source || target) {kl['target']:.3f}; familiar {kl['familiar']:.3f}, "
                           f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
-            c7_sep[f"{col['label']} ({'energy' if e['regularised'] else 'plain'} teacher)"] = e["auroc"]
-            if col["shift"] != ():
-                c7_kl.setdefault((col["room"], e["regularised"]), []).append((col["shift"], col["setup"], kl["target"]))
+            c7_sep[f"{col['label']}, teacher {e['name']}"] = e["auroc"]
+            if col["shift"] != ():   # (room, kind of teacher) -> setup -> its teachers' KLs (averaged per setup)
+                c7_kl.setdefault((col["room"], e["regularised"]), {}).setdefault((col["shift"], col["setup"]), []).append(kl["target"])
         else:
             top.set_title(f"{col['label']}\n(no step records with phi)", fontsize=8)
         top.set_xlabel("energy score phi(s)", fontsize=8)
         top.set_ylabel("density", fontsize=8)
         tt = evalcurves.of_teacher(table[table["env"] == col["env"]], col["teacher"])
-        none = _run_values(store, tt[tt["method"] == "none"], key).set_index("seed")
         per_config = {}
         for label, method, style, g in evalcurves.configurations(table, tt):
             sub = runs[runs["id"].isin(g["id"])]
             grid, ys = evalcurves.curves(store, sub, key=key)
             mean, low, high = stats.curve_band(ys, method=INTERVALS)
-            bottom.plot(grid, mean, **style, markevery=max(1, len(grid) // 10), markersize=4, color=color(method), label=label)
+            bottom.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
+                        color=color(method), label=label)
             bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))
             vals = _run_values(store, g, key)
             per_config[label] = (method, vals, g)
             row = {"setup": col["label"], "teacher": teacher, "configuration": label,
                    f"AUC of {key} [95% CI]": _fmt_ci(*stats.interval(vals["auc"], "mean", method=INTERVALS)),
                    f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS))}
-            if method != "none" and len(none):
-                paired = vals.merge(none.reset_index(), on="seed", suffixes=("", "_none"))
-                diff = paired["auc"] - paired["auc_none"]
-                row["AUC − no transfer's, same seed [95% CI]"] = _fmt_ci(*stats.interval(diff, "mean", method=INTERVALS))
-                p = stats.permutation_p(paired["auc_none"], paired["auc"], paired=True)
+            none = _run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None
+            if none is not None and len(none):
+                base, mine = paired_by_seed(none, vals)   # the same seed's no-transfer run, same setting and budget
+                row["AUC − no transfer's, same seed [95% CI]"] = _fmt_ci(*stats.interval(mine - base, "mean", method=INTERVALS))
+                p = stats.permutation_p(base, mine, paired=True)
                 row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
             else:
                 row["AUC − no transfer's, same seed [95% CI]"] = row[P_PAIRED] = "–"
@@ -131,18 +134,13 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             rows.append(row)
         c6[f"{col['label']}, teacher {teacher}"] = per_config
         if col["room"].lower().startswith("ring"):
-            c8[f"{col['label']}, teacher {teacher}"] = {m: _slope(store, g, key) for _, (m, _, g) in per_config.items()
+            c8[f"{col['label']}, teacher {teacher}"] = {label: (m, _slope(store, g, key)) for label, (m, _, g) in per_config.items()
                                                         if m in ("aa", "ebtl")}
         bottom.set_ylabel(ylabel, fontsize=8)
         bottom.set_title(f"teacher {teacher}", fontsize=8)
         _steps_axis(bottom)
     axes[0][0].legend(fontsize=6)   # the energy parts, once; the methods under the figure
-    handles: dict[str, object] = {}
-    for ax in axes[1::2].flat:
-        for h, label in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(label, h)
-    fig.legend(list(handles.values()), list(handles), loc="upper center", bbox_to_anchor=(0.5, 0.0),
-               ncol=min(len(handles), 4), fontsize=7, frameon=False)
+    _legend_below(fig, list(axes[1::2].flat), ncol=4)
     fig.suptitle(f"Energy scores (top) and {ylabel} (bottom; mean over seeds, 95% t band) per setup", fontsize=9)
     sec.figures.append(_save(fig, out_dir, "setups"))
     sec.verdicts = [v for v in (verdicts.outperforms_everywhere(c6), verdicts.bimodal_and_shift(c7_sep, c7_kl),

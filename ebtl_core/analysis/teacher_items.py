@@ -84,6 +84,7 @@ def _teacher_curves(store, frame: pd.DataFrame, by: list[str], out_dir):
     from ebtl_core.envs import family_record
     envs = sorted(frame["env"].unique())
     fig, axes = _panels(len(envs), 5.2, 3.4)
+    palette = {}   # one colour per teacher configuration, the same in every panel
     for ax, env in zip(axes, envs):
         sub = frame[frame["env"] == env]
         record = family_record(sub["family"].iloc[0])
@@ -93,8 +94,9 @@ def _teacher_curves(store, frame: pd.DataFrame, by: list[str], out_dir):
             mean, low, high = stats.curve_band(ys, method=INTERVALS)
             label = ", ".join(f"{k} {v:,}" if k == "steps" else f"{k} {v}"
                               for k, v in zip([k for k in by if k != "env"], keys if isinstance(keys, tuple) else (keys,)))
-            line = ax.plot(grid, mean, label=f"{label} ({len(ys)} seed{'s' * (len(ys) > 1)})")[0]
-            ax.fill_between(grid, low, high, alpha=0.12, color=line.get_color())
+            c = palette.setdefault(label, f"C{len(palette) % 10}")
+            ax.plot(grid, mean, color=c, label=f"{label} ({len(ys)} seed{'s' * (len(ys) > 1)})")
+            ax.fill_between(grid, low, high, alpha=0.12, color=c)
         ax.set_ylabel(record.eval_labels.get(key, key), fontsize=8)
         ax.set_title(f"{env}: the teachers on their source task", fontsize=8)
         _steps_axis(ax)

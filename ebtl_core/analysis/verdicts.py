@@ -9,6 +9,8 @@ from ebtl_core.analysis import stats
 from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, side
 
 INTERVALS = "t"
+#: EBTL and its own variants: never a "baseline" EBTL is compared against (C1, C6)
+OURS = ("ebtl", "ebtl_auto")
 
 
 def _mean_ci(values) -> tuple[float, float, float]:
@@ -106,7 +108,7 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
     for name, g in per_teacher.items():
         configs = {k: c for k, c in g.groupby(group_keys, dropna=False)}
         ours = {k: c for k, c in configs.items() if c["method"].iloc[0] == "ebtl"}
-        theirs = {k: c for k, c in configs.items() if c["method"].iloc[0] != "ebtl"}
+        theirs = {k: c for k, c in configs.items() if c["method"].iloc[0] not in OURS}
         if not ours or not theirs:
             continue
         best_ours = max(ours.values(), key=lambda c: c["auc"].mean())
@@ -188,78 +190,87 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
 
 
 def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
-    """C6: per setup (and teacher), EBTL's best configuration against the best other one, by the
-    headline key's AUC and final value (unpaired permutation tests). ``setups``: name ->
-    configuration label -> (method, per-run values with ``auc`` and ``final``, rows)."""
-    parts, words = [], []
+    """C6: per setup (and teacher), EBTL's best configuration against the best baseline (EBTL-auto is
+    no baseline), by the headline key's AUC and final value (unpaired permutation tests). ``setups``:
+    "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
+    ``final``, rows)."""
+    parts, words, measured = [], [], set()
     for name, configs in setups.items():
         ours = {k: v for k, v in configs.items() if v[0] == "ebtl"}
-        theirs = {k: v for k, v in configs.items() if v[0] != "ebtl"}
+        theirs = {k: v for k, v in configs.items() if v[0] not in OURS}
         if not ours or not theirs:
             continue
+        measured.add(name.split(", teacher ")[0])
         for value, what in (("auc", "AUC"), ("final", "final")):
             best_ours = max(ours, key=lambda k: ours[k][1][value].mean())
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = theirs[best_theirs][1][value], ours[best_ours][1][value]
             s, p = compare(a, b)
             words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
-            parts.append(f"{name}: {what} {best_ours} {b.mean():.2f} vs best other ({best_theirs}) {a.mean():.2f} "
-                         f"({p_text(p)}; {len(b)} / {len(a)} seeds)")
+            parts.append(f"{name}: {what} {best_ours} {b.mean():.2f} vs the best baseline ({best_theirs}) {a.mean():.2f} "
+                         f"({p_text(p)}; {len(b)} / {len(a)} seeds"
+                         + (f"; the best of {len(theirs)} baseline configurations, chosen on these seeds" if len(theirs) > 1 else "")
+                         + ")")
     if not words:
         return None
-    n = len({p.split(":")[0] for p in parts})
-    return Verdict("C6", "; ".join(parts) + f". {n} of the paper's six setups measured here.", combine(words),
+    word = combine(words)
+    if word == "agrees" and len(measured) < 6:
+        word = "agrees in part"   # the claim is "all six": the setups not measured here are not tested
+    return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
                    "per setup, for the AUC and for the final value: agrees where EBTL's best configuration is above the "
-                   f"best other configuration (unpaired permutation test, p < {ALPHA}); disagrees where it is below; "
-                   "inconclusive otherwise; the claim's 'all six' holds only where six setups are measured and agree")
+                   f"best baseline's (unpaired permutation test, p < {ALPHA}; the best baseline chosen on the same "
+                   "seeds, which favours it); disagrees where it is below; inconclusive otherwise; 'agrees in part' "
+                   "where every measured setup agrees but fewer than the paper's six were measured")
 
 
-def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, list[tuple]]) -> Verdict | None:
-    """C7: per setup, whether the energy separates familiar from unfamiliar target states (the AUROC's
-    95% t interval above 0.5); per room and kind of teacher, whether KL(source || target) grows with
-    the shift (``kls``: (room, regularised) -> [(shift key, setup, KL)])."""
+def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, dict[tuple, list[float]]]) -> Verdict | None:
+    """C7: per setup and teacher, whether the energy separates familiar from unfamiliar target states
+    (the AUROC's 95% t interval above 0.5); per room and kind of teacher, whether KL(source || target)
+    grows with the shift (``kls``: (room, regularised) -> (shift key, setup) -> its teachers' KLs,
+    averaged per setup)."""
     sep = separates(aurocs, "student run(s)' states")
     if sep is None:
         return None
     parts, words = [sep.measured.rstrip(".")], [sep.verdict]
-    for (room, regularised), entries in kls.items():
-        entries = sorted(entries)
+    for (room, regularised), per_setup in kls.items():
+        entries = sorted((shift, setup, float(np.mean(v))) for (shift, setup), v in per_setup.items())
+        kind = f"{room or 'all'} ({'energy' if regularised else 'plain'} teacher)"
         if len(entries) < 2:
-            parts.append(f"{room or 'all'} ({'energy' if regularised else 'plain'} teacher): one setup, no trend to test")
+            parts.append(f"{kind}: one setup, no trend to test")
             continue
         values = [kl for _, _, kl in entries]
         rises = all(b > a for a, b in zip(values, values[1:]))
         words.append("agrees" if rises else "disagrees")
-        parts.append(f"{room} ({'energy' if regularised else 'plain'} teacher): KL " +
-                     (" < " if rises else ", ").join(f"{s} {kl:.3f}" for _, s, kl in entries))
+        parts.append(f"{kind}: KL " + (" < " if rises else ", ").join(f"{s} {kl:.3f}" for _, s, kl in entries)
+                     + (" (two setups: one comparison of two point estimates)" if len(entries) == 2 else ""))
     return Verdict("C7", "; ".join(parts) + ".", combine(words),
-                   "separation as C2 (the AUROC's 95% t interval above 0.5 agrees; holding or below 0.5 disagrees); "
-                   "the trend agrees where KL(source || target) rises strictly from the smallest shift to the largest "
-                   "within a room (one estimate per setup: no interval), disagrees otherwise, untested with one setup")
+                   "separation as C2 (the AUROC's 95% t interval above 0.5 agrees: that is a separation, weaker than "
+                   "the paper's 'clearly bimodal'; holding or below 0.5 disagrees); the trend agrees where "
+                   "KL(source || target) rises strictly from the smallest shift to the largest within a room (one "
+                   "point estimate per setup, no interval; the setups' horizons and the methods whose states are "
+                   "pooled differ too), disagrees otherwise, untested with one setup")
 
 
-def advising_falls(setups: dict[str, dict[str, list[float]]]) -> Verdict | None:
+def advising_falls(setups: dict[str, dict[str, tuple[str, list[float]]]]) -> Verdict | None:
     """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
-    half of training (per run, per million steps): AA falls where its slopes' 95% t interval lies
-    below 0; EBTL stays stable where its interval does not."""
+    half of training (per run, per million steps), per configuration (``setups``: name -> configuration
+    label -> (method, slopes)): AA falls where its slopes' 95% t interval lies below 0; EBTL stays
+    stable where no EBTL configuration's interval does. Untested without both methods."""
     parts, words = [], []
-    for name, slopes in setups.items():
-        if "aa" not in slopes or len(slopes["aa"]) < 2:
+    for name, configs in setups.items():
+        aa = {k: _mean_ci(v) for k, (m, v) in configs.items() if m == "aa" and len(v) >= 2}
+        eb = {k: _mean_ci(v) for k, (m, v) in configs.items() if m == "ebtl" and len(v) >= 2}
+        if not aa or not eb:
             continue
-        aa = _mean_ci(slopes["aa"])
-        falls = side(aa[1], aa[2], 0.0) < 0
-        text = f"{name}: action advising's late slope {fmt(*aa)} per 1M steps"
-        stable = True
-        if len(slopes.get("ebtl", [])) >= 2:
-            eb = _mean_ci(slopes["ebtl"])
-            stable = side(eb[1], eb[2], 0.0) >= 0
-            text += f", EBTL's {fmt(*eb)}"
-        words.append("agrees" if falls and stable else "disagrees" if side(aa[1], aa[2], 0.0) > 0 or not stable
-                     else "inconclusive")
-        parts.append(text)
+        stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci in eb.values())
+        for label, ci in aa.items():
+            where = side(ci[1], ci[2], 0.0)
+            words.append("agrees" if where < 0 and stable else "disagrees" if where > 0 or not stable else "inconclusive")
+        parts.append(f"{name}: late slope per 1M steps, " + ", ".join(f"{k} {fmt(*ci)}" for k, ci in {**aa, **eb}.items()))
     if not words:
         return None
     return Verdict("C8", "; ".join(parts) + ".", combine(words),
-                   "per Ring Room setup, the least-squares slope of each run's evaluations over the second half of "
-                   "training: agrees where action advising's 95% t interval lies below 0 and EBTL's does not; "
-                   "disagrees where action advising's lies above 0 or EBTL's below; inconclusive otherwise")
+                   "per Ring Room setup and action-advising configuration, the least-squares slope of each run's "
+                   "evaluations over the second half of training: agrees where action advising's 95% t interval lies "
+                   "below 0 and no EBTL configuration's does; disagrees where action advising's lies above 0 or an "
+                   "EBTL configuration's below; inconclusive otherwise; untested without both methods' runs")
