@@ -66,7 +66,7 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     assert "AUROC, OOD set" in md and "AUROC, students' states" in md
     assert "| no |" in md and "| yes, lambda 0.1, margins (10.0, 15.0)" in md   # both teachers, apart
     # the teachers' policy heads read from their final checkpoints: a share in [0, 1] per row (one seed each)
-    shares = re.findall(r"\| (\d\.\d{3})(?: \[[^]]*\])? \| ([0-9]+)/1 \|", md.split("Teachers over seeds")[1])
+    shares = re.findall(r"\| (\d\.\d{3})(?: \[[^]]*\])? \| ([0-9]+)/1 \|", md[md.index("## Teachers over seeds"):].split("\n## ")[0])
     assert "policy-head tanh saturation" in md and len(shares) == 2 and all(0 <= float(v) <= 1 for v, _ in shares)
     # one margin setting only: the sensitivity item says what to run; on Locked Room 256 steps are too few
     # for no transfer to score at all, so relative performance is undefined, and the item says why
