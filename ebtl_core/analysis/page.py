@@ -35,6 +35,10 @@ class Section:
     data: dict = field(default_factory=dict)         # what a later item draws from this one's (setups: energy histograms)
 
 
+#: the p-value column of a configuration against no transfer, paired by seed (transfer grid, setups)
+P_PAIRED = "p vs no transfer (paired by seed)"
+
+
 def _fmt_ci(point, low, high, digits=3) -> str:
     if point is None or point != point:
         return "–"

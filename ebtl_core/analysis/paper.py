@@ -39,15 +39,13 @@ from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
 from ebtl_core.analysis.frame import GUIDANCE, run_frame
-from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, run_ref
+from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table, run_ref
 from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
 from ebtl_core.envs import family_record
 from ebtl_core.methods.registry import method_order
 
-#: the p-value column of a method against no transfer, paired by seed
-P_PAIRED = "p vs no transfer (paired by seed)"
 
 
 #: configuration keys the paper's items have columns of their own for (or that the env column names)
@@ -438,9 +436,8 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         d_all = divergences(src, phi)
         d_fam = divergences(src, phi[fam]) if fam.any() else None
         d_unf = divergences(src, phi[~fam]) if (~fam).any() else None
-        sec.data[tid] = {"name": name, "regularised": regularised, "edges": bins, "hists": hists, "runs": len(e["runs"]),
-                         "per_run": e["per_run"],
-                         "auroc": e["auroc"], "kl": {"target": d_all["kullback_leibler"],
+        sec.data[tid] = {"name": name, "regularised": regularised, "edges": bins, "hists": hists, "per_run": e["per_run"],
+                         "kl": {"target": d_all["kullback_leibler"],
                                                      "familiar": d_fam["kullback_leibler"] if d_fam else float("nan"),
                                                      "unfamiliar": d_unf["kullback_leibler"] if d_unf else float("nan")}}
         rows.append({"teacher": name, "energy loss": "yes" if regularised else "no",

@@ -15,11 +15,7 @@ import pandas as pd
 from ebtl_core.analysis import evalcurves, stats, verdicts
 from ebtl_core.analysis.claims import paired_by_seed
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save, _steps_axis, color
-from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
-
-#: the p-value column of a configuration against no transfer, paired by seed
-P_PAIRED = "p vs no transfer (paired by seed)"
-
+from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table
 
 def setup_name(record, env: str) -> tuple[str, str, tuple]:
     """(room, setup, shift key) of a target env: the family's ``setup`` where it has one, else the env
@@ -101,7 +97,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             kl = e["kl"]
             top.set_title(f"{col['label']}\nKL(source || target) {kl['target']:.3f}; familiar {kl['familiar']:.3f}, "
                           f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
-            c7_sep[f"{col['label']}, teacher {e['name']}"] = e["auroc"]
+            c7_sep[f"{col['label']}, teacher {e['name']}"] = [r["auroc"] for r in e["per_run"]]
             if col["shift"] != ():   # (room, kind of teacher) -> setup -> its teachers' KLs (averaged per setup)
                 c7_kl.setdefault((col["room"], e["regularised"]), {}).setdefault((col["shift"], col["setup"]), []).append(kl["target"])
         else:

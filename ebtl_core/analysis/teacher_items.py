@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import stats, verdicts
+from ebtl_core.analysis import evalcurves, stats, verdicts
 from ebtl_core.analysis.config import flat_config
+from ebtl_core.analysis.figures import _legend_below, _panels, _save, _steps_axis
 from ebtl_core.analysis.frame import HEAD_SATURATION, teacher_metric
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
 from ebtl_core.methods.registry import method_order
@@ -79,8 +80,6 @@ def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame) -> Secti
 def _teacher_curves(store, frame: pd.DataFrame, by: list[str], out_dir):
     """One panel per source env: each teacher configuration's evaluations of its family's headline key
     over training (mean over seeds, 95% t band): whether a teacher had plateaued where it stopped."""
-    from ebtl_core.analysis import evalcurves
-    from ebtl_core.analysis.figures import _legend_below, _panels, _save, _steps_axis
     from ebtl_core.envs import family_record
     envs = sorted(frame["env"].unique())
     fig, axes = _panels(len(envs), 5.2, 3.4)
