@@ -100,7 +100,7 @@ recipe: {ROOT / 'recipes/overcooked/simple/recipe_1to3.yaml'}
 teacher: {{recipe: {ROOT / 'recipes/overcooked/simple/teacher_o.yaml'}, set: {{{tiny[1:-1]}, energy.ood_episodes: 2}}}}
 set: {tiny}
 grids:
-  - {{transfer.method: [none, ebtl], seed: [0, 1]}}
+  - {{transfer.method: [none, ebtl, ebtl_auto], seed: [0, 1]}}
 """)
     res = ebtl("study", "run", study, "--db", db)
     assert res.exit_code == 0, res.output
@@ -123,7 +123,10 @@ grids:
     # the teacher's own curve of correct deliveries on its source task (did it plateau where it stopped?)
     assert (out / "figures" / "teachers.png").is_file()
     assert "never (0/" not in md   # no success rate to reach: "–", not "never"
-    assert "runs: all 5 planned runs finished" in md          # the page says how much of the study it holds
+    assert "runs: all 7 planned runs finished" in md          # the page says how much of the study it holds
+    # EBTL-auto against the fixed q, by the family's headline (correct deliveries), not the shaped return
+    auto = md[md.index("## The threshold-free gate"):]
+    assert "AUC (correct deliveries per episode) [95% CI]" in auto and "(A1)" in auto
 
 
 def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):

@@ -12,6 +12,7 @@ import pandas as pd
 
 from ebtl_core.analysis import stats
 from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text, paired_by_seed
+from ebtl_core.analysis import evalcurves
 from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
@@ -56,10 +57,14 @@ def _verdict(name: str, label: str, auto, best, best_label, none, n_fixed) -> tu
                   f"{fmt(*best_none)}")
 
 
-def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_dir, cmd, names: dict) -> Section:
+def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_dir, cmd, names: dict,
+              key: str = "mean_return", key_label: str = "evaluation return") -> Section:
+    """``key``: the evaluation key the AUCs are of (the family's headline: Overcooked's correct deliveries)."""
     sec = Section("auto", f"The threshold-free gate (EBTL-auto) against the best fixed q — {env}",
                   "beyond the paper (its limitation: a threshold to choose)", command=cmd(["report", "auto"]))
     t = table[table["env"] == env]
+    if key != "mean_return":
+        t = t.assign(auc=[evalcurves.results(store, i, key)["auc"] for i in t["id"]])
     teachers = sorted(t.loc[t["method"] == AUTO, "teacher"].dropna().unique())
     rows, words, parts, panels = [], [], [], []
     for teacher in teachers:
@@ -70,7 +75,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                 continue
             none = baseline(tt, g)   # the same setting and budget
             row = {"teacher": name, "configuration": label + (" (best fixed q, chosen after the fact)" if method == "ebtl" else ""),
-                   "AUC (evaluation return) [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
+                   f"AUC ({key_label}) [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
                    "guided fraction": _mean_text(g, "guided_fraction", method),
                    "correct rate": _mean_text(g, "correct_rate", method)}
             for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
@@ -103,7 +108,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                         fmt="o", capsize=4, color=color(method))
             ax.scatter(np.full(len(g), x) + 0.12, g["auc"], s=8, alpha=0.5, color=color(method))
         ax.set_xticks(range(len(mine)), [label for label, _, _ in mine], fontsize=7, rotation=15)
-        ax.set_ylabel("AUC (mean, 95% t; dots: seeds)")
+        ax.set_ylabel(f"AUC of {key_label} (mean, 95% t; dots: seeds)", fontsize=8)
         ax.set_title(_panel_title(name), fontsize=8)
     if len(per_run) >= 3:
         ax = axes[len(teachers)]

@@ -677,7 +677,10 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         sections.append(energy[env])
         if (table.loc[table["env"] == env, "method"] == auto_gate.AUTO).any():
             say(f"{env}: the threshold-free gate against the best fixed q")
-            sections.append(auto_gate.item_auto(store, table, env, energy[env], figs, cmd, _teacher_names(store, table)))
+            record = family_record(family)
+            sections.append(auto_gate.item_auto(store, table, env, energy[env], figs, cmd, _teacher_names(store, table),
+                                                record.headline_eval,
+                                                record.eval_labels.get(record.headline_eval, "evaluation return")))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
