@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Rebuild every committed report under docs/report/ from an empty (or partly filled) database: each
 # study, then its page. Studies share runs by configuration on one database, so the ~277M env steps the
-# studies list add up to ~210M distinct ones: ~17 h of one core here (3,500 steps/s), about half that
-# with --jobs 2 on two free cores. Resumable: run it again and every finished run is skipped, a stopped
+# studies list add up to ~210M distinct ones, and the three reruns issue 26 asks for (Locked Room's
+# energy-teacher baselines and low q at 10 seeds, unfrozen fine-tuning at 10 seeds; their pages are new)
+# add ~100M: ~310M, ~25-40 h of one core here (2,100-3,500 MiniGrid steps/s), about half that with
+# --jobs 2 on two free cores. Resumable: run it again and every finished run is skipped, a stopped
 # one resumes (`ebtl study status FILE --db DB` shows where each stands).
 #   studies/rebuild_reports.sh [DB] [JOBS]      DB default sqlite:///runs/reports.db, JOBS default 1
 set -euo pipefail
@@ -19,7 +21,8 @@ PAGES=(
   "alt_goal_grid:studies/alt_goal_grid.yaml"
   "alt_goal_q:studies/alt_goal_q.yaml"
   "alt_goal_grid_confirm:studies/alt_goal_grid_confirm.yaml"
-  "locked_room_main10:studies/locked_room_main10.yaml"
+  "locked_room_main10:studies/locked_room_main10.yaml studies/locked_room_energy_baselines10.yaml"
+  "locked_room_q10:studies/locked_room_q10.yaml studies/locked_room_q10_low.yaml"
   "locked_room_main:studies/locked_room_main.yaml"
   "locked_room_teachers:studies/locked_room_teachers.yaml"
   "locked_room_q:studies/locked_room_q.yaml"
@@ -28,6 +31,7 @@ PAGES=(
   "ablations/alt_goal_arch:studies/ablations/alt_goal_arch.yaml"
   "ablations/alt_goal_energy_towers:studies/ablations/alt_goal_energy_towers.yaml studies/ablations/alt_goal_arch.yaml"
   "ablations/alt_goal_finetune_unfrozen:studies/ablations/alt_goal_finetune_unfrozen.yaml"
+  "ablations/alt_goal_finetune_unfrozen10:studies/ablations/alt_goal_finetune_unfrozen10.yaml"
   "ablations/alt_goal_greedy_eval:studies/ablations/alt_goal_greedy_eval.yaml"
   "ablations/alt_goal_minigrid_reward:studies/ablations/alt_goal_minigrid_reward.yaml"
   "ablations/alt_goal_q_gap_teacher:studies/ablations/alt_goal_q_gap_teacher.yaml"
