@@ -67,8 +67,21 @@ def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six
     behind = {"s": {"EBTL": _config("ebtl", [1.0, 1.1, 1.2, 1.05, 1.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
                     "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
     assert verdicts.outperforms_everywhere(behind).verdict == "mixed"
+    # 3 seeds (the issue's): the seed-paired t interval decides where a permutation test could not (p >= 0.1)
     three = {"s": {k: (m, v.iloc[:3], r) for k, (m, v, r) in ahead["Simple Room, Recipe 1→3, teacher t"].items()}}
-    assert verdicts.outperforms_everywhere(three).verdict == "inconclusive"   # 3 vs 3 seeds: p >= 0.1 at best
+    v = verdicts.outperforms_everywhere(three)
+    assert v.verdict == "agrees in part" and "3 pairs" in v.measured
+    # pairs by seed: a seed-to-seed swing that both share does not hide a steady gain
+    swing = {"s": {"EBTL": _config("ebtl", [1.1, 3.1, 0.6], [5.1, 7.1, 4.6]),
+                   "No transfer": _config("none", [1.0, 3.0, 0.5], [5.0, 7.0, 4.5])}}
+    v = verdicts.outperforms_everywhere(swing)
+    assert v.verdict == "agrees in part" and "same seed, 0.100 [" in v.measured
+    noisy = {"s": {"EBTL": _config("ebtl", [1.5, 2.0, 0.1], [1.5, 2.0, 0.1]),
+                   "No transfer": _config("none", [1.0, 3.0, 0.5], [1.0, 3.0, 0.5])}}
+    assert verdicts.outperforms_everywhere(noisy).verdict == "inconclusive"
+    one_pair = {"s": {"EBTL": _config("ebtl", [5.0, 5.1], [5.0, 5.1]),
+                      "No transfer": ("none", pd.DataFrame({"seed": [1, 7], "auc": [1.0, 1.1], "final": [1.0, 1.1]}), None)}}
+    assert verdicts.outperforms_everywhere(one_pair).verdict == "inconclusive"   # seeds 0, 1 vs 1, 7: one pair
     assert verdicts.outperforms_everywhere({"s": {"No transfer": _config("none", [1.0, 2.0], [1.0, 2.0])}}) is None
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, side
+from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, paired_by_seed, side
 
 INTERVALS = "t"
 #: EBTL and its own variants: never a "baseline" EBTL is compared against (C1, C6)
@@ -191,9 +191,10 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
 
 def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
     """C6: per setup (and teacher), EBTL's best configuration against the best baseline (EBTL-auto is
-    no baseline), by the headline key's AUC and final value (unpaired permutation tests). ``setups``:
-    "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
-    ``final``, rows)."""
+    no baseline), by the headline key's AUC and final value: the 95% t interval of their seed-paired
+    difference (at the issue's 3 seeds a permutation test cannot decide: 3 vs 3 gives p >= 0.10
+    unpaired, 3 pairs p >= 0.25). ``setups``: "setup, teacher NAME" -> configuration label -> (method,
+    per-run values with ``seed``, ``auc``, ``final``, rows)."""
     parts, words, measured = [], [], set()
     for name, configs in setups.items():
         ours = {k: v for k, v in configs.items() if v[0] == "ebtl"}
@@ -204,11 +205,13 @@ def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
         for value, what in (("auc", "AUC"), ("final", "final")):
             best_ours = max(ours, key=lambda k: ours[k][1][value].mean())
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
-            a, b = theirs[best_theirs][1][value], ours[best_ours][1][value]
-            s, p = compare(a, b)
-            words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
-            parts.append(f"{name}: {what} {best_ours} {b.mean():.2f} vs the best baseline ({best_theirs}) {a.mean():.2f} "
-                         f"({p_text(p)}; {len(b)} / {len(a)} seeds"
+            a, b = paired_by_seed(theirs[best_theirs][1], ours[best_ours][1], value)
+            point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
+            where = side(low, high, 0.0)
+            words.append("agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive")
+            means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
+            parts.append(f"{name}: {what} {best_ours} {means[0]} minus the best baseline's ({best_theirs}) "
+                         f"{means[1]}, same seed, {fmt(point, low, high)} ({len(a)} pairs"
                          + (f"; the best of {len(theirs)} baseline configurations, chosen on these seeds" if len(theirs) > 1 else "")
                          + ")")
     if not words:
@@ -217,10 +220,11 @@ def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
     if word == "agrees" and len(measured) < 6:
         word = "agrees in part"   # the claim is "all six": the setups not measured here are not tested
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
-                   "per setup, for the AUC and for the final value: agrees where EBTL's best configuration is above the "
-                   f"best baseline's (unpaired permutation test, p < {ALPHA}; the best baseline chosen on the same "
-                   "seeds, which favours it); disagrees where it is below; inconclusive otherwise; 'agrees in part' "
-                   "where every measured setup agrees but fewer than the paper's six were measured")
+                   "per setup, for the AUC and for the final value: agrees where the 95% t interval of EBTL's best "
+                   "configuration minus the best baseline's, paired by seed, lies above 0 (the best of each chosen by "
+                   "mean on the same seeds; EBTL-auto is no baseline); disagrees where it lies below 0; inconclusive "
+                   "where it holds 0 or fewer than two seeds pair; 'agrees in part' where every measured setup agrees "
+                   "but fewer than the paper's six were measured")
 
 
 def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, dict[tuple, list[float]]]) -> Verdict | None:
