@@ -393,6 +393,12 @@ grids:
     assert "| nan |" not in part
     assert "Spearman rho" in part and "over 6 runs of this env" in part      # 4 EBTL + 2 EBTL-auto runs
     assert json.loads((tmp_path / "r" / "figures" / "auto_minigrid-alt_goal-target.layout.json").read_text())["panels"] == 2
+    # the per-run table behind the D-vs-AUROC panel, linked from the page: one row per EBTL-family run
+    import pandas as pd
+    runs = pd.read_csv(tmp_path / "r" / "figures" / "auto_minigrid-alt_goal-target_runs.csv")
+    assert len(runs) == 6 and set(runs["method"]) == {"ebtl", "ebtl_auto"}
+    assert {"name", "auroc", "separation", "auc_mean_return", "env"} <= set(runs.columns) and runs["auc_mean_return"].notna().all()
+    assert "(figures/auto_minigrid-alt_goal-target_runs.csv)" in part
 
 
 def test_a_teacher_without_its_own_no_transfer_runs_borrows_another_teachers():

@@ -121,6 +121,11 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
         ax.legend(fontsize=6)
     sec.figures.append(_save(fig, out_dir, f"auto_{env}"))
+    # every EBTL-family run's D, AUROC and AUC as a small table beside the figure: what pooling over
+    # tasks (each task's report on its own database) reads, without the databases
+    csv = out_dir / f"auto_{env}_runs.csv"
+    named = t[["id", "name", "auc"]].rename(columns={"auc": f"auc_{key}"})
+    per_run.assign(env=env).merge(named, on="id", how="left").sort_values("id").to_csv(csv, index=False, float_format="%.6g")
     if words:
         sec.verdicts = [Verdict("A1", "; ".join(parts) + ".", combine(words),
                                 "per teacher and EBTL-auto configuration, by seed-paired AUC differences with 95% t "
@@ -137,7 +142,8 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                 f"states' phi, over {len(per_run)} runs of this env (pooled over teachers it mostly measures the gap "
                 f"between them, and its p-value treats the runs as independent); within each teacher: "
                 + "; ".join(f"{n}: rho {fmt(r, float('nan'), float('nan'), 2)} ({p_text(pv)}, "
-                            f"{int((per_run['teacher'] == n).sum())} runs)" for n, (r, pv) in within.items()) + ".\n")
+                            f"{int((per_run['teacher'] == n).sum())} runs)" for n, (r, pv) in within.items()) + ". "
+                f"Per run: [{csv.parent.name}/{csv.name}]({csv.parent.name}/{csv.name}).\n")
     sec.runs = sorted(t.loc[t["method"].isin([AUTO, "none", "ebtl"]), "name"])
     return sec
 
