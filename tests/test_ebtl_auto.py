@@ -126,6 +126,18 @@ def test_every_ebtl_family_run_records_the_separation_of_each_rollouts_scores(tm
         for step, value in zip(sep["step"], sep["value"]):
             rollout = phi[(phi["global_step"] >= step - 256) & (phi["global_step"] < step)]["phi"]
             assert len(rollout) == 256 and value == separation(rollout.to_numpy(np.float32))
+        # what a report recomputes for a run recorded before the metric existed: the same values
+        from ebtl_core.analysis.separation import recompute
+        updates = _metric_steps(db, rid, "guided_fraction")
+        again = recompute(phi["global_step"].to_numpy(), phi["phi"].to_numpy(), updates)
+        assert list(again["step"]) == list(sep["step"]) and list(again["value"]) == list(sep["value"])
+        assert len(recompute(phi["global_step"].to_numpy(), phi["phi"].to_numpy(), updates, updates=2)) == 2
+
+
+def _metric_steps(db, rid, name):
+    from ebtl_core.store import Store
+    with Store.open(db, readonly=True) as store:
+        return store.metrics(rid, name)["step"].to_numpy()
 
 
 def test_separation_over_training_puts_each_step_and_update_in_its_window():

@@ -382,9 +382,15 @@ grids:
 """)
     res = ebtl("study", "run", study, "--db", db)
     assert res.exit_code == 0, res.output
+    # one EBTL run as if recorded before the separation metric existed: the page recomputes its D
+    import sqlite3
+    with sqlite3.connect(tmp_path / "a.db") as con:
+        rid = con.execute("SELECT id FROM runs WHERE name = 'paper-auto/ebtl-q0.2-s0'").fetchone()[0]
+        assert con.execute("DELETE FROM metrics WHERE run_id = ? AND name = 'separation'", (rid,)).rowcount > 0
     res = ebtl("report", "paper", study, "--out", tmp_path / "r", "--db", db)
     assert res.exit_code == 0, res.output
     md = (tmp_path / "r" / "report.md").read_text()
+    assert "The D of 1 run(s) recorded before the metric existed (paper-auto/ebtl-q0.2-s0) is recomputed" in md
     part = md[md.index("## The threshold-free gate (EBTL-auto) against the best fixed q"):]
     part = part[:part.index("\n## ")]
     assert "**Our goal** (A1)" in part and "**Verdict: " in part

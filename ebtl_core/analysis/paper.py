@@ -396,6 +396,10 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
         entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
         sep = store.metrics(run["id"], "separation")  # EBTL-family runs: the label-free D per update
+        if not sep["value"].notna().any() and run["method"] in separation.EBTL_FAMILY:   # recorded before D was
+            sep = separation.recompute(st["global_step"].to_numpy(), phi,
+                                       store.metrics(run["id"], "guided_fraction")["step"])
+            entry.setdefault("recomputed", []).append(run["name"])
         entry["per_run"].append({"id": int(run["id"]), "method": run["method"], "auroc": entry["auroc"][-1],
                                  "separation": float(sep["value"].mean()) if sep["value"].notna().any() else float("nan")})
         if sep["value"].notna().any():
@@ -470,9 +474,19 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
                 "run records per update (Ashman's D of a two-mode fit to the teacher's scores of that rollout's "
                 "states; D >= 2 reads as two modes, docs/algorithm.md), each run's mean over its updates, then "
                 "over runs; the second figure sets it beside the AUROC per twentieth of training, so whether a "
-                "gate on the energy can work shows before any return does.\n")
+                "gate on the energy can work shows before any return does." + _recomputed_text(teachers) + "\n")
     sec.runs = sorted(n for e in teachers.values() for n in e["runs"])
     return sec
+
+
+def _recomputed_text(teachers: dict) -> str:
+    """Which runs' D the page recomputed (recorded before the metric existed), and how."""
+    names = sorted(n for e in teachers.values() for n in e.get("recomputed", []))
+    if not names:
+        return ""
+    return (f" The D of {len(names)} run(s) recorded before the metric existed ({', '.join(names)}) is recomputed "
+            f"from their recorded phi, the same fit per rollout, at {separation.RECOMPUTED_UPDATES} evenly spaced "
+            "updates of each.")
 
 
 def _separation_figure(order, teachers, flags, env, out_dir) -> Path:

@@ -10,9 +10,31 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis.stats import auroc
+from ebtl_core.thresholds import separation
 
 #: windows of training a run's steps and updates are cut into
 WINDOWS = 20
+#: the methods whose runs record ``separation`` (the EBTL family); runs of theirs recorded before the
+#: metric existed get it recomputed from their recorded phi at this many evenly spaced updates (a fit
+#: costs ~0.1 s at Overcooked's 9,600 states a rollout)
+EBTL_FAMILY = ("aa", "ebtl", "ebtl_auto")
+RECOMPUTED_UPDATES = 40
+
+
+def recompute(global_step, phi, update_steps, updates: int = RECOMPUTED_UPDATES) -> pd.DataFrame:
+    """The per-update ``separation`` a run would have recorded, from its recorded steps: Ashman's D of
+    each rollout's teacher scores (the phi of its steps with global_step in [the previous update's
+    step, the update's step), as the method saw them, float32) at ``updates`` evenly spaced updates of
+    ``update_steps`` (every update's step, e.g. its ``guided_fraction`` metric's). Columns step, value;
+    ``global_step`` ordered."""
+    ends = np.sort(np.asarray(update_steps, dtype=float))
+    if ends.size == 0:
+        return pd.DataFrame({"step": [], "value": []})
+    starts = np.concatenate([[0.0], ends[:-1]])
+    pick = np.unique(np.linspace(0, ends.size - 1, min(updates, ends.size)).round().astype(int))
+    step, phi = np.asarray(global_step), np.asarray(phi, dtype=np.float32)
+    lo, hi = np.searchsorted(step, starts[pick], "left"), np.searchsorted(step, ends[pick], "left")
+    return pd.DataFrame({"step": ends[pick], "value": [separation(phi[a:b]) for a, b in zip(lo, hi)]})
 
 
 def over_training(global_step, phi, familiar, sep_steps, sep_values, total_steps: int,
