@@ -127,6 +127,14 @@ grids:
     # EBTL-auto against the fixed q, by the family's headline (correct deliveries), not the shaped return
     auto = md[md.index("## The threshold-free gate"):]
     assert "AUC (correct deliveries per episode) [95% CI]" in auto and "(A1)" in auto
+    import pandas as pd
+    from ebtl_core.analysis import evalcurves
+    from ebtl_core.store import Store
+    runs = pd.read_csv(out / "figures" / "auto_overcooked-simple-OTF-fromO_runs.csv")
+    assert set(runs["key"]) == {"correct_deliveries"} and len(runs) == 4          # 2 EBTL + 2 EBTL-auto
+    with Store.open(db, readonly=True) as store:
+        for r in runs.to_dict("records"):
+            assert r["auc"] == pytest.approx(evalcurves.results(store, r["id"], "correct_deliveries")["auc"], rel=1e-5)
 
 
 def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch):
@@ -403,7 +411,10 @@ grids:
     import pandas as pd
     runs = pd.read_csv(tmp_path / "r" / "figures" / "auto_minigrid-alt_goal-target_runs.csv")
     assert len(runs) == 6 and set(runs["method"]) == {"ebtl", "ebtl_auto"}
-    assert {"name", "auroc", "separation", "auc_mean_return", "env"} <= set(runs.columns) and runs["auc_mean_return"].notna().all()
+    assert {"name", "auroc", "separation", "separation_recomputed", "auc", "key", "env"} <= set(runs.columns)
+    assert runs["auc"].notna().all() and set(runs["key"]) == {"mean_return"}
+    assert runs.set_index("name")["separation_recomputed"].to_dict()["paper-auto/ebtl-q0.2-s0"]
+    assert runs["separation_recomputed"].sum() == 1
     assert "(figures/auto_minigrid-alt_goal-target_runs.csv)" in part
 
 

@@ -1,4 +1,5 @@
 """The report's verdicts follow from the data by their stated rules (ebtl_core/analysis/verdicts.py)."""
+import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import verdicts
@@ -59,7 +60,7 @@ def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six
         "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
     v = verdicts.outperforms_everywhere(ahead)
     assert v.verdict == "agrees in part" and "1 of the paper's six setups" in v.measured   # one setup of six
-    assert "EBTL-auto" not in v.measured and "chosen on these seeds" in v.measured
+    assert "EBTL-auto" not in v.measured and "the best of 2 baseline configurations" in v.measured
     six = {f"setup {i}, teacher t{j}": ahead["Simple Room, Recipe 1→3, teacher t"] for i in range(6) for j in range(2)}
     v = verdicts.outperforms_everywhere(six)
     assert v.verdict == "agrees" and "6 of the paper's six setups" in v.measured      # two teachers: still six setups
@@ -79,6 +80,16 @@ def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six
     noisy = {"s": {"EBTL": _config("ebtl", [1.5, 2.0, 0.1], [1.5, 2.0, 0.1]),
                    "No transfer": _config("none", [1.0, 3.0, 0.5], [1.0, 3.0, 0.5])}}
     assert verdicts.outperforms_everywhere(noisy).verdict == "inconclusive"
+    # a real spread of paired differences: the interval clears 0 below (disagrees) at 3 seeds
+    below = {"s": {"EBTL": _config("ebtl", [0.5, 0.9, 0.2], [0.5, 0.9, 0.2]),
+                   "Fine-tuning": _config("finetune", [1.2, 1.5, 1.0], [1.2, 1.5, 1.0])}}
+    assert verdicts.outperforms_everywhere(below).verdict == "disagrees"
+    # a configuration with no values yet (no evaluation recorded) is never the "best": the next one is
+    empty = ("finetune", pd.DataFrame({"seed": [0, 1, 2], "auc": [np.nan] * 3, "final": [np.nan] * 3}), None)
+    v = verdicts.outperforms_everywhere({"s": {"Fine-tuning": empty, **below["s"]}})
+    assert v.verdict == "disagrees" and "(Fine-tuning) 1.23" in v.measured
+    v = verdicts.outperforms_everywhere({"s": {"EBTL q=0.9": _config("ebtl", [0.6, 1.0, 0.3], [0.6, 1.0, 0.3]), **below["s"]}})
+    assert "the best of 2 EBTL configurations" in v.measured and "EBTL q=0.9" in v.measured
     one_pair = {"s": {"EBTL": _config("ebtl", [5.0, 5.1], [5.0, 5.1]),
                       "No transfer": ("none", pd.DataFrame({"seed": [1, 7], "auc": [1.0, 1.1], "final": [1.0, 1.1]}), None)}}
     assert verdicts.outperforms_everywhere(one_pair).verdict == "inconclusive"   # seeds 0, 1 vs 1, 7: one pair

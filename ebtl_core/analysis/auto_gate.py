@@ -95,7 +95,8 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         sec.missing = "needs EBTL-auto runs with a teacher (and fixed-q EBTL and no-transfer runs beside them)"
         return sec
     per_run = pd.DataFrame([{**r, "teacher": d["name"]} for d in (energy.data.values() if energy is not None else [])
-                            for r in d["per_run"]], columns=["id", "method", "auroc", "separation", "teacher"]).dropna()
+                            for r in d["per_run"]],
+                           columns=["id", "method", "auroc", "separation", "separation_recomputed", "teacher"]).dropna()
     rho = stats_rho(per_run)
     within = {name: stats_rho(g) for name, g in per_run.groupby("teacher")} if len(per_run) else {}
     fig, axes = _panels(len(teachers) + (1 if len(per_run) >= 3 else 0), 5.0, 3.6)
@@ -124,8 +125,9 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
     # every EBTL-family run's D, AUROC and AUC as a small table beside the figure: what pooling over
     # tasks (each task's report on its own database) reads, without the databases
     csv = out_dir / f"auto_{env}_runs.csv"
-    named = t[["id", "name", "auc"]].rename(columns={"auc": f"auc_{key}"})
-    per_run.assign(env=env).merge(named, on="id", how="left").sort_values("id").to_csv(csv, index=False, float_format="%.6g")
+    # ids are this database's: pool over databases by name
+    per_run.assign(env=env, key=key).merge(t[["id", "name", "auc"]], on="id", how="left").sort_values("id").to_csv(
+        csv, index=False, float_format="%.6g")
     if words:
         sec.verdicts = [Verdict("A1", "; ".join(parts) + ".", combine(words),
                                 "per teacher and EBTL-auto configuration, by seed-paired AUC differences with 95% t "

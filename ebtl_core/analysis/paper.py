@@ -396,12 +396,16 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
         entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
         sep = store.metrics(run["id"], "separation")  # EBTL-family runs: the label-free D per update
-        if not sep["value"].notna().any() and run["method"] in separation.EBTL_FAMILY:   # recorded before D was
+        recomputed = not sep["value"].notna().any() and run["method"] in separation.EBTL_FAMILY
+        if recomputed:   # recorded before the metric existed
             sep = separation.recompute(st["global_step"].to_numpy(), phi,
                                        store.metrics(run["id"], "guided_fraction")["step"])
-            entry.setdefault("recomputed", []).append(run["name"])
+            recomputed = bool(sep["value"].notna().any())
+            if recomputed:
+                entry.setdefault("recomputed", []).append(run["name"])
         entry["per_run"].append({"id": int(run["id"]), "method": run["method"], "auroc": entry["auroc"][-1],
-                                 "separation": float(sep["value"].mean()) if sep["value"].notna().any() else float("nan")})
+                                 "separation": float(sep["value"].mean()) if sep["value"].notna().any() else float("nan"),
+                                 "separation_recomputed": recomputed})
         if sep["value"].notna().any():
             entry["sep"].append(float(sep["value"].mean()))
             horizon = int(run.get("current_step") or 0) or int(st["global_step"].max()) + 1
@@ -449,7 +453,7 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
                      "runs": len(e["runs"]),
                      "AUROC, OOD set": "–" if ood_auc != ood_auc else f"{ood_auc:.3f}",
                      "separation D, label-free [95% CI]": _fmt_ci(*stats.interval(e["sep"], "mean", method=INTERVALS))
-                     if e["sep"] else "–",
+                     + f" ({len(e['sep'])} runs)" if e["sep"] else "–",
                      "KL(source || target)": f"{d_all['kullback_leibler']:.3f}",
                      "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
                      "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",

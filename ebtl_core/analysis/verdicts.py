@@ -197,12 +197,13 @@ def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
     per-run values with ``seed``, ``auc``, ``final``, rows)."""
     parts, words, measured = [], [], set()
     for name, configs in setups.items():
-        ours = {k: v for k, v in configs.items() if v[0] == "ebtl"}
-        theirs = {k: v for k, v in configs.items() if v[0] not in OURS}
-        if not ours or not theirs:
-            continue
-        measured.add(name.split(", teacher ")[0])
         for value, what in (("auc", "AUC"), ("final", "final")):
+            # configurations with a value (runs still before their first evaluation have none)
+            ours = {k: v for k, v in configs.items() if v[0] == "ebtl" and v[1][value].notna().any()}
+            theirs = {k: v for k, v in configs.items() if v[0] not in OURS and v[1][value].notna().any()}
+            if not ours or not theirs:
+                continue
+            measured.add(name.split(", teacher ")[0])
             best_ours = max(ours, key=lambda k: ours[k][1][value].mean())
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[best_ours][1], value)
@@ -212,7 +213,8 @@ def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             parts.append(f"{name}: {what} {best_ours} {means[0]} minus the best baseline's ({best_theirs}) "
                          f"{means[1]}, same seed, {fmt(point, low, high)} ({len(a)} pairs"
-                         + (f"; the best of {len(theirs)} baseline configurations, chosen on these seeds" if len(theirs) > 1 else "")
+                         + (f"; the best of {len(ours)} EBTL configurations" if len(ours) > 1 else "")
+                         + (f"; the best of {len(theirs)} baseline configurations" if len(theirs) > 1 else "")
                          + ")")
     if not words:
         return None
@@ -221,10 +223,11 @@ def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
         word = "agrees in part"   # the claim is "all six": the setups not measured here are not tested
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
                    "per setup, for the AUC and for the final value: agrees where the 95% t interval of EBTL's best "
-                   "configuration minus the best baseline's, paired by seed, lies above 0 (the best of each chosen by "
-                   "mean on the same seeds; EBTL-auto is no baseline); disagrees where it lies below 0; inconclusive "
-                   "where it holds 0 or fewer than two seeds pair; 'agrees in part' where every measured setup agrees "
-                   "but fewer than the paper's six were measured")
+                   "configuration minus the best baseline's, paired by seed, lies above 0; disagrees where it lies "
+                   "below 0; inconclusive where it holds 0 or fewer than two seeds pair; 'agrees in part' where every "
+                   "measured setup agrees but fewer than the paper's six were measured. Each best is the highest mean "
+                   "over its own seeds, chosen on the seeds it is then judged on, which favours the side with more "
+                   "configurations (EBTL-auto is no baseline)")
 
 
 def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, dict[tuple, list[float]]]) -> Verdict | None:
