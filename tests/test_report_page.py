@@ -59,6 +59,7 @@ def test_page_tables_markup_layout_and_provenance(report):
     assert "**" not in prose and "`" not in prose and "](" not in prose    # no markdown left unrendered
     images = re.findall(r"<img alt='([^']*)'([^>]*) src=", page)
     assert len(images) >= 7
+    assert len({alt for alt, _ in images}) == len(images)    # each figure its own alt text ("figure k of n")
     for alt, attrs in images:
         cols = re.search(r"data-cols='(\d+)'", attrs)
         assert cols and 1 <= int(cols.group(1)) <= 3, (alt, attrs)

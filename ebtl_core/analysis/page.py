@@ -173,14 +173,15 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
             md.append(f"> Not filled by these studies: {text(s.missing)}\n")
             parts.append(f"<p class='missing'>Not filled by these studies: {_md_inline(s.missing)}</p>")
             continue
-        for fig in s.figures:
+        for k, fig in enumerate(s.figures, 1):
             rel = fig.relative_to(out)
-            md.append(f"![{text(s.title)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
+            alt = s.title + (f" (figure {k} of {len(s.figures)})" if len(s.figures) > 1 else "")
+            md.append(f"![{text(alt)}]({rel.as_posix()})  \n[PDF]({rel.with_suffix('.pdf').as_posix()})\n")
             data = base64.b64encode(fig.read_bytes()).decode()
             side = fig.with_suffix(".layout.json")
             layout = json.loads(side.read_text(encoding="utf-8")) if side.is_file() else {}
             attrs = "".join(f" data-{k}='{int(v)}'" for k, v in layout.items())   # panels, rows, cols
-            parts.append(f"<img alt='{html.escape(s.title)}'{attrs} src='data:image/png;base64,{data}'>")
+            parts.append(f"<img alt='{html.escape(alt)}'{attrs} src='data:image/png;base64,{data}'>")
         if s.body:
             md.append(text(s.body))
             parts.append(_md_to_html(s.body))
