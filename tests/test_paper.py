@@ -126,7 +126,7 @@ grids:
     assert "runs: all 7 planned runs finished" in md          # the page says how much of the study it holds
     # EBTL-auto against the fixed q, by the family's headline (correct deliveries), not the shaped return
     auto = md[md.index("## The threshold-free gate"):]
-    assert "AUC (correct deliveries per episode) [95% CI]" in auto and "(A1)" in auto
+    assert "AUC of correct deliveries per episode [95% CI]" in auto and "(A1)" in auto
     import pandas as pd
     from ebtl_core.analysis import evalcurves
     from ebtl_core.store import Store

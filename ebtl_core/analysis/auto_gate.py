@@ -75,7 +75,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                 continue
             none = baseline(tt, g)   # the same setting and budget
             row = {"teacher": name, "configuration": label + (" (best fixed q, chosen after the fact)" if method == "ebtl" else ""),
-                   f"AUC ({key_label}) [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
+                   f"AUC of {key_label} [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
                    "guided fraction": _mean_text(g, "guided_fraction", method),
                    "correct rate": _mean_text(g, "correct_rate", method)}
             for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
