@@ -39,10 +39,11 @@ def git_revision() -> str | None:
 
 @functools.lru_cache(maxsize=1)
 def git_dirty() -> bool | None:
-    """Whether that checkout has uncommitted changes to tracked files (None outside a checkout)."""
+    """Whether that checkout has uncommitted changes to tracked files outside docs/ (None outside a
+    checkout): a report being rebuilt rewrites committed pages there, which changes no result."""
     if git_revision() is None:
         return None
-    out = _git("status", "--porcelain", "--untracked-files=no")
+    out = _git("status", "--porcelain", "--untracked-files=no", "--", ":(top)", ":(top,exclude)docs")
     return None if out is None else bool(out.strip())
 
 
