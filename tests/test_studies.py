@@ -377,3 +377,16 @@ def test_the_rebuild_script_covers_every_committed_report_with_studies_that_exis
     assert set(pages) >= committed - {d for d in committed if d.startswith("overcooked") or d.startswith("auto")}
     for files in pages.values():
         assert all((root / f).is_file() for f in files.split()), files
+
+
+def test_every_shipped_study_is_listed_in_docs_studies():
+    """docs/studies.md's table names every study file (the six full-horizon Overcooked setups by their
+    pattern row), so a user finds what each one measures and costs."""
+    import re
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs/studies.md").read_text()
+    full = re.compile(r"studies/overcooked/(simple|ring)_(recipe_1to3|recipe_2to3|layout_2to2)\.yaml")
+    missing = [str(p.relative_to(root)) for p in sorted((root / "studies").rglob("*.yaml"))
+               if f"`{p.relative_to(root)}`" not in text and not full.fullmatch(str(p.relative_to(root)))]
+    assert not missing, f"not in docs/studies.md: {missing}"
+    assert "`studies/overcooked/<layout>_<setup>.yaml`" in text
