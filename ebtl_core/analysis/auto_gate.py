@@ -10,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ebtl_core.analysis import stats
+from ebtl_core.analysis import evalcurves, stats
 from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text, paired_by_seed
-from ebtl_core.analysis import evalcurves
 from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
@@ -122,10 +121,9 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
         ax.legend(fontsize=6)
     sec.figures.append(_save(fig, out_dir, f"auto_{env}"))
-    # every EBTL-family run's D, AUROC and AUC as a small table beside the figure: what pooling over
-    # tasks (each task's report on its own database) reads, without the databases
+    # every EBTL-family run's D, AUROC and AUC beside the figure: what pooling over tasks (each task's
+    # report on its own database) reads without the databases; ids are this database's, names are not
     csv = out_dir / f"auto_{env}_runs.csv"
-    # ids are this database's: pool over databases by name
     per_run.assign(env=env, key=key).merge(t[["id", "name", "auc"]], on="id", how="left").sort_values("id").to_csv(
         csv, index=False, float_format="%.6g")
     if words:

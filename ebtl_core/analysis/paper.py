@@ -47,7 +47,6 @@ from ebtl_core.envs import family_record
 from ebtl_core.methods.registry import method_order
 
 
-
 #: configuration keys the paper's items have columns of their own for (or that the env column names)
 _ITEM_KEYS = ("transfer.method", "transfer.ebtl.q", "train.steps", "teacher_run", "env.task", "env.variant")
 
@@ -396,13 +395,11 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         entry["phi"].append(phi); entry["fam"].append(fam); entry["runs"].append(run["name"])
         entry["auroc"].append(stats.auroc(phi[fam], phi[~fam]))
         sep = store.metrics(run["id"], "separation")  # EBTL-family runs: the label-free D per update
-        recomputed = not sep["value"].notna().any() and run["method"] in separation.EBTL_FAMILY
-        if recomputed:   # recorded before the metric existed
+        recomputed = False
+        if not sep["value"].notna().any() and run["method"] in separation.EBTL_FAMILY:   # recorded before the metric
             sep = separation.recompute(st["global_step"].to_numpy(), phi,
                                        store.metrics(run["id"], "guided_fraction")["step"])
             recomputed = bool(sep["value"].notna().any())
-            if recomputed:
-                entry.setdefault("recomputed", []).append(run["name"])
         entry["per_run"].append({"id": int(run["id"]), "method": run["method"], "auroc": entry["auroc"][-1],
                                  "separation": float(sep["value"].mean()) if sep["value"].notna().any() else float("nan"),
                                  "separation_recomputed": recomputed})
@@ -485,7 +482,7 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
 
 def _recomputed_text(teachers: dict) -> str:
     """Which runs' D the page recomputed (recorded before the metric existed), and how."""
-    names = sorted(n for e in teachers.values() for n in e.get("recomputed", []))
+    names = sorted(n for e in teachers.values() for n, r in zip(e["runs"], e["per_run"]) if r["separation_recomputed"])
     if not names:
         return ""
     return (f" The D of {len(names)} run(s) recorded before the metric existed ({', '.join(names)}) is recomputed "

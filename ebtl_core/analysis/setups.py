@@ -17,6 +17,7 @@ from ebtl_core.analysis.claims import paired_by_seed
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save, _steps_axis, color
 from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table
 
+
 def setup_name(record, env: str) -> tuple[str, str, tuple]:
     """(room, setup, shift key) of a target env: the family's ``setup`` where it has one, else the env
     label alone (no shift order: C7's trend is then not tested)."""
