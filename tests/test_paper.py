@@ -430,3 +430,24 @@ def test_a_teacher_without_its_own_no_transfer_runs_borrows_another_teachers():
     assert of_teacher(t, 9)["id"].tolist() == [4, 5]        # its own
     assert of_teacher(t[t["method"] != "none"], 8)["id"].tolist() == [3]
     assert baseline(t, t[t["id"] == 3])["id"].tolist() == [1, 4]   # the same setting and budget only
+
+
+def test_evaluation_curves_leave_out_a_run_that_never_recorded_the_key():
+    """An older run's evaluations without Overcooked's correct_deliveries have no curve of it (not a
+    crash of the whole item); with no run that has it, there is no curve at all."""
+    import pandas as pd
+
+    from ebtl_core.analysis.evalcurves import curves
+
+    class Store:
+        evals = {1: pd.DataFrame({"step": [0, 100, 200], "mean_return": [0.0, 1.0, 2.0],
+                                  "extra": [{"correct_deliveries": v} for v in (0.0, 0.5, 1.0)]}),
+                 2: pd.DataFrame({"step": [0, 100, 200], "mean_return": [0.0, 1.0, 2.0], "extra": [None, {}, None]})}
+
+        def evaluations(self, run_id):
+            return self.evals[run_id]
+
+    grid, ys = curves(Store(), pd.DataFrame({"id": [1, 2]}), points=3, key="correct_deliveries")
+    assert grid.tolist() == [0.0, 100.0, 200.0] and ys.tolist() == [[0.0, 0.5, 1.0]]
+    grid, ys = curves(Store(), pd.DataFrame({"id": [2]}), points=3, key="correct_deliveries")
+    assert len(grid) == 0 and ys.shape == (0, 3)

@@ -61,9 +61,32 @@ def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six
     v = verdicts.outperforms_everywhere(ahead)
     assert v.verdict == "agrees in part" and "1 of the paper's six setups" in v.measured   # one setup of six
     assert "EBTL-auto" not in v.measured and "the best of 2 baseline configurations" in v.measured
-    six = {f"setup {i}, teacher t{j}": ahead["Simple Room, Recipe 1→3, teacher t"] for i in range(6) for j in range(2)}
-    v = verdicts.outperforms_everywhere(six)
+    assert "no Fine-tuning, Kickstarting, JumpStart RL runs here" in v.measured     # baselines not run are named
+    every = {**ahead["Simple Room, Recipe 1→3, teacher t"],
+             **{name: _config(m, [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])
+                for m, name in (("finetune", "Fine-tuning"), ("ksrl", "Kickstarting"), ("jsrl", "JSRL"))}}
+    paper = [(r, s) for r in verdicts.PAPER_ROOMS for s in verdicts.PAPER_SETUPS]
+    six = {f"{r}, {s}, teacher t{j}": every for r, s in paper for j in range(2)}
+    where = {f"{r}, {s}, teacher t{j}": {"room": r, "setup": s, "ran": 20e6, "horizon": 20e6} for r, s in paper for j in range(2)}
+    v = verdicts.outperforms_everywhere(six, where)
     assert v.verdict == "agrees" and "6 of the paper's six setups" in v.measured      # two teachers: still six setups
+    assert verdicts.outperforms_everywhere(six).verdict == "agrees"                    # without `where`: by label
+    # a reduced horizon, a missing baseline, a setup the paper does not have: each leaves the claim in part
+    short = {n: {**w, "ran": 5e6} for n, w in where.items()}
+    v = verdicts.outperforms_everywhere(six, short)
+    assert v.verdict == "agrees in part" and "at 5M of the 20M-step schedule (25%)" in v.measured
+    missing = {n: {k: c for k, c in cfg.items() if c[0] != "jsrl"} for n, cfg in six.items()}
+    assert verdicts.outperforms_everywhere(missing, where).verdict == "agrees in part"
+    other = {**where, next(iter(where)): {"room": "Simple Room", "setup": "Recipe 1→2", "ran": 20e6, "horizon": 20e6}}
+    other = {n: w for n, w in other.items() if not n.endswith("t1")}
+    v = verdicts.outperforms_everywhere({n: six[n] for n in other}, other)
+    assert v.verdict == "agrees in part" and "5 of the paper's six setups" in v.measured
+    # EBTL's configuration is chosen once, by AUC: the one with the higher final value but lower AUC is not used
+    two = {"s": {"EBTL q=0.5": _config("ebtl", [3.0, 3.1, 3.2], [0.5, 0.6, 0.7]),
+                 "EBTL q=0.2": _config("ebtl", [2.5, 2.6, 2.7], [9.0, 9.1, 9.2]),
+                 "No transfer": _config("none", [1.0, 1.1, 1.2], [2.0, 2.1, 2.2])}}
+    v = verdicts.outperforms_everywhere(two)
+    assert v.verdict == "mixed" and "final EBTL q=0.5 0.60" in v.measured
     # the best baseline is chosen per value: AA's AUC beats EBTL's, its final value does not
     behind = {"s": {"EBTL": _config("ebtl", [1.0, 1.1, 1.2, 1.05, 1.15], [5.0, 5.1, 5.2, 5.05, 5.15]),
                     "Action advising": _config("aa", [2.0, 2.1, 2.2, 2.05, 2.15], [1.0, 1.1, 1.2, 1.05, 1.15])}}
@@ -89,32 +112,50 @@ def test_c6_needs_ebtl_above_the_best_baseline_in_auc_and_final_value_in_all_six
     v = verdicts.outperforms_everywhere({"s": {"Fine-tuning": empty, **below["s"]}})
     assert v.verdict == "disagrees" and "(Fine-tuning) 1.23" in v.measured
     v = verdicts.outperforms_everywhere({"s": {"EBTL q=0.9": _config("ebtl", [0.6, 1.0, 0.3], [0.6, 1.0, 0.3]), **below["s"]}})
-    assert "the best of 2 EBTL configurations" in v.measured and "EBTL q=0.9" in v.measured
+    assert "EBTL's best of 2 configurations by AUC" in v.measured and "EBTL q=0.9" in v.measured
     one_pair = {"s": {"EBTL": _config("ebtl", [5.0, 5.1], [5.0, 5.1]),
                       "No transfer": ("none", pd.DataFrame({"seed": [1, 7], "auc": [1.0, 1.1], "final": [1.0, 1.1]}), None)}}
     assert verdicts.outperforms_everywhere(one_pair).verdict == "inconclusive"   # seeds 0, 1 vs 1, 7: one pair
     assert verdicts.outperforms_everywhere({"s": {"No transfer": _config("none", [1.0, 2.0], [1.0, 2.0])}}) is None
 
 
-def test_c7_separation_and_a_kl_that_rises_with_the_shift():
-    separating = {"Simple Room, Recipe 2→3, teacher a": [0.9, 0.92, 0.91], "Simple Room, Recipe 1→3, teacher b": [0.8, 0.82, 0.81]}
-    rising = {("Simple Room", True): {((0, 1), "Recipe 2→3"): [0.1], ((0, 2), "Recipe 1→3"): [0.3],
-                                      ((1, 0), "Recipe+Layout 2→2"): [0.8, 1.0]}}   # two teachers: their mean
-    v = verdicts.bimodal_and_shift(separating, rising)
-    assert v.verdict == "agrees" and "Recipe 2→3 0.100 < Recipe 1→3 0.300 < Recipe+Layout 2→2 0.900" in v.measured
-    falling = {("Simple Room", True): {((1, 0), "Recipe+Layout 2→2"): [0.2], ((0, 1), "Recipe 2→3"): [0.5]}}
-    v = verdicts.bimodal_and_shift(separating, falling)
-    assert v.verdict == "mixed" and "two setups" in v.measured   # separates; the trend disagrees
-    blurred = {"Simple Room, Recipe 1→3, teacher a": [0.48, 0.5, 0.47]}
-    one = {("Simple Room", False): {((0, 2), "Recipe 1→3"): [0.03]}}
-    v = verdicts.bimodal_and_shift(blurred, one)
+def _column(setup, shift, aurocs, kl, familiar_shift=0.0, room="Simple Room", regularised=True, teacher="a"):
+    return {"name": f"{room}, {setup}, teacher {teacher}", "room": room, "setup": setup, "shift": shift,
+            "regularised": regularised, "aurocs": aurocs, "kl": {"target": kl}, "familiar_shift": familiar_shift}
+
+
+def test_c7_recipe_shifts_separate_the_layout_shift_blurs_and_the_kl_rises_with_the_shift():
+    r23 = _column("Recipe 2→3", (0, 1), [0.9, 0.92, 0.91], 0.1)
+    r13 = _column("Recipe 1→3", (0, 2), [0.8, 0.82, 0.81], 0.3)
+    lay = _column("Recipe+Layout 2→2", (1, 0), [0.6, 0.62, 0.58], 0.8, familiar_shift=-1.2)
+    lay_b = {**lay, "name": "Simple Room, Recipe+Layout 2→2, teacher b", "kl": {"target": 1.0}}   # two teachers: their mean
+    v = verdicts.bimodal_and_shift([r23, r13, lay, lay_b])
+    assert v.verdict == "agrees", v.measured
+    assert "Recipe 2→3 0.100 < Recipe 1→3 0.300 < Recipe+Layout 2→2 0.900" in v.measured
+    assert "AUROC minus the recipe shifts' -0.2" in v.measured and "-1.20 source SDs" in v.measured
+    # the layout shift is not required to separate: an AUROC near 0.5 there is the paper's blur
+    blurred = {**lay, "aurocs": [0.5, 0.52, 0.49]}
+    assert verdicts.bimodal_and_shift([r23, r13, blurred]).verdict == "agrees"
+    # ... but a layout shift that separates better than the recipe shifts, familiar states higher, disagrees
+    sharper = {**lay, "aurocs": [0.97, 0.98, 0.99], "familiar_shift": 0.5}
+    assert verdicts.bimodal_and_shift([r23, r13, sharper]).verdict == "mixed"
+    # two setups: agreement is partial (the trend over three shifts is not tested whole); a fall disagrees
+    v = verdicts.bimodal_and_shift([r23, r13])
+    assert v.verdict == "agrees in part" and "two setups" in v.measured
+    falling = [r23, {**lay, "kl": {"target": 0.05}}]
+    assert verdicts.bimodal_and_shift(falling).verdict == "mixed"
+    # a layout shift alone: its blur has nothing to compare with
+    v = verdicts.bimodal_and_shift([lay])
+    assert v.verdict == "not tested" and "no recipe shift of this room and teacher" in v.measured
+    # one recipe setup that does not separate
+    v = verdicts.bimodal_and_shift([_column("Recipe 1→3", (0, 2), [0.48, 0.5, 0.47], 0.03, regularised=False)])
     assert v.verdict == "disagrees" and "one setup, no trend to test" in v.measured
 
 
 def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration():
     def ring(aa, ebtl, **more):
         return {"Ring Room, Recipe 1→3": {"Action advising": ("aa", aa), "EBTL": ("ebtl", ebtl), **more}}
-    assert verdicts.advising_falls(ring([-0.5, -0.6, -0.55], [0.2, 0.1, 0.3])).verdict == "agrees"
+    assert verdicts.advising_falls(ring([-0.5, -0.6, -0.55], [0.2, 0.1, 0.3])).verdict == "agrees in part"   # 1 of 3 setups
     assert verdicts.advising_falls(ring([0.5, 0.6, 0.55], [0.2, 0.1, 0.3])).verdict == "disagrees"
     assert verdicts.advising_falls(ring([-0.5, 0.6, -0.2], [0.2, 0.1, 0.3])).verdict == "inconclusive"
     # a second EBTL configuration that falls too: EBTL is not stable
@@ -122,3 +163,16 @@ def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration
     assert v.verdict == "disagrees" and "EBTL q=0.9" in v.measured
     assert verdicts.advising_falls({"Ring Room": {"EBTL": ("ebtl", [0.1, 0.2])}}) is None          # no AA runs
     assert verdicts.advising_falls({"Ring Room": {"AA": ("aa", [-0.5, -0.6, -0.55])}}) is None      # no EBTL: untested
+    # all three Ring setups at the paper's horizon, AA's late values spread wider than EBTL's: agrees whole
+    def full(aa_late, eb_late):
+        names = [f"Ring Room, {s}, teacher t" for s in verdicts.PAPER_SETUPS]
+        setups = {n: {"Action advising": ("aa", [-0.5, -0.6, -0.55], aa_late), "EBTL": ("ebtl", [0.2, 0.1, 0.3], eb_late)}
+                  for n in names}
+        return setups, {n: {"room": "Ring Room", "setup": s, "ran": 35e6, "horizon": 35e6} for n, s in zip(names, verdicts.PAPER_SETUPS)}
+    v = verdicts.advising_falls(*full([1.0, 3.0, 5.0], [6.0, 6.1, 6.2]))
+    assert v.verdict == "agrees" and "3 of the Ring Room's three setups" in v.measured and "SD across seeds" in v.measured
+    assert verdicts.advising_falls(*full([6.0, 6.1, 6.2], [1.0, 3.0, 5.0])).verdict == "mixed"   # EBTL the wider
+    setups, where = full([1.0, 3.0, 5.0], [6.0, 6.1, 6.2])
+    short = {n: {**w, "ran": 8.75e6} for n, w in where.items()}
+    v = verdicts.advising_falls(setups, short)
+    assert v.verdict == "agrees in part" and "at 8.75M of the 35M-step schedule (25%)" in v.measured

@@ -37,9 +37,11 @@ CLAIMS = {
     "C4": "energy regularisation of the teacher helps EBTL (most on Locked Room) and not the baselines",
     "C5": "the separation is insensitive to the energy margins (m_in, m_out): ANOVA / Kruskal-Wallis p > 0.1",
     "C6": "in all six Overcooked setups EBTL outperforms every baseline in sample efficiency and final return",
-    "C7": "in the recipe shifts the target's energy scores are clearly bimodal (familiar / unfamiliar), and the KL "
-          "divergence between source and target scores grows with the shift (Recipe 2→3, 1→3, Recipe+Layout 2→2)",
-    "C8": "in the Ring Room action advising becomes unstable and falls as training goes on, while EBTL stays stable",
+    "C7": "in the recipe shifts the target's energy scores are clearly bimodal (familiar / unfamiliar); under the "
+          "layout shift familiar states score lower and the boundary blurs; the KL divergence between source and "
+          "target scores grows with the shift (Recipe 2→3, 1→3, Recipe+Layout 2→2)",
+    "C8": "in all three Ring Room setups action advising becomes unstable and falls as training goes on, while EBTL "
+          "stays stable with low variance across seeds",
     # this project's own goals (not the paper's claims): "Our goal" on the page
     "A1": "EBTL-auto, which needs no q, is within the 95% interval of the best fixed-q EBTL cell chosen after the "
           "fact, and never significantly below no transfer where that best cell is not (issue 29)",

@@ -24,8 +24,11 @@ def series(evals: pd.DataFrame, key: str = "mean_return") -> pd.DataFrame:
 
 
 def curves(store, runs: pd.DataFrame, points: int = 40, key: str = "mean_return"):
-    """Per-run evaluation curves of ``key`` interpolated on a common step grid: (grid, [runs, points])."""
-    evs = [series(store.evaluations(int(r)), key) for r in runs["id"]]
+    """Per-run evaluation curves of ``key`` interpolated on a common step grid: (grid, [runs, points]);
+    a run that never recorded ``key`` has no curve (its row is left out)."""
+    evs = [e for e in (series(store.evaluations(int(r)), key) for r in runs["id"]) if len(e)]
+    if not evs:   # no run recorded the key: no curve
+        return np.zeros(0), np.zeros((0, points))
     hi = min(e["step"].max() for e in evs)
     grid = np.linspace(0, hi, points)
     ys = [np.interp(grid, e["step"].to_numpy(float), e["mean_return"].to_numpy(float)) for e in evs]

@@ -441,7 +441,10 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         d_all = divergences(src, phi)
         d_fam = divergences(src, phi[fam]) if fam.any() else None
         d_unf = divergences(src, phi[~fam]) if (~fam).any() else None
+        # the familiar target states' mean phi against the source's, in source SDs (C7's "systematic decrease")
+        shift = float((phi[fam].mean() - src.mean()) / src.std()) if fam.any() and len(src) > 1 and src.std() > 0 else float("nan")
         sec.data[tid] = {"name": name, "regularised": regularised, "edges": bins, "hists": hists, "per_run": e["per_run"],
+                         "familiar_shift": shift,
                          "kl": {"target": d_all["kullback_leibler"],
                                                      "familiar": d_fam["kullback_leibler"] if d_fam else float("nan"),
                                                      "unfamiliar": d_unf["kullback_leibler"] if d_unf else float("nan")}}

@@ -14,6 +14,7 @@ import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats, verdicts
 from ebtl_core.analysis.claims import paired_by_seed
+from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save, _steps_axis, color
 from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table
 
@@ -26,7 +27,15 @@ def setup_name(record, env: str) -> tuple[str, str, tuple]:
     return "", env, ()
 
 
-def _columns(energy: dict[str, Section], table: pd.DataFrame, envs: list[str], record_of) -> list[dict]:
+def _horizon(runs: pd.DataFrame) -> float:
+    """The schedule's length (``train.steps``) of ``runs``: a run stopped early (``train.stop_at``) still
+    decays its guidance and shaping over it, so a reduced study names the fraction it ran."""
+    if "recipe_text" not in runs or runs.empty:
+        return float("nan")
+    return float(max(flat_config(t).get("train.steps") or 0 for t in runs["recipe_text"])) or float("nan")
+
+
+def _columns(energy: dict[str, Section], table: pd.DataFrame, runs: pd.DataFrame, envs: list[str], record_of) -> list[dict]:
     """One column per (setup, teacher) with energy histograms, in (room, shift) order."""
     cols = []
     for env in envs:
@@ -39,7 +48,8 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, envs: list[str], r
         for tid in teachers:
             data = sec.data.get(int(tid)) if sec is not None else None
             cols.append({"env": env, "room": room, "setup": name, "shift": shift, "teacher": tid,
-                         "energy": data, "label": f"{room + ', ' if room else ''}{name}{steps}"})
+                         "energy": data, "label": f"{room + ', ' if room else ''}{name}{steps}",
+                         "ran": n, "horizon": _horizon(runs[runs["id"].isin(rows["id"])])})
     return sorted(cols, key=lambda c: (c["room"], c["shift"], c["setup"], str(c["teacher"])))
 
 
@@ -48,16 +58,17 @@ def _run_values(store, g: pd.DataFrame, key: str) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["seed", "auc", "final"]).dropna()   # a run that never recorded the key: no seed of it
 
 
-def _slope(store, g: pd.DataFrame, key: str) -> list[float]:
-    """Per run: the least-squares slope of ``key`` over the second half of its evaluations, per
-    million steps (C8's "falls as training goes on")."""
-    out = []
+def _late(store, g: pd.DataFrame, key: str) -> tuple[list[float], list[float]]:
+    """Per run over the second half of its evaluations: the least-squares slope of ``key`` per million
+    steps (C8's "falls as training goes on") and the mean (its spread across seeds: "unstable")."""
+    slopes, means = [], []
     for r in g.to_dict("records"):
         e = evalcurves.series(store.evaluations(int(r["id"])), key).sort_values("step")
         late = e[e["step"] >= e["step"].max() / 2]
         if len(late) >= 3:
-            out.append(float(np.polyfit(late["step"].to_numpy(float) / 1e6, late["mean_return"].to_numpy(float), 1)[0]))
-    return out
+            slopes.append(float(np.polyfit(late["step"].to_numpy(float) / 1e6, late["mean_return"].to_numpy(float), 1)[0]))
+            means.append(float(late["mean_return"].mean()))
+    return slopes, means
 
 
 def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str], energy: dict[str, Section],
@@ -69,7 +80,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
     ylabel = first.eval_labels.get(key, key)
     sec = Section("setups", "Energy scores and returns across the transfer setups",
                   first.paper_figures.get("setups", "Figs. 6-7"), command=cmd(["report", "setups"]))
-    cols = _columns(energy, table, envs, record_of)
+    cols = _columns(energy, table, runs, envs, record_of)
     if not cols:
         sec.missing = "needs transfer runs with a teacher in at least one setup"
         return sec
@@ -80,7 +91,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
     for ax in axes.flat[:]:
         ax.set_visible(False)
     fig._ebtl_layout = {"panels": 2 * len(cols), "rows": 2 * nrows, "cols": ncols}
-    rows, c6, c8, c7_sep, c7_kl = [], {}, {}, {}, {}
+    rows, c6, c8, c7, where = [], {}, {}, [], {}
     # one line style per configuration label over every column (a label looks the same everywhere)
     styles = {label: style for label, _, style, _ in evalcurves.configurations(table, table[table["env"].isin(envs)])}
     for i, col in enumerate(cols):
@@ -98,9 +109,9 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             kl = e["kl"]
             top.set_title(f"{col['label']}\nKL(source || target) {kl['target']:.3f}; familiar {kl['familiar']:.3f}, "
                           f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
-            c7_sep[f"{col['label']}, teacher {e['name']}"] = [r["auroc"] for r in e["per_run"]]
-            if col["shift"] != ():   # (room, kind of teacher) -> setup -> its teachers' KLs (averaged per setup)
-                c7_kl.setdefault((col["room"], e["regularised"]), {}).setdefault((col["shift"], col["setup"]), []).append(kl["target"])
+            c7.append({"name": f"{col['label']}, teacher {e['name']}", "room": col["room"], "setup": col["setup"],
+                       "shift": col["shift"], "regularised": e["regularised"], "kl": kl,
+                       "aurocs": [r["auroc"] for r in e["per_run"]], "familiar_shift": e.get("familiar_shift", float("nan"))})
         else:
             top.set_title(f"{col['label']}\n(no step records with phi)", fontsize=8)
         top.set_xlabel("energy score phi(s)", fontsize=8)
@@ -110,10 +121,11 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
         for label, method, style, g in evalcurves.configurations(table, tt):
             sub = runs[runs["id"].isin(g["id"])]
             grid, ys = evalcurves.curves(store, sub, key=key)
-            mean, low, high = stats.curve_band(ys, method=INTERVALS)
-            bottom.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
-                        color=color(method), label=label)
-            bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))
+            if len(ys):   # runs that recorded the key (an older database may have none)
+                mean, low, high = stats.curve_band(ys, method=INTERVALS)
+                bottom.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
+                            color=color(method), label=label)
+                bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))
             vals = _run_values(store, g, key)
             per_config[label] = (method, vals, g)
             row = {"setup": col["label"], "teacher": teacher, "configuration": label,
@@ -129,10 +141,11 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
                 row["AUC − no transfer's, same seed [95% CI]"] = row[P_PAIRED] = "–"
             row["seeds"] = len(vals)
             rows.append(row)
-        c6[f"{col['label']}, teacher {teacher}"] = per_config
+        name = f"{col['label']}, teacher {teacher}"
+        c6[name] = per_config
+        where[name] = {k: col[k] for k in ("room", "setup", "ran", "horizon")}
         if col["room"].lower().startswith("ring"):
-            c8[f"{col['label']}, teacher {teacher}"] = {label: (m, _slope(store, g, key)) for label, (m, _, g) in per_config.items()
-                                                        if m in ("aa", "ebtl")}
+            c8[name] = {label: (m, *_late(store, g, key)) for label, (m, _, g) in per_config.items() if m in ("aa", "ebtl")}
         bottom.set_ylabel(ylabel, fontsize=8)
         bottom.set_title(f"teacher {teacher}", fontsize=8)
         _steps_axis(bottom)
@@ -140,8 +153,8 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
     _legend_below(fig, list(axes[1::2].flat), ncol=4)
     fig.suptitle(f"Energy scores (top) and {ylabel} (bottom; mean over seeds, 95% t band) per setup", fontsize=9)
     sec.figures.append(_save(fig, out_dir, "setups"))
-    sec.verdicts = [v for v in (verdicts.outperforms_everywhere(c6), verdicts.bimodal_and_shift(c7_sep, c7_kl),
-                                verdicts.advising_falls(c8)) if v]
+    sec.verdicts = [v for v in (verdicts.outperforms_everywhere(c6, where), verdicts.bimodal_and_shift(c7),
+                                verdicts.advising_falls(c8, where)) if v]
     sec.rows = rows
     sec.body = (_table(rows, list(rows[0])) +
                 f"\nPer setup (target task) and teacher: the {ylabel} of each configuration's runs, its AUC (the mean "

@@ -7,6 +7,7 @@ import pandas as pd
 
 from ebtl_core.analysis import stats
 from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, paired_by_seed, side
+from ebtl_core.analysis.figures import method_name
 
 INTERVALS = "t"
 #: EBTL and its own variants: never a "baseline" EBTL is compared against (C1, C6)
@@ -189,95 +190,187 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
                    "interval of its teachers' OOD-set AUROC above 0.5): the test then had no separation to detect")
 
 
-def outperforms_everywhere(setups: dict[str, dict]) -> Verdict | None:
-    """C6: per setup (and teacher), EBTL's best configuration against the best baseline (EBTL-auto is
-    no baseline), by the headline key's AUC and final value: the 95% t interval of their seed-paired
-    difference (at the issue's 3 seeds a permutation test cannot decide: 3 vs 3 gives p >= 0.10
-    unpaired, 3 pairs p >= 0.25). ``setups``: "setup, teacher NAME" -> configuration label -> (method,
-    per-run values with ``seed``, ``auc``, ``final``, rows)."""
-    parts, words, measured = [], [], set()
+#: the paper's six Overcooked setups (Sec. 5.2): two rooms x three shifts, and the baselines C6 names
+PAPER_ROOMS = ("Simple Room", "Ring Room")
+PAPER_SETUPS = ("Recipe 2→3", "Recipe 1→3", "Recipe+Layout 2→2")
+PAPER_SHIFTS = {(0, 1), (0, 2), (1, 0)}
+BASELINES = ("none", "aa", "finetune", "ksrl", "jsrl")
+
+
+def _horizon_text(ran: float, horizon: float) -> str:
+    return (f"at {ran / 1e6:.3g}M of the {horizon / 1e6:.3g}M-step schedule ({ran / horizon:.0%})"
+            if horizon == horizon and ran < horizon else "")
+
+
+def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
+    """C6: per setup (and teacher), EBTL's best configuration (by AUC, then judged by AUC and by final
+    value: one q per setup, as the paper sets one) against the best baseline by each value (EBTL-auto
+    is no baseline): the 95% t interval of their seed-paired difference (at the issue's 3 seeds a
+    permutation test cannot decide: 3 vs 3 gives p >= 0.10 unpaired, 3 pairs p >= 0.25). ``setups``:
+    "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
+    ``final``, rows); ``where``: the same names -> {"room", "setup", "ran", "horizon"} (steps run, the
+    schedule's steps), which counts only the paper's six setups and names a reduced horizon."""
+    parts, words, measured, short = [], [], set(), False
     for name, configs in setups.items():
+        at = (where or {}).get(name, {})
+        valued = {v: {k: c for k, c in configs.items() if c[1][v].notna().any()} for v in ("auc", "final")}
+        ours_auc = {k: c for k, c in valued["auc"].items() if c[0] == "ebtl"}
+        best_ours = max(ours_auc, key=lambda k: ours_auc[k][1]["auc"].mean()) if ours_auc else None
         for value, what in (("auc", "AUC"), ("final", "final")):
             # configurations with a value (runs still before their first evaluation have none)
-            ours = {k: v for k, v in configs.items() if v[0] == "ebtl" and v[1][value].notna().any()}
-            theirs = {k: v for k, v in configs.items() if v[0] not in OURS and v[1][value].notna().any()}
+            ours = {k: c for k, c in valued[value].items() if c[0] == "ebtl"}
+            theirs = {k: c for k, c in valued[value].items() if c[0] not in OURS}
             if not ours or not theirs:
                 continue
-            measured.add(name.split(", teacher ")[0])
-            best_ours = max(ours, key=lambda k: ours[k][1][value].mean())
+            mine = best_ours if best_ours in ours else max(ours, key=lambda k: ours[k][1][value].mean())
+            if at:
+                if (at["room"], at["setup"]) in {(r, s) for r in PAPER_ROOMS for s in PAPER_SETUPS}:
+                    measured.add((at["room"], at["setup"]))
+            else:
+                measured.add(name.split(", teacher ")[0])
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
-            a, b = paired_by_seed(theirs[best_theirs][1], ours[best_ours][1], value)
+            a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
             point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
-            where = side(low, high, 0.0)
-            words.append("agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive")
+            where_ = side(low, high, 0.0)
+            words.append("agrees" if where_ > 0 else "disagrees" if where_ < 0 else "inconclusive")
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
-            parts.append(f"{name}: {what} {best_ours} {means[0]} minus the best baseline's ({best_theirs}) "
+            missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
+            short |= bool(missing) or bool(at and _horizon_text(at["ran"], at["horizon"]))
+            parts.append(f"{name}: {what} {mine} {means[0]} minus the best baseline's ({best_theirs}) "
                          f"{means[1]}, same seed, {fmt(point, low, high)} ({len(a)} pairs"
-                         + (f"; the best of {len(ours)} EBTL configurations" if len(ours) > 1 else "")
+                         + (f"; EBTL's best of {len(ours)} configurations by AUC" if len(ours) > 1 else "")
                          + (f"; the best of {len(theirs)} baseline configurations" if len(theirs) > 1 else "")
+                         + (f"; no {', '.join(method_name(m) for m in missing)} runs here" if missing else "")
+                         + (f"; {_horizon_text(at['ran'], at['horizon'])}" if at and _horizon_text(at["ran"], at["horizon"]) else "")
                          + ")")
     if not words:
         return None
     word = combine(words)
-    if word == "agrees" and len(measured) < 6:
-        word = "agrees in part"   # the claim is "all six": the setups not measured here are not tested
+    if word == "agrees" and (len(measured) < 6 or short):
+        word = "agrees in part"   # the claim is "all six", against every baseline, at the paper's horizons
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
                    "per setup, for the AUC and for the final value: agrees where the 95% t interval of EBTL's best "
-                   "configuration minus the best baseline's, paired by seed, lies above 0; disagrees where it lies "
-                   "below 0; inconclusive where it holds 0 or fewer than two seeds pair; 'agrees in part' where every "
-                   "measured setup agrees but fewer than the paper's six were measured. Each best is the highest mean "
-                   "over its own seeds, chosen on the seeds it is then judged on, which favours the side with more "
-                   "configurations (EBTL-auto is no baseline)")
+                   "configuration (the highest mean AUC, judged by both values) minus the best baseline's, paired "
+                   "by seed, lies above 0; disagrees where it lies below 0; inconclusive where it holds 0 or fewer "
+                   "than two seeds pair; 'agrees in part' where every measured part agrees but fewer than the "
+                   "paper's six setups were measured, a baseline is missing, or the runs stop before the paper's "
+                   "horizon. Each best is the highest mean over its own seeds, chosen on the seeds it is then "
+                   "judged on, which favours the side with more configurations (EBTL-auto is no baseline)")
 
 
-def bimodal_and_shift(aurocs: dict[str, list[float]], kls: dict[tuple, dict[tuple, list[float]]]) -> Verdict | None:
-    """C7: per setup and teacher, whether the energy separates familiar from unfamiliar target states
-    (the AUROC's 95% t interval above 0.5); per room and kind of teacher, whether KL(source || target)
-    grows with the shift (``kls``: (room, regularised) -> (shift key, setup) -> its teachers' KLs,
-    averaged per setup)."""
-    sep = separates(aurocs, "student run(s)' states")
-    if sep is None:
-        return None
-    parts, words = [sep.measured.rstrip(".")], [sep.verdict]
-    for (room, regularised), per_setup in kls.items():
-        entries = sorted((shift, setup, float(np.mean(v))) for (shift, setup), v in per_setup.items())
+def _familiar_shift(c: dict) -> float:
+    return c.get("familiar_shift", float("nan"))
+
+
+def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
+    """C7, per setup and teacher (``columns``: one dict each with ``name``, ``room``, ``setup``,
+    ``shift`` (the family's key: (layout changed, recipes added); () where unknown), ``regularised``,
+    ``aurocs`` (per student run), ``kl`` (target / familiar / unfamiliar) and ``familiar_shift`` (the
+    familiar target states' mean phi minus the source's, in source standard deviations)):
+    - a recipe shift separates familiar from unfamiliar states (the AUROC's 95% t interval above 0.5);
+    - the layout shift blurs the boundary: its AUROC below the same room and kind of teacher's recipe
+      shifts (Welch 95% t interval of the difference), its familiar states shifted lower (point
+      estimates); untested without a recipe shift to compare;
+    - KL(source || target) grows with the shift within a room and kind of teacher."""
+    parts, words = [], []
+    groups: dict[tuple, list[dict]] = {}
+    for c in columns:
+        groups.setdefault((c["room"], c["regularised"]), []).append(c)
+    recipe = [c for c in columns if not c["shift"] or c["shift"][0] == 0]
+    sep = separates({c["name"]: c["aurocs"] for c in recipe}, "student run(s)' states")
+    if sep is not None:
+        parts.append(sep.measured.rstrip("."))
+        words.append(sep.verdict)
+    complete = False
+    for (room, regularised), cols in groups.items():
         kind = f"{room or 'all'} ({'energy' if regularised else 'plain'} teacher)"
+        shifts = [c for c in cols if c["shift"]]
+        recipes = [c for c in shifts if c["shift"][0] == 0]
+        for lay in (c for c in shifts if c["shift"][0] == 1):
+            if not recipes:
+                parts.append(f"{kind}, {lay['setup']}: no recipe shift of this room and teacher to compare its blur with")
+                words.append("not tested")
+                continue
+            pooled = [a for c in recipes for a in c["aurocs"]]
+            point, low, high = stats.difference_interval(pooled, lay["aurocs"], method=INTERVALS)
+            where = side(low, high, 0.0)
+            words.append("agrees" if where < 0 else "disagrees" if where > 0 else "inconclusive")
+            shifted = [_familiar_shift(c) for c in (lay, *recipes)]
+            if all(v == v for v in shifted):   # every column has its familiar and source histograms
+                words.append("agrees" if all(shifted[0] < v for v in shifted[1:]) else "disagrees")
+            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(point, low, high)} (Welch 95% t); "
+                         f"familiar states' phi {_familiar_shift(lay):+.2f} source SDs from the source's mean against "
+                         + ", ".join(f"{c['setup']} {_familiar_shift(c):+.2f}" for c in recipes))
+        entries = sorted((c["shift"], c["setup"], float(np.mean([k["kl"]["target"] for k in cols if k["shift"] == c["shift"]])))
+                         for c in {c["shift"]: c for c in shifts}.values())
         if len(entries) < 2:
             parts.append(f"{kind}: one setup, no trend to test")
             continue
+        complete |= PAPER_SHIFTS <= {e[0] for e in entries}
         values = [kl for _, _, kl in entries]
         rises = all(b > a for a, b in zip(values, values[1:]))
         words.append("agrees" if rises else "disagrees")
         parts.append(f"{kind}: KL " + (" < " if rises else ", ").join(f"{s} {kl:.3f}" for _, s, kl in entries)
                      + (" (two setups: one comparison of two point estimates)" if len(entries) == 2 else ""))
-    return Verdict("C7", "; ".join(parts) + ".", combine(words),
-                   "separation as C2 (the AUROC's 95% t interval above 0.5 agrees: that is a separation, weaker than "
-                   "the paper's 'clearly bimodal'; holding or below 0.5 disagrees); the trend agrees where "
-                   "KL(source || target) rises strictly from the smallest shift to the largest within a room (one "
-                   "point estimate per setup, no interval; the setups' horizons and the methods whose states are "
-                   "pooled differ too), disagrees otherwise, untested with one setup")
-
-
-def advising_falls(setups: dict[str, dict[str, tuple[str, list[float]]]]) -> Verdict | None:
-    """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
-    half of training (per run, per million steps), per configuration (``setups``: name -> configuration
-    label -> (method, slopes)): AA falls where its slopes' 95% t interval lies below 0; EBTL stays
-    stable where no EBTL configuration's interval does. Untested without both methods."""
-    parts, words = [], []
-    for name, configs in setups.items():
-        aa = {k: _mean_ci(v) for k, (m, v) in configs.items() if m == "aa" and len(v) >= 2}
-        eb = {k: _mean_ci(v) for k, (m, v) in configs.items() if m == "ebtl" and len(v) >= 2}
-        if not aa or not eb:
-            continue
-        stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci in eb.values())
-        for label, ci in aa.items():
-            where = side(ci[1], ci[2], 0.0)
-            words.append("agrees" if where < 0 and stable else "disagrees" if where > 0 or not stable else "inconclusive")
-        parts.append(f"{name}: late slope per 1M steps, " + ", ".join(f"{k} {fmt(*ci)}" for k, ci in {**aa, **eb}.items()))
     if not words:
         return None
-    return Verdict("C8", "; ".join(parts) + ".", combine(words),
+    word = combine(words)
+    if word == "agrees" and not complete:
+        word = "agrees in part"   # no room had all three of the paper's setups: the trend is not tested whole
+    return Verdict("C7", "; ".join(parts) + ".", word,
+                   "recipe shifts: separation as C2 (the AUROC's 95% t interval above 0.5 agrees: a separation, "
+                   "weaker than the paper's 'clearly bimodal'; holding or below 0.5 disagrees); the layout shift "
+                   "(the paper: familiar states score lower and the boundary blurs): agrees where its AUROC is below "
+                   "the same room and kind of teacher's recipe shifts (the Welch 95% t interval of the difference "
+                   "below 0; above disagrees, holding 0 inconclusive) and where its familiar states' mean phi, in "
+                   "source SDs from the source's mean, is below each recipe shift's (point estimates); the trend "
+                   "agrees where KL(source || target) rises strictly from the smallest shift to the largest within a "
+                   "room and kind of teacher (one point estimate per setup, no interval; the setups' horizons and the "
+                   "methods whose states are pooled differ too), disagrees otherwise, untested with one setup; "
+                   "'agrees in part' where every tested part agrees but no room has all three of the paper's setups")
+
+
+def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
+    """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
+    half of what each run trained (per run, per million steps), per configuration (``setups``: name ->
+    configuration label -> (method, slopes[, late values])): AA falls where its slopes' 95% t interval
+    lies below 0; EBTL stays stable where no EBTL configuration's interval does. The spread of the late
+    values across seeds (the paper's "unstable" / "low variance") is compared by its point estimates.
+    ``where``: name -> {"room", "setup", "ran", "horizon"}. Untested without both methods."""
+    parts, words, ring, short = [], [], set(), False
+    for name, configs in setups.items():
+        aa = {k: (_mean_ci(v[1]), v[2:]) for k, v in configs.items() if v[0] == "aa" and len(v[1]) >= 2}
+        eb = {k: (_mean_ci(v[1]), v[2:]) for k, v in configs.items() if v[0] == "ebtl" and len(v[1]) >= 2}
+        if not aa or not eb:
+            continue
+        at = (where or {}).get(name, {})
+        ring.add(at.get("setup", name))
+        reduced = _horizon_text(at["ran"], at["horizon"]) if at else ""
+        short |= bool(reduced)
+        stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci, _ in eb.values())
+        spread = {k: float(np.std(late[0], ddof=1)) for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
+        calmer = all(spread[e] < spread[a] for e in eb if e in spread for a in aa if a in spread) if spread else None
+        for label, (ci, _) in aa.items():
+            falls = side(ci[1], ci[2], 0.0)
+            words.append("agrees" if falls < 0 and stable else "disagrees" if falls > 0 or not stable else "inconclusive")
+        if calmer is not None:
+            words.append("agrees" if calmer else "disagrees")
+        n = {k: len(v[1]) for k, v in configs.items() if k in aa or k in eb}
+        parts.append(f"{name}: late slope per 1M steps over the second half of training"
+                     + (f" ({reduced})" if reduced else "") + ", "
+                     + ", ".join(f"{k} {fmt(*ci)} ({n[k]} runs)" for k, (ci, _) in {**aa, **eb}.items())
+                     + ("; late values' SD across seeds " + ", ".join(f"{k} {v:.3f}" for k, v in spread.items()) if spread else ""))
+    if not words:
+        return None
+    word = combine(words)
+    if word == "agrees" and (len(ring) < 3 or short):
+        word = "agrees in part"   # the claim is all three Ring Room setups, as training goes on to the paper's horizon
+    return Verdict("C8", "; ".join(parts) + f". {len(ring)} of the Ring Room's three setups measured here.", word,
                    "per Ring Room setup and action-advising configuration, the least-squares slope of each run's "
-                   "evaluations over the second half of training: agrees where action advising's 95% t interval lies "
-                   "below 0 and no EBTL configuration's does; disagrees where action advising's lies above 0 or an "
-                   "EBTL configuration's below; inconclusive otherwise; untested without both methods' runs")
+                   "evaluations over the second half of what it trained: agrees where action advising's 95% t interval "
+                   "lies below 0 and no EBTL configuration's does; disagrees where action advising's lies above 0 or an "
+                   "EBTL configuration's below; inconclusive otherwise; and the late values' spread across seeds (the "
+                   "SD of each run's mean over that half; 'unstable' vs 'low variance'): agrees where every EBTL "
+                   "configuration's is below every action-advising one's (point estimates: 3 seeds cannot test a "
+                   "variance ratio); 'agrees in part' where fewer than the three Ring Room setups were measured or "
+                   "the runs stop before the paper's horizon; untested without both methods' runs")
