@@ -111,7 +111,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
                           f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
             c7.append({"name": f"{col['label']}, teacher {e['name']}", "room": col["room"], "setup": col["setup"],
                        "shift": col["shift"], "regularised": e["regularised"], "kl": kl,
-                       "aurocs": [r["auroc"] for r in e["per_run"]], "familiar_shift": e.get("familiar_shift", float("nan"))})
+                       "aurocs": [r["auroc"] for r in e["per_run"]], "familiar_shift": e["familiar_shift"]})
         else:
             top.set_title(f"{col['label']}\n(no step records with phi)", fontsize=8)
         top.set_xlabel("energy score phi(s)", fontsize=8)

@@ -193,7 +193,8 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
 #: the paper's six Overcooked setups (Sec. 5.2): two rooms x three shifts, and the baselines C6 names
 PAPER_ROOMS = ("Simple Room", "Ring Room")
 PAPER_SETUPS = ("Recipe 2→3", "Recipe 1→3", "Recipe+Layout 2→2")
-PAPER_SHIFTS = {(0, 1), (0, 2), (1, 0)}
+PAPER_SIX = {(room, setup) for room in PAPER_ROOMS for setup in PAPER_SETUPS}
+PAPER_SHIFTS = {(0, 1), (0, 2), (1, 0)}   # their shift keys (the family's ``setup``), in the same order
 BASELINES = ("none", "aa", "finetune", "ksrl", "jsrl")
 
 
@@ -213,6 +214,7 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
     parts, words, measured, short = [], [], set(), False
     for name, configs in setups.items():
         at = (where or {}).get(name, {})
+        reduced = _horizon_text(at["ran"], at["horizon"]) if at else ""
         valued = {v: {k: c for k, c in configs.items() if c[1][v].notna().any()} for v in ("auc", "final")}
         ours_auc = {k: c for k, c in valued["auc"].items() if c[0] == "ebtl"}
         best_ours = max(ours_auc, key=lambda k: ours_auc[k][1]["auc"].mean()) if ours_auc else None
@@ -223,25 +225,24 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
             if not ours or not theirs:
                 continue
             mine = best_ours if best_ours in ours else max(ours, key=lambda k: ours[k][1][value].mean())
-            if at:
-                if (at["room"], at["setup"]) in {(r, s) for r in PAPER_ROOMS for s in PAPER_SETUPS}:
-                    measured.add((at["room"], at["setup"]))
-            else:
+            if not at:
                 measured.add(name.split(", teacher ")[0])
+            elif (at["room"], at["setup"]) in PAPER_SIX:
+                measured.add((at["room"], at["setup"]))
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
             point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
-            where_ = side(low, high, 0.0)
-            words.append("agrees" if where_ > 0 else "disagrees" if where_ < 0 else "inconclusive")
+            above = side(low, high, 0.0)
+            words.append("agrees" if above > 0 else "disagrees" if above < 0 else "inconclusive")
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
-            short |= bool(missing) or bool(at and _horizon_text(at["ran"], at["horizon"]))
+            short |= bool(missing or reduced)
             parts.append(f"{name}: {what} {mine} {means[0]} minus the best baseline's ({best_theirs}) "
                          f"{means[1]}, same seed, {fmt(point, low, high)} ({len(a)} pairs"
                          + (f"; EBTL's best of {len(ours)} configurations by AUC" if len(ours) > 1 else "")
                          + (f"; the best of {len(theirs)} baseline configurations" if len(theirs) > 1 else "")
                          + (f"; no {', '.join(method_name(m) for m in missing)} runs here" if missing else "")
-                         + (f"; {_horizon_text(at['ran'], at['horizon'])}" if at and _horizon_text(at["ran"], at["horizon"]) else "")
+                         + (f"; {reduced}" if reduced else "")
                          + ")")
     if not words:
         return None
@@ -256,10 +257,6 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
                    "paper's six setups were measured, a baseline is missing, or the runs stop before the paper's "
                    "horizon. Each best is the highest mean over its own seeds, chosen on the seeds it is then "
                    "judged on, which favours the side with more configurations (EBTL-auto is no baseline)")
-
-
-def _familiar_shift(c: dict) -> float:
-    return c.get("familiar_shift", float("nan"))
 
 
 def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
@@ -295,14 +292,16 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
             point, low, high = stats.difference_interval(pooled, lay["aurocs"], method=INTERVALS)
             where = side(low, high, 0.0)
             words.append("agrees" if where < 0 else "disagrees" if where > 0 else "inconclusive")
-            shifted = [_familiar_shift(c) for c in (lay, *recipes)]
+            shifted = [c["familiar_shift"] for c in (lay, *recipes)]
             if all(v == v for v in shifted):   # every column has its familiar and source histograms
                 words.append("agrees" if all(shifted[0] < v for v in shifted[1:]) else "disagrees")
             parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(point, low, high)} (Welch 95% t); "
-                         f"familiar states' phi {_familiar_shift(lay):+.2f} source SDs from the source's mean against "
-                         + ", ".join(f"{c['setup']} {_familiar_shift(c):+.2f}" for c in recipes))
-        entries = sorted((c["shift"], c["setup"], float(np.mean([k["kl"]["target"] for k in cols if k["shift"] == c["shift"]])))
-                         for c in {c["shift"]: c for c in shifts}.values())
+                         f"familiar states' phi {lay['familiar_shift']:+.2f} source SDs from the source's mean against "
+                         + ", ".join(f"{c['setup']} {c['familiar_shift']:+.2f}" for c in recipes))
+        kls: dict[tuple, list[float]] = {}   # (shift, setup) -> its teachers' KLs, averaged per setup
+        for c in shifts:
+            kls.setdefault((c["shift"], c["setup"]), []).append(c["kl"]["target"])
+        entries = sorted((shift, setup, float(np.mean(v))) for (shift, setup), v in kls.items())
         if len(entries) < 2:
             parts.append(f"{kind}: one setup, no trend to test")
             continue
