@@ -385,7 +385,8 @@ teacher: {{recipe: {ROOT / 'recipes/minigrid/alt_goal/teacher.yaml'},
           set: {{train.steps: 512, train.eval_episodes: 2, train.eval_every: 256, energy.ood_episodes: 8}}}}
 set: {{train.steps: 256, train.eval_episodes: 2, train.eval_every: 128}}
 grids:
-  - {{transfer.method: [none, ebtl_auto], seed: [0, 1]}}
+  - {{transfer.method: [none], seed: [0, 1]}}
+  - {{transfer.method: [ebtl_auto], transfer.ebtl_auto.min_separation: [2.5], seed: [0, 1]}}
   - {{transfer.method: [ebtl], transfer.ebtl.q: [0.2, 0.5], seed: [0, 1]}}
 """)
     res = ebtl("study", "run", study, "--db", db)
@@ -402,6 +403,7 @@ grids:
     part = md[md.index("## The threshold-free gate (EBTL-auto) against the best fixed q"):]
     part = part[:part.index("\n## ")]
     assert "**Our goal** (A1)" in part and "**Verdict: " in part
+    assert "The gate opens where the window's D reaches D = 2.5 " in part    # the study's bar, not the default
     assert part.count("(best fixed q, chosen after the fact)") == 1          # one of the two q cells
     assert re.search(r"\| EBTL-auto \| [0-9.]+ \[.*\] \| [0-9.]+ \| ([0-9.]+|–) \| -?[0-9.]+ \[.*\] \(p = [0-9.]+, 2 pairs\)", part)
     assert "| nan |" not in part

@@ -12,6 +12,7 @@ import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats
 from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text, paired_by_seed
+from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
@@ -33,6 +34,13 @@ def _teacher_rows(t: pd.DataFrame, teacher):
     ebtl = [(label, g) for label, method, _, g in configs if method == "ebtl"]
     best = max(ebtl, key=lambda lg: lg[1]["auc"].mean()) if ebtl else (None, None)
     return tt, configs, best, len(ebtl)
+
+
+def _bars(store, ids) -> list[float]:
+    """The gate's bars (``min_separation``) the EBTL-auto runs ``ids`` were trained with, as their
+    stored recipes resolved them (a study may set 3 where the default is 2)."""
+    return sorted({float(flat_config(store.get_run(int(i))["recipe_text"])["transfer.ebtl_auto.min_separation"])
+                   for i in ids})
 
 
 def _mean_text(g: pd.DataFrame, column: str, method: str) -> str:
@@ -97,6 +105,8 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                             for r in d["per_run"]],
                            columns=["id", "method", "auroc", "separation", "separation_recomputed", "teacher"]).dropna()
     rho = stats_rho(per_run)
+    bars = _bars(store, t.loc[t["method"] == AUTO, "id"])
+    bar_text = " and ".join(f"D = {b:g}" for b in bars)
     within = {name: stats_rho(g) for name, g in per_run.groupby("teacher")} if len(per_run) else {}
     fig, axes = _panels(len(teachers) + (1 if len(per_run) >= 3 else 0), 5.0, 3.6)
     for ax, teacher in zip(axes, teachers):
@@ -114,9 +124,11 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         ax = axes[len(teachers)]
         for method, g in per_run.groupby("method"):
             ax.scatter(g["separation"], g["auroc"], s=12, alpha=0.7, color=color(method), label=method)
-        ax.axvline(2.0, color="#2ca02c", ls=":", lw=1)
+        for bar in bars:
+            ax.axvline(bar, color="#2ca02c", ls=":", lw=1)
         ax.axhline(0.5, color="#d62728", ls=":", lw=1)
-        ax.set_xlabel("separation D per run (label-free; dotted: D = 2, the gate's default bar)")
+        ax.set_xlabel(f"separation D per run (label-free; dotted: {bar_text}, the gate's bar"
+                      f"{'s' if len(bars) > 1 else ''} here)")
         ax.set_ylabel("AUROC of phi (familiar labels)")
         ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
         ax.legend(fontsize=6)
@@ -136,7 +148,8 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                                 "than two pairs")]
     sec.rows = rows
     sec.body = (_table(rows, list(rows[0])) +
-                f"\nGuided fraction: teacher actions / steps; correct rate: those in familiar states / teacher actions. "
+                f"\nThe gate opens where the window's D reaches {bar_text} (`transfer.ebtl_auto.min_separation` "
+                f"of these runs). Guided fraction: teacher actions / steps; correct rate: those in familiar states / teacher actions. "
                 f"The label-free D against the ground truth: Spearman rho {fmt(rho[0], float('nan'), float('nan'), 2)} "
                 f"({p_text(rho[1])}) between each EBTL-family run's mean D over its updates and the AUROC of its own "
                 f"states' phi, over {len(per_run)} runs of this env (pooled over teachers it mostly measures the gap "
