@@ -176,3 +176,15 @@ def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration
     short = {n: {**w, "ran": 8.75e6} for n, w in where.items()}
     v = verdicts.advising_falls(setups, short)
     assert v.verdict == "agrees in part" and "at 8.75M of the 35M-step schedule (25%)" in v.measured
+
+
+def test_parts_combine_into_one_verdict_word():
+    """Parts that agree beside parts that cannot be told agree in part; only parts going both ways are mixed."""
+    from ebtl_core.analysis.claims import combine
+    assert combine(["agrees", "agrees"]) == "agrees"
+    assert combine(["agrees", "inconclusive"]) == "agrees in part"
+    assert combine(["agrees in part", "agrees", "vacuous"]) == "agrees in part"
+    assert combine(["disagrees", "inconclusive"]) == "disagrees in part"
+    assert combine(["agrees", "disagrees", "inconclusive"]) == "mixed"
+    assert combine(["inconclusive", "vacuous"]) == "inconclusive"
+    assert combine(["not tested", "inconclusive"]) == "inconclusive" and combine(["not tested"]) == "not tested"

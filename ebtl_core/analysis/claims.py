@@ -5,8 +5,9 @@ report item measures its own numbers and asks a rule here for the verdict: an in
 reference value (``side``), or two samples of per-seed values compared by a permutation test
 (``compare``). Nothing here knows an item's text: the items pass numbers and labels.
 
-Verdict words: ``agrees`` / ``disagrees`` (the data decide it, by the rule; ``agrees in part``: the
-half of a claim the data hold agrees, the other half was not measured), ``inconclusive`` (the
+Verdict words: ``agrees`` / ``disagrees`` (the data decide it, by the rule; ``agrees in part`` /
+``disagrees in part``: the part of a claim the data decide goes that way, the rest was not measured or
+cannot be told), ``inconclusive`` (the
 rule cannot tell at these seeds), ``mixed`` (parts of the selection go each way), ``vacuous`` (the
 test passes but could not have failed: nothing for it to detect), ``not tested`` (the data cannot
 answer the claim)."""
@@ -77,7 +78,8 @@ def markdown(verdicts: list[Verdict]) -> str:
     """The verdict block of a section (empty without verdicts), with the link to docs/results.md."""
     if not verdicts:
         return ""
-    return "\n".join(v.markdown() for v in verdicts) + f"\nDiscussed in {link()} (the ebtl repository).\n"
+    return ("\n".join(v.markdown() for v in verdicts) + f"\n{COMBINING} Discussed in {link()} (the ebtl "
+            "repository).\n")
 
 
 def fmt(point, low, high, digits: int = 3) -> str:
@@ -117,12 +119,29 @@ def paired_by_seed(a, b, value: str = "auc") -> tuple[np.ndarray, np.ndarray]:
     return both["a"].to_numpy(float), both["b"].to_numpy(float)
 
 
+#: how a verdict of several parts (setups, teachers, configurations) reads, said under each verdict block
+COMBINING = ("A verdict of several parts is their word where they share one, 'agrees in part' (or 'disagrees in "
+             "part') where the parts the data decide go one way and the rest cannot be told, 'mixed' where they "
+             "go both ways, 'inconclusive' where none is decided.")
+
+
 def combine(words: list[str]) -> str:
-    """One verdict of several parts: theirs when they agree, else ``mixed`` (``not tested`` parts aside)."""
+    """One verdict of several parts (``not tested`` parts aside): theirs when they are one word;
+    ``agrees in part`` / ``disagrees in part`` where the parts the data decide go one way and the rest
+    cannot be told (inconclusive, vacuous, or agreeing only in part); ``mixed`` where they go both ways."""
     tested = [w for w in words if w != "not tested"]
     if not tested:
         return "not tested"
-    return tested[0] if len(set(tested)) == 1 else "mixed"
+    if len(set(tested)) == 1:
+        return tested[0]
+    decided = set(tested) - {"inconclusive", "vacuous"}
+    if not decided:
+        return "inconclusive"
+    if decided and decided <= {"agrees", "agrees in part"}:
+        return "agrees in part"
+    if decided == {"disagrees"}:
+        return "disagrees in part"
+    return "mixed"
 
 
 def p_text(p: float) -> str:
