@@ -367,6 +367,7 @@ def test_provenance_masks_the_password_and_pooled_teacher_seeds_are_said(monkeyp
     text = paper.provenance(Store(), runs, "ebtl report paper s.yaml", generated="2026-01-01 00:00 UTC")
     assert "postgresql+psycopg://ebtl:***@db.example/ebtl` (password masked)" in text
     assert "generated: 2026-01-01 00:00 UTC" in text and "student seeds only" in text
+    assert "- verdicts: A verdict of several parts is their word where they share one" in text   # once a page
     monkeypatch.setattr(paper, "_pooled_teachers", lambda store, ids: {1: (1, "t"), 2: (1, "t")})
     assert "student and teacher seeds together" in paper.seed_note(Store(), runs, True)
     assert paper._cell_text("a|b\nc") == "a\\|b c"

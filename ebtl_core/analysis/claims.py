@@ -78,8 +78,7 @@ def markdown(verdicts: list[Verdict]) -> str:
     """The verdict block of a section (empty without verdicts), with the link to docs/results.md."""
     if not verdicts:
         return ""
-    return ("\n".join(v.markdown() for v in verdicts) + f"\n{COMBINING} Discussed in {link()} (the ebtl "
-            "repository).\n")
+    return "\n".join(v.markdown() for v in verdicts) + f"\nDiscussed in {link()} (the ebtl repository).\n"
 
 
 def fmt(point, low, high, digits: int = 3) -> str:
@@ -119,7 +118,7 @@ def paired_by_seed(a, b, value: str = "auc") -> tuple[np.ndarray, np.ndarray]:
     return both["a"].to_numpy(float), both["b"].to_numpy(float)
 
 
-#: how a verdict of several parts (setups, teachers, configurations) reads, said under each verdict block
+#: how a verdict of several parts (setups, teachers, configurations) reads, said in each page's provenance
 COMBINING = ("A verdict of several parts is their word where they share one, 'agrees in part' (or 'disagrees in "
              "part') where the parts the data decide go one way and the rest cannot be told, 'mixed' where they "
              "go both ways, 'inconclusive' where none is decided.")

@@ -85,7 +85,8 @@ def provenance(store, runs: pd.DataFrame, command: str, pool_teacher_seeds: bool
              f"- machine: {platform_summary(numeric_platform())}",
              f"- generated: {when}",
              f"- rebuild this page: {_code(command)}",
-             f"- intervals: {INTERVALS_TEXT}; p-values: permutation tests (`scipy.stats.permutation_test`)"]
+             f"- intervals: {INTERVALS_TEXT}; p-values: permutation tests (`scipy.stats.permutation_test`)",
+             f"- verdicts: {claims.COMBINING}"]
     from ebtl_core.analysis.paper import seed_note   # (paper imports this module)
     note = seed_note(store, runs, pool_teacher_seeds)
     if note:
