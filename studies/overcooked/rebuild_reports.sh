@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Issue 25's Overcooked pages, each from its studies on one database: the studies first (finished runs
+# are skipped, stopped ones resume), then the page. The studies share one database, so the energy page
+# finds the quarter study's plain-teacher runs and the auto page the quarter study's fixed-q runs.
+# Cost from empty: ~535M env steps (the auto study shares the quarter study's teacher), ~42 h of one core
+# here at 3,100-3,700 Overcooked steps/s per job, about half that with JOBS=2 on two free cores
+# (`ebtl study run FILE --dry-run --db DB` gives each study's own estimate); a page takes under a minute.
+#   studies/overcooked/rebuild_reports.sh [DB] [JOBS]    DB default sqlite:///runs/overcooked.db, JOBS 1
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+DB="${1:-sqlite:///runs/overcooked.db}"
+JOBS="${2:-1}"
+mkdir -p runs
+S=studies/overcooked
+QUARTER="$S/simple_recipe_1to3_quarter.yaml $S/simple_recipe_2to3_quarter.yaml $S/simple_layout_2to2_quarter.yaml $S/ring_recipe_1to3_quarter.yaml"
+# report directory = the studies its page is built from
+PAGES=(
+  "overcooked/simple_recipe_1to3_quarter:$S/simple_recipe_1to3_quarter.yaml"
+  # C7 with the energy-regularised teacher: the paper's (12, 14) margins and a gap (14, 12), beside the plain one
+  "overcooked/simple_recipe_1to3_energy:$S/simple_recipe_1to3_quarter.yaml $S/simple_recipe_1to3_quarter_energy.yaml $S/simple_recipe_1to3_quarter_energy_gap.yaml"
+  # Figs. 6-7 and C6-C8 over the four setups at a quarter of the paper's horizons
+  "overcooked/quarter:$QUARTER"
+  "auto/overcooked_simple_1to3:studies/auto/overcooked_simple_1to3_auto.yaml $S/simple_recipe_1to3_quarter.yaml"
+)
+export OMP_NUM_THREADS=1
+for page in "${PAGES[@]}"; do
+  dir="${page%%:*}"; files="${page#*:}"
+  for f in $files; do ebtl study run "$f" --db "$DB" --jobs "$JOBS"; done
+  # shellcheck disable=SC2086  # files is a list of study paths
+  ebtl report paper $files --out "docs/report/$dir" --db "$DB"
+done
