@@ -123,6 +123,7 @@ grids:
     # the teacher's own curve of correct deliveries on its source task (did it plateau where it stopped?)
     assert (out / "figures" / "teachers.png").is_file()
     assert "never (0/" not in md   # no success rate to reach: "–", not "never"
+    assert "studies/overcooked/simple_recipe_1to3_quarter_energy.yaml" in md   # the margins item's hint: this family's study
     assert "runs: all 7 planned runs finished" in md          # the page says how much of the study it holds
     # EBTL-auto against the fixed q, by the family's headline (correct deliveries), not the shaped return
     auto = md[md.index("## The threshold-free gate"):]

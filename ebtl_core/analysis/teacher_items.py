@@ -226,7 +226,10 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
         sec.missing = str(exc)
         return sec
     if per.empty or per.groupby("env").apply(lambda g: g[["m_in", "m_out"]].drop_duplicates().shape[0]).max() < 2:
-        sec.missing = "needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run studies/energy_margins.yaml`"
+        overcooked = teachers["env"].astype(str).str.startswith("overcooked").any() if len(teachers) else False
+        sec.missing = ("needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run "
+                       + ("studies/overcooked/simple_recipe_1to3_quarter_energy.yaml` and `..._energy_gap.yaml`"
+                          if overcooked else "studies/energy_margins.yaml`"))
         return sec
     tests = margin_tests(per)
     several = tests["setting"].ne("").any()
