@@ -455,3 +455,49 @@ def test_evaluation_curves_leave_out_a_run_that_never_recorded_the_key():
     assert grid.tolist() == [0.0, 100.0, 200.0] and ys.tolist() == [[0.0, 0.5, 1.0]]
     grid, ys = curves(Store(), pd.DataFrame({"id": [2]}), points=3, key="correct_deliveries")
     assert len(grid) == 0 and ys.shape == (0, 3)
+
+
+@pytest.mark.slow
+def test_report_paper_over_three_overcooked_setups(tmp_path, monkeypatch):
+    """Figs. 6-7 over Simple Recipe 1->3, Simple Recipe 2->3 and Ring Recipe 1->3 (tiny budgets): one
+    column per setup, C7's KL trend within the Simple Room, and C8 on the Ring Room judging EBTL's
+    configuration with the highest mean AUC (the one C6 picks), not every q."""
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = f"sqlite:///{tmp_path / 'oc.db'}"
+    tiny = ("env.num_envs: 4, ppo.batch_size: 200, ppo.minibatch_size: 100, ppo.epochs: 1, train.steps: 800, "
+            "train.eval_episodes: 2, train.eval_every: 200, train.record_steps: true")   # 3 evaluations in the late half
+    studies = []
+    for room, shift, teacher, grid in (
+            ("simple", "recipe_1to3", "teacher_o", "{transfer.method: [none, aa, ebtl], seed: [0, 1]}"),
+            ("simple", "recipe_2to3", "teacher_ot", "{transfer.method: [none, aa, ebtl], seed: [0, 1]}"),
+            ("ring", "recipe_1to3", "teacher_o", "{transfer.method: [none, aa], seed: [0, 1]}\n"
+                                                 "  - {transfer.method: [ebtl], transfer.ebtl.q: [0.2, 0.5], seed: [0, 1]}")):
+        study = tmp_path / f"{room}_{shift}.yaml"
+        study.write_text(f"""
+name: oc-{room}-{shift.replace('_', '-')}
+recipe: {ROOT / f'recipes/overcooked/{room}/{shift}.yaml'}
+teacher: {{recipe: {ROOT / f'recipes/overcooked/{room}/{teacher}.yaml'}, set: {{{tiny}, energy.ood_episodes: 2}}}}
+set: {{{tiny}}}
+grids:
+  - {grid}
+""")
+        res = ebtl("study", "run", study, "--db", db)
+        assert res.exit_code == 0, res.output
+        studies.append(study)
+    out = tmp_path / "r"
+    res = ebtl("report", "paper", *studies, "--out", out, "--db", db)
+    assert res.exit_code == 0, res.output
+    md = (out / "report.md").read_text()
+    part = md[md.index("## Energy scores and returns across the transfer setups"):]
+    part = part[:part.index("\n## ")]
+    assert json.loads((out / "figures" / "setups.layout.json").read_text())["panels"] == 6   # 3 setups x 2 rows
+    # the paper's order: Simple Room (Fig. 6) by covariate shift, then Ring Room (Fig. 7)
+    table = part[part.index("| setup |"):]
+    assert table.index("Simple Room, Recipe 2→3") < table.index("Simple Room, Recipe 1→3") < table.index("Ring Room")
+    c7 = part[part.index("(C7)"):part.index("(C8)")]
+    assert re.search(r"Simple Room \(plain teacher\)[^;]*: KL", c7)                       # the trend over two setups
+    c8 = part[part.index("**We measure**", part.index("(C8)")):]
+    c8 = c8[:c8.index("\n")]
+    assert "Ring Room, Recipe 1→3" in c8 and "1 of the Ring Room's three setups measured here" in c8
+    assert len(set(re.findall(r"EBTL q=(0\.[25]) ", c8))) == 1                              # EBTL's best q only
+    assert c8.count("Action advising") == c8.count("EBTL q=") == 2                        # its slope and its spread

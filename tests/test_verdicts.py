@@ -172,6 +172,7 @@ def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration
     v = verdicts.advising_falls(*full([1.0, 3.0, 5.0], [6.0, 6.1, 6.2]))
     assert v.verdict == "agrees" and "3 of the Ring Room's three setups" in v.measured and "SD across seeds" in v.measured
     assert verdicts.advising_falls(*full([6.0, 6.1, 6.2], [1.0, 3.0, 5.0])).verdict == "mixed"   # EBTL the wider
+    assert verdicts.advising_falls(*full([2.0, 2.0], [4.0, 4.0])).verdict == "agrees in part"   # equal spreads tell nothing
     setups, where = full([1.0, 3.0, 5.0], [6.0, 6.1, 6.2])
     short = {n: {**w, "ran": 8.75e6} for n, w in where.items()}
     v = verdicts.advising_falls(setups, short)

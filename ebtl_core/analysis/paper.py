@@ -54,12 +54,19 @@ _ITEM_KEYS = ("transfer.method", "transfer.ebtl.q", "train.steps", "teacher_run"
 def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
     """Per run, what else tells its configuration apart from the others of the selection (``eval_actions=
     greedy``, ``freeze=[]``; "" where nothing does), and the same without method-specific keys: the
-    setting that a run's no-transfer baseline must share."""
+    setting that a run's no-transfer baseline must share. Per target env: every item is, so the keys that
+    tell one setup from another (its layout, recipes, horizons) label no run of either."""
     configs = [config_of(r) for r in runs.to_dict("records")]
-    vary = [k for k in distinguishing_keys(configs, _ITEM_KEYS) if not k.endswith(".decay_fraction")]
-    names = short_names(vary)
-    general = [k for k in vary if not k.startswith("transfer.")]
-    return [config_label(c, vary, names) for c in configs], [config_label(c, general, names) for c in configs]
+    variants, settings = [""] * len(configs), [""] * len(configs)
+    for env in runs["env"].unique():
+        idx = [i for i, e in enumerate(runs["env"]) if e == env]
+        mine = [configs[i] for i in idx]
+        vary = [k for k in distinguishing_keys(mine, _ITEM_KEYS) if not k.endswith(".decay_fraction")]
+        names = short_names(vary)
+        general = [k for k in vary if not k.startswith("transfer.")]
+        for i, c in zip(idx, mine):
+            variants[i], settings[i] = config_label(c, vary, names), config_label(c, general, names)
+    return variants, settings
 
 
 def _pooled_teachers(store, teacher_ids: set[int]) -> dict[int, tuple[int, str]]:

@@ -19,6 +19,10 @@ from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save,
 from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table
 
 
+#: rooms in the paper's figure order; another family's rooms follow, by name
+ROOM_ORDER = {"Simple Room": 0, "Ring Room": 1}
+
+
 def setup_name(record, env: str) -> tuple[str, str, tuple]:
     """(room, setup, shift key) of a target env: the family's ``setup`` where it has one, else the env
     label alone (no shift order: C7's trend is then not tested)."""
@@ -50,7 +54,9 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, runs: pd.DataFrame
             cols.append({"env": env, "room": room, "setup": name, "shift": shift, "teacher": tid,
                          "energy": data, "label": f"{room + ', ' if room else ''}{name}{steps}",
                          "ran": n, "horizon": _horizon(runs[runs["id"].isin(rows["id"])])})
-    return sorted(cols, key=lambda c: (c["room"], c["shift"], c["setup"], str(c["teacher"])))
+    # the paper's order: Simple Room (Fig. 6) before Ring Room (Fig. 7), then by covariate shift
+    return sorted(cols, key=lambda c: (ROOM_ORDER.get(c["room"], len(ROOM_ORDER)), c["room"], c["shift"], c["setup"],
+                                       str(c["teacher"])))
 
 
 def _run_values(store, g: pd.DataFrame, key: str) -> pd.DataFrame:
@@ -145,7 +151,11 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
         c6[name] = per_config
         where[name] = {k: col[k] for k in ("room", "setup", "ran", "horizon")}
         if col["room"].lower().startswith("ring"):
-            c8[name] = {label: (m, *_late(store, g, key)) for label, (m, _, g) in per_config.items() if m in ("aa", "ebtl")}
+            # EBTL as C6 judges it: its configuration with the highest mean AUC (the paper's EBTL is one setting)
+            ebtl = [label for label, (m, vals, _) in per_config.items() if m == "ebtl" and len(vals)]
+            best = max(ebtl, key=lambda label: per_config[label][1]["auc"].mean()) if ebtl else None
+            c8[name] = {label: (m, *_late(store, g, key)) for label, (m, _, g) in per_config.items()
+                        if m == "aa" or label == best}
         bottom.set_ylabel(ylabel, fontsize=8)
         bottom.set_title(f"teacher {teacher}", fontsize=8)
         _steps_axis(bottom)

@@ -333,7 +333,8 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
     """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
     half of what each run trained (per run, per million steps), per configuration (``setups``: name ->
     configuration label -> (method, slopes[, late values])): AA falls where its slopes' 95% t interval
-    lies below 0; EBTL stays stable where no EBTL configuration's interval does. The spread of the late
+    lies below 0; EBTL stays stable where no EBTL configuration's interval does (the report passes one:
+    EBTL's configuration with the highest mean AUC, the one C6 judges). The spread of the late
     values across seeds (the paper's "unstable" / "low variance") is compared by its point estimates.
     ``where``: name -> {"room", "setup", "ran", "horizon"}. Untested without both methods."""
     parts, words, ring, short = [], [], set(), False
@@ -348,12 +349,14 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
         short |= bool(reduced)
         stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci, _ in eb.values())
         spread = {k: float(np.std(late[0], ddof=1)) for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
-        calmer = all(spread[e] < spread[a] for e in eb if e in spread for a in aa if a in spread) if spread else None
+        pairs = [(spread[e], spread[a]) for e in eb if e in spread for a in aa if a in spread]
+        calmer = (None if not pairs else True if all(e < a for e, a in pairs)
+                  else False if any(e > a for e, a in pairs) else "tie")   # equal spreads tell nothing
         for label, (ci, _) in aa.items():
             falls = side(ci[1], ci[2], 0.0)
             words.append("agrees" if falls < 0 and stable else "disagrees" if falls > 0 or not stable else "inconclusive")
         if calmer is not None:
-            words.append("agrees" if calmer else "disagrees")
+            words.append("inconclusive" if calmer == "tie" else "agrees" if calmer else "disagrees")
         n = {k: len(v[1]) for k, v in configs.items() if k in aa or k in eb}
         parts.append(f"{name}: late slope per 1M steps over the second half of training"
                      + (f" ({reduced})" if reduced else "") + ", "
@@ -366,10 +369,11 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
         word = "agrees in part"   # the claim is all three Ring Room setups, as training goes on to the paper's horizon
     return Verdict("C8", "; ".join(parts) + f". {len(ring)} of the Ring Room's three setups measured here.", word,
                    "per Ring Room setup and action-advising configuration, the least-squares slope of each run's "
-                   "evaluations over the second half of what it trained: agrees where action advising's 95% t interval "
-                   "lies below 0 and no EBTL configuration's does; disagrees where action advising's lies above 0 or an "
-                   "EBTL configuration's below; inconclusive otherwise; and the late values' spread across seeds (the "
-                   "SD of each run's mean over that half; 'unstable' vs 'low variance'): agrees where every EBTL "
-                   "configuration's is below every action-advising one's (point estimates: 3 seeds cannot test a "
+                   "evaluations over the second half of what it trained: agrees where action advising's 95% t "
+                   "interval lies below 0 and EBTL's does not (EBTL's configuration with the highest mean AUC, as C6 "
+                   "picks it); disagrees where action advising's lies above 0 or EBTL's below; inconclusive otherwise; "
+                   "and the late values' spread across seeds (the SD of each run's mean over that half; 'unstable' vs "
+                   "'low variance'): agrees where EBTL's is below every action-advising configuration's, disagrees "
+                   "where it is above one, inconclusive where they tie (point estimates: 3 seeds cannot test a "
                    "variance ratio); 'agrees in part' where fewer than the three Ring Room setups were measured or "
                    "the runs stop before the paper's horizon; untested without both methods' runs")
