@@ -501,3 +501,30 @@ grids:
     assert "Ring Room, Recipe 1→3" in c8 and "1 of the Ring Room's three setups measured here" in c8
     assert len(set(re.findall(r"EBTL q=(0\.[25]) ", c8))) == 1                              # EBTL's best q only
     assert c8.count("Action advising") == c8.count("EBTL q=") == 2                        # its slope and its spread
+
+
+@pytest.mark.slow
+def test_pooled_teacher_seeds_say_whose_energy_the_setups_figure_shows(tmp_path, monkeypatch):
+    """With --pool-teacher-seeds the setups figure's returns pool two teachers' students, while its energy
+    scores (the energy item stays per teacher run) are the first teacher's: C7 says so."""
+    monkeypatch.setenv("EBTL_ARTIFACTS", str(tmp_path / "art"))
+    db = f"sqlite:///{tmp_path / 'oc.db'}"
+    tiny = ("env.num_envs: 4, ppo.batch_size: 400, ppo.minibatch_size: 200, ppo.epochs: 1, train.steps: 800, "
+            "train.eval_episodes: 2, train.eval_every: 400, train.record_steps: true")
+    study = tmp_path / "oc.yaml"
+    study.write_text(f"""
+name: oc-pooled
+recipe: {ROOT / 'recipes/overcooked/simple/recipe_1to3.yaml'}
+teacher: {{recipe: {ROOT / 'recipes/overcooked/simple/teacher_o.yaml'}, set: {{{tiny}, energy.ood_episodes: 2}}}}
+set: {{{tiny}}}
+grids:
+  - {{transfer.method: [none, ebtl], seed: [0], teacher.seed: [0, 1]}}
+""")
+    res = ebtl("study", "run", study, "--db", db)
+    assert res.exit_code == 0, res.output
+    res = ebtl("report", "paper", study, "--out", tmp_path / "r", "--db", db, "--pool-teacher-seeds")
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "r" / "report.md").read_text()
+    part = md[md.index("## Energy scores and returns across the transfer setups"):]
+    c7 = part[part.index("(C7)"):part.index("\n- **Verdict", part.index("(C7)"))]
+    assert "(its own students only, 1 of 2 pooled teacher seeds)" in c7

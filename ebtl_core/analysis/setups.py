@@ -51,8 +51,10 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, runs: pd.DataFrame
         steps = f", {n / 1e6:.3g}M steps" if n >= 1e6 else f", {n / 1e3:.3g}K steps"   # a reduced horizon shows in every label
         for tid in teachers:
             data = sec.data.get(int(tid)) if sec is not None else None
+            # --pool-teacher-seeds: the energy item stays per teacher run, so the column's scores are its first's
+            pooled = runs.loc[runs["id"].isin(rows.loc[rows["teacher"] == tid, "id"]), "teacher_run_id"].nunique()
             cols.append({"env": env, "room": room, "setup": name, "shift": shift, "teacher": tid,
-                         "energy": data, "label": f"{room + ', ' if room else ''}{name}{steps}",
+                         "energy": data, "pooled": pooled, "label": f"{room + ', ' if room else ''}{name}{steps}",
                          "ran": n, "horizon": _horizon(runs[runs["id"].isin(rows["id"])])})
     # the paper's order: Simple Room (Fig. 6) before Ring Room (Fig. 7), then by covariate shift
     return sorted(cols, key=lambda c: (ROOM_ORDER.get(c["room"], len(ROOM_ORDER)), c["room"], c["shift"], c["setup"],
@@ -114,8 +116,10 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
                     top.stairs(dens, e["edges"], lw=1.3, color=c, label=label)
             kl = e["kl"]
             top.set_title(f"{col['label']}\nKL(source || target) {kl['target']:.3f}; familiar {kl['familiar']:.3f}, "
-                          f"unfamiliar {kl['unfamiliar']:.3f}", fontsize=8)
-            c7.append({"name": f"{col['label']}, teacher {e['name']}", "room": col["room"], "setup": col["setup"],
+                          f"unfamiliar {kl['unfamiliar']:.3f}" + (f"\n(scores: the first of {col['pooled']} pooled teacher "
+                                                                  "seeds' students)" if col["pooled"] > 1 else ""), fontsize=8)
+            only = f" (its own students only, 1 of {col['pooled']} pooled teacher seeds)" if col["pooled"] > 1 else ""
+            c7.append({"name": f"{col['label']}, teacher {e['name']}{only}", "room": col["room"], "setup": col["setup"],
                        "shift": col["shift"], "regularised": e["regularised"], "kl": kl,
                        "aurocs": [r["auroc"] for r in e["per_run"]], "familiar_shift": e["familiar_shift"]})
         else:
