@@ -73,6 +73,10 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     assert md.count("Not filled") == (1 if task == "alt_goal" else 2) and "Sensitivity" in md
     assert task == "alt_goal" or "AUC 0" in md
     assert "seeds" in md and "[" in md                            # intervals and seed counts in the tables
+    # the curves table: each configuration against the same seed's no-transfer run, with a paired p
+    curves = md[md.index("## Evaluation returns"):].split("\n## ")[0]
+    assert "| AUC − no transfer's, same seed [95% CI] | p vs no transfer (paired by seed) |" in curves
+    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \|\n", curves)) == 10   # aa, 4 EBTL cells; 2 teachers
     # the energy teacher's effect per configuration (none, aa, ebtl at 2 q x 2 decays): a difference with its interval
     diffs = md.split("AUC energy − plain, mean [95% CI]")[1].split("\n\n")[0]
     assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 6

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ebtl_core.analysis import claims
+from ebtl_core.analysis import claims, stats
 
 #: the interval method of every aggregate of the report (``stats.METHODS``): "t" holds its 95% coverage
 #: with 3 to 10 seeds, where the percentile bootstrap covers 0.75 / 0.83 / 0.89 (tests/test_stats.py)
@@ -35,8 +35,22 @@ class Section:
     data: dict = field(default_factory=dict)         # what a later item draws from this one's (setups: energy histograms)
 
 
-#: the p-value column of a configuration against no transfer, paired by seed (transfer grid, setups)
+#: the p-value column of a configuration against no transfer, paired by seed (transfer grid, setups, curves)
 P_PAIRED = "p vs no transfer (paired by seed)"
+#: the seed-paired AUC difference column beside it (setups, curves)
+PAIRED_AUC = "AUC − no transfer's, same seed [95% CI]"
+
+
+def paired_to_none(none: pd.DataFrame | None, rows: pd.DataFrame) -> dict[str, str]:
+    """A configuration's two cells against its no-transfer baseline: the mean [95% t] of its AUC minus
+    the same seed's no-transfer AUC, and the paired permutation p ("–" without a baseline or a pair).
+    ``none``, ``rows``: frames with ``seed`` and ``auc``."""
+    if none is None or not len(none):
+        return {PAIRED_AUC: "–", P_PAIRED: "–"}
+    base, mine = claims.paired_by_seed(none, rows)
+    p = stats.permutation_p(base, mine, paired=True) if len(base) else float("nan")
+    ci = stats.interval(mine - base, "mean", method=INTERVALS) if len(base) else (float("nan"),) * 3
+    return {PAIRED_AUC: _fmt_ci(*ci), P_PAIRED: "–" if p != p else f"{p:.3f}"}
 
 
 def _fmt_ci(point, low, high, digits=3) -> str:

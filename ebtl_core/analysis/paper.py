@@ -39,7 +39,7 @@ from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.divergence import divergences
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _panel_title, _panels, _plt, _save, _steps_axis, _yerr, color, method_name
 from ebtl_core.analysis.frame import GUIDANCE, run_frame
-from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table, run_ref
+from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table, paired_to_none, run_ref
 from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
 from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
 from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
@@ -360,6 +360,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
             one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"])[0]
+            one.update(paired_to_none(evalcurves.baseline(tt, g) if method != "none" else None, g))
             labelled.append(g.assign(configuration=label))
             if teacher is not None:
                 one = {"teacher": names[teacher], **one}

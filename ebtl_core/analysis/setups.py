@@ -13,10 +13,9 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats, verdicts
-from ebtl_core.analysis.claims import paired_by_seed
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save, _steps_axis, color
-from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, paired_to_none
 
 
 #: rooms in the paper's figure order; another family's rooms follow, by name
@@ -141,14 +140,8 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             row = {"setup": col["label"], "teacher": teacher, "configuration": label,
                    f"AUC of {key} [95% CI]": _fmt_ci(*stats.interval(vals["auc"], "mean", method=INTERVALS)),
                    f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS))}
-            none = _run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None
-            if none is not None and len(none):
-                base, mine = paired_by_seed(none, vals)   # the same seed's no-transfer run, same setting and budget
-                row["AUC − no transfer's, same seed [95% CI]"] = _fmt_ci(*stats.interval(mine - base, "mean", method=INTERVALS))
-                p = stats.permutation_p(base, mine, paired=True)
-                row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
-            else:
-                row["AUC − no transfer's, same seed [95% CI]"] = row[P_PAIRED] = "–"
+            # the same seed's no-transfer run, same setting and budget
+            row.update(paired_to_none(_run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None, vals))
             row["seeds"] = len(vals)
             rows.append(row)
         name = f"{col['label']}, teacher {teacher}"
