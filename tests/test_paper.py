@@ -168,8 +168,9 @@ def test_teachers_of_different_networks_are_rows_not_seeds(tmp_path, monkeypatch
             store.add_metrics(store.resolve_run(name), 100, {HEAD_SATURATION: value})
         sec = item_teachers(store, store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
     rows = {r["network"]: r for r in sec.rows}
-    # two seeds: the t interval (t_1 = 12.7) is wide, as two seeds say little
-    assert rows["grid_conv"]["policy-head tanh saturation [95% CI]"].startswith("0.600 [-4.482, 5.682]")
+    # two seeds: the t interval (t_1 = 12.7: [-4.482, 5.682]) is wide, as two seeds say little; a share's
+    # is cut to [0, 1], where its mean lies
+    assert rows["grid_conv"]["policy-head tanh saturation [95% CI]"].startswith("0.600 [0.000, 1.000]")
     assert rows["grid_conv"]["collapsed"] == "1/2"
     assert rows["towers"]["policy-head tanh saturation [95% CI]"] == rows["towers"]["collapsed"] == "–"
     assert set(rows) == {"grid_conv", "towers"}

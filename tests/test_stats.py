@@ -303,6 +303,12 @@ def test_t_interval_by_hand_and_deterministic():
     assert stats.curve_band(np.c_[y, y], "iqm", method="t")[1][0] == pytest.approx(stats.interval(y, "iqm", method="t")[1])
     with pytest.raises(ValueError, match="method"):
         stats.interval(x, method="bca")
+    # a share's interval is cut to [0, 1], where its mean lies; inside the range nothing changes
+    shares = [0.21, 0.54, 0.68]
+    p_, lo_, hi_ = stats.interval(shares, "mean", method="t")
+    assert lo_ < 0 < 1 < hi_ and stats.interval(shares, "mean", method="t", bounds=(0, 1)) == (p_, 0.0, 1.0)
+    assert stats.interval([0.4, 0.5, 0.6], method="t", bounds=(0, 1)) == stats.interval([0.4, 0.5, 0.6], method="t")
+    assert stats.interval([0.4], method="t", bounds=(0, 1))[1] != stats.interval([0.4], method="t", bounds=(0, 1))[1]   # NaN stays
     # Welch's interval of a difference of means
     d, lo, hi = stats.difference_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0, 8.0], method="t")
     assert d == pytest.approx(3.0) and lo < 3.0 < hi

@@ -109,14 +109,19 @@ def _se(a: np.ndarray, statistic: str, boot: np.ndarray | None, axis: int = 0):
 
 
 def interval(x, statistic: str = "mean", confidence: float = 0.95, reps: int = DEFAULT_REPS,
-             seed: int = 0, method: str = "percentile") -> tuple[float, float, float]:
+             seed: int = 0, method: str = "percentile", bounds: tuple[float, float] | None = None) -> tuple[float, float, float]:
     """``(point, low, high)`` of ``statistic`` ("mean" or "iqm") over one group's per-seed values.
     ``method="percentile"``: a ``confidence`` percentile-bootstrap interval from ``reps`` resamples
     drawn by ``numpy.random.default_rng(seed)``: ``rng.integers(0, n, size=(reps, n))`` picks the
     seeds of each resample. ``method="t"``: ``point +- t_{n-1} x se`` (Student's t quantile with
     n - 1 degrees of freedom; ``se`` as :func:`_se`, the IQM's from the same resamples), which holds
     its coverage with 3 to 10 seeds where the percentile bootstrap does not (docs/statistics.md).
-    NaN values are dropped first; one value gives ``(value, nan, nan)``, none gives ``(nan, nan, nan)``."""
+    NaN values are dropped first; one value gives ``(value, nan, nan)``, none gives ``(nan, nan, nan)``.
+    ``bounds``: the range every value lies in (a share: (0, 1)); the interval is cut to it, which keeps
+    its coverage (the mean lies in the range too) where a t interval of widely spread seeds runs past it."""
+    if bounds is not None:
+        point, low, high = interval(x, statistic, confidence, reps, seed, method)
+        return point, (low if low != low else max(low, bounds[0])), (high if high != high else min(high, bounds[1]))
     _check(statistic, confidence, reps, method)
     a = _values(x)
     n = a.size

@@ -166,7 +166,9 @@ def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
         row = dict(zip(by, keys))
         row["steps"] = f"{int(row['steps']):,}"
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
-            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS))
+            share = col == "auroc" or not g["final_is_return"].any()   # a rate or AUROC: its mean lies in [0, 1]
+            row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS,
+                                                              bounds=(0.0, 1.0) if share else None))
         if g["final_is_return"].all():  # not a rate: say so in the cell, the column is shared with MiniGrid
             row["final source success [95% CI]"] = f"return {row['final source success [95% CI]']}"
         if frame["saturation"].notna().any() or not frame["saturation_recorded"].all():
@@ -176,7 +178,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
             if not recorded.any():
                 row["policy-head tanh saturation [95% CI]"] = row["collapsed"] = "not recorded"
             else:
-                row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS))
+                row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS,
+                                                                                      bounds=(0.0, 1.0)))
                 row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
                 if not recorded.all():
                     row["collapsed"] += f" ({int((~recorded).sum())} not recorded)"
@@ -191,7 +194,8 @@ def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
                                 "on its source task); 'return' where the env has no success rate (Overcooked: the "
                                 "evaluation's mean return, 20 per correct delivery). AUROC: the probability that a familiar target state scores a higher phi "
                                 "than an unfamiliar one, over the teacher's labelled random-policy target states "
-                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval. "
+                                "(`energy.ood_episodes`); mean over teacher seeds with its 95% t interval (the intervals of shares, "
+                                "success, AUROC and saturation, cut at 0 and 1, where their means must lie). "
                                 "Policy-head tanh saturation (networks with a tanh policy head): the share of its tanh "
                                 "activations beyond 0.999 in magnitude over the training states the final checkpoint kept; "
                                 f"collapsed: teachers at >= {COLLAPSED} of them, whose policy head can no longer learn "
