@@ -11,19 +11,13 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats
-from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text, paired_by_seed
+from ebtl_core.analysis.claims import Verdict, combine, fmt, p_text
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
-from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table
+from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, paired_difference
 
 AUTO = "ebtl_auto"
-
-
-def _paired(a: pd.DataFrame, b: pd.DataFrame) -> tuple[tuple, float, int]:
-    """(mean [95% t] of b - a by seed, paired permutation p, pairs) of two configurations' runs."""
-    x, y = paired_by_seed(a, b)
-    return stats.interval(y - x, "mean", method=INTERVALS), stats.permutation_p(x, y, paired=True), len(x)
 
 
 def _teacher_rows(t: pd.DataFrame, teacher):
@@ -51,9 +45,9 @@ def _mean_text(g: pd.DataFrame, column: str, method: str) -> str:
 
 def _verdict(name: str, label: str, auto, best, best_label, none, n_fixed) -> tuple[str, str]:
     """A1 for one EBTL-auto configuration, by seed-paired AUC differences: (verdict word, measured)."""
-    to_best, _, n_best = _paired(best, auto)
-    best_none, _, n_bn = _paired(none, best)
-    auto_none, _, n_an = _paired(none, auto)
+    to_best, _, n_best = paired_difference(best, auto)
+    best_none, _, n_bn = paired_difference(none, best)
+    auto_none, _, n_an = paired_difference(none, auto)
     if min(n_best, n_bn, n_an) < 2 or to_best[1] != to_best[1]:
         return "inconclusive", f"{name}, {label}: fewer than two seeds paired with the best cell and no transfer"
     within = to_best[2] >= 0                              # not detectably below the best cell
@@ -87,7 +81,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                    "correct rate": _mean_text(g, "correct_rate", method)}
             for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
                 if method == AUTO and other is not None and len(other):
-                    ci, p, n = _paired(other, g)
+                    ci, p, n = paired_difference(other, g)
                     row[f"AUC − {what}, same seed [95% CI]"] = f"{_fmt_ci(*ci)} ({p_text(p)}, {n} pairs)"
                 else:
                     row[f"AUC − {what}, same seed [95% CI]"] = "–"

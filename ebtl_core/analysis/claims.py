@@ -136,7 +136,7 @@ def combine(words: list[str]) -> str:
     decided = set(tested) - {"inconclusive", "vacuous"}
     if not decided:
         return "inconclusive"
-    if decided and decided <= {"agrees", "agrees in part"}:
+    if decided <= {"agrees", "agrees in part"}:
         return "agrees in part"
     if decided == {"disagrees"}:
         return "disagrees in part"

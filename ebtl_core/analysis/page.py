@@ -41,15 +41,20 @@ P_PAIRED = "p vs no transfer (paired by seed)"
 PAIRED_AUC = "AUC − no transfer's, same seed [95% CI]"
 
 
+def paired_difference(a: pd.DataFrame, b: pd.DataFrame) -> tuple[tuple, float, int]:
+    """(mean [95% t] of b's AUC minus a's by seed, paired permutation p, pairs) of two configurations'
+    runs (frames with ``seed`` and ``auc``)."""
+    x, y = claims.paired_by_seed(a, b)
+    return stats.interval(y - x, "mean", method=INTERVALS), stats.permutation_p(x, y, paired=True), len(x)
+
+
 def paired_to_none(none: pd.DataFrame | None, rows: pd.DataFrame) -> dict[str, str]:
-    """A configuration's two cells against its no-transfer baseline: the mean [95% t] of its AUC minus
-    the same seed's no-transfer AUC, and the paired permutation p ("–" without a baseline or a pair).
-    ``none``, ``rows``: frames with ``seed`` and ``auc``."""
+    """A configuration's two cells against its no-transfer baseline (``paired_difference``): the mean
+    [95% t] of its AUC minus the same seed's no-transfer AUC, and the paired permutation p ("–" without
+    a baseline or a pair)."""
     if none is None or not len(none):
         return {PAIRED_AUC: "–", P_PAIRED: "–"}
-    base, mine = claims.paired_by_seed(none, rows)
-    p = stats.permutation_p(base, mine, paired=True) if len(base) else float("nan")
-    ci = stats.interval(mine - base, "mean", method=INTERVALS) if len(base) else (float("nan"),) * 3
+    ci, p, _ = paired_difference(none, rows)
     return {PAIRED_AUC: _fmt_ci(*ci), P_PAIRED: "–" if p != p else f"{p:.3f}"}
 
 

@@ -58,8 +58,7 @@ def _variants(runs: pd.DataFrame) -> tuple[list[str], list[str]]:
     tell one setup from another (its layout, recipes, horizons) label no run of either."""
     configs = [config_of(r) for r in runs.to_dict("records")]
     variants, settings = [""] * len(configs), [""] * len(configs)
-    for env in runs["env"].unique():
-        idx = [i for i, e in enumerate(runs["env"]) if e == env]
+    for idx in runs.groupby("env", sort=False).indices.values():   # positions of each env's runs
         mine = [configs[i] for i in idx]
         vary = [k for k in distinguishing_keys(mine, _ITEM_KEYS) if not k.endswith(".decay_fraction")]
         names = short_names(vary)

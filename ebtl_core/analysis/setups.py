@@ -18,8 +18,8 @@ from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _plt, _save,
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, paired_to_none
 
 
-#: rooms in the paper's figure order; another family's rooms follow, by name
-ROOM_ORDER = {"Simple Room": 0, "Ring Room": 1}
+#: rooms in the paper's figure order (Simple Room: Fig. 6, Ring Room: Fig. 7); another family's follow, by name
+ROOM_ORDER = {room: i for i, room in enumerate(verdicts.PAPER_ROOMS)}
 
 
 def setup_name(record, env: str) -> tuple[str, str, tuple]:

@@ -219,6 +219,11 @@ def _margin_aurocs(store, per: pd.DataFrame) -> dict[str, list[float]]:
     return out
 
 
+#: per env family, the shipped studies that train energy teachers at two or more margin settings
+MARGIN_STUDIES = {"minigrid": "studies/energy_margins.yaml`",
+                  "overcooked": "studies/overcooked/simple_recipe_1to3_quarter_energy.yaml` and `..._energy_gap.yaml`"}
+
+
 def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
     from ebtl_core.analysis.sensitivity import MissingScores, margin_tests, separations
     sec = Section("sensitivity", "Sensitivity of the separation to the energy margins (m_in, m_out)",
@@ -230,10 +235,9 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
         sec.missing = str(exc)
         return sec
     if per.empty or per.groupby("env").apply(lambda g: g[["m_in", "m_out"]].drop_duplicates().shape[0]).max() < 2:
-        overcooked = teachers["env"].astype(str).str.startswith("overcooked").any() if len(teachers) else False
+        families = {flat_config(t).get("env.family") for t in teachers["recipe_text"]} if len(teachers) else set()
         sec.missing = ("needs energy-regularised teachers at two or more (m_in, m_out): `ebtl study run "
-                       + ("studies/overcooked/simple_recipe_1to3_quarter_energy.yaml` and `..._energy_gap.yaml`"
-                          if overcooked else "studies/energy_margins.yaml`"))
+                       + MARGIN_STUDIES["overcooked" if "overcooked" in families else "minigrid"])
         return sec
     tests = margin_tests(per)
     several = tests["setting"].ne("").any()

@@ -350,13 +350,12 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
         stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci, _ in eb.values())
         spread = {k: float(np.std(late[0], ddof=1)) for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
         pairs = [(spread[e], spread[a]) for e in eb if e in spread for a in aa if a in spread]
-        calmer = (None if not pairs else True if all(e < a for e, a in pairs)
-                  else False if any(e > a for e, a in pairs) else "tie")   # equal spreads tell nothing
         for label, (ci, _) in aa.items():
             falls = side(ci[1], ci[2], 0.0)
             words.append("agrees" if falls < 0 and stable else "disagrees" if falls > 0 or not stable else "inconclusive")
-        if calmer is not None:
-            words.append("inconclusive" if calmer == "tie" else "agrees" if calmer else "disagrees")
+        if pairs:   # EBTL's spread below every AA one's; equal spreads tell nothing
+            words.append("agrees" if all(e < a for e, a in pairs) else "disagrees" if any(e > a for e, a in pairs)
+                         else "inconclusive")
         n = {k: len(v[1]) for k, v in configs.items() if k in aa or k in eb}
         parts.append(f"{name}: late slope per 1M steps over the second half of training"
                      + (f" ({reduced})" if reduced else "") + ", "
