@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 import ebtl_core.evaluation as evaluation
 import ebtl_core.runner as runner_module
 from ebtl_cli.main import app
-from ebtl_core.envs import make_env
+from ebtl_core.envs import family_record, make_env
 from ebtl_core.envs.overcooked import OvercookedConfig
 from ebtl_core.envs.fourrooms import FourRoomsConfig
 from ebtl_core.errors import RecipeError
@@ -31,6 +31,11 @@ def test_overcooked_evaluation_uses_the_shaping_clock():
     assert late["mean_return"] == late["extra"]["sparse_return"]   # shaping has decayed to 0
     early = evaluate(net, cfg, episodes=8, seed=0, device=torch.device("cpu"), global_step=0)
     assert early["mean_return"] >= early["extra"]["sparse_return"]
+    # what the family declares its evaluations lie in (the curve bands are cut to it)
+    bounds = family_record("overcooked").eval_bounds
+    for key, (low, high) in bounds.items():
+        assert low <= {**early, **early["extra"]}[key] <= high
+    assert set(bounds) <= set(family_record("overcooked").eval_labels)
 
 
 def test_minigrid_evaluation_reports_success_and_ood_states_carry_labels():
@@ -38,6 +43,7 @@ def test_minigrid_evaluation_reports_success_and_ood_states_carry_labels():
     net = build_actor_critic("grid_conv", (9, 9, 3), 7)
     out = evaluate(net, cfg, episodes=4, seed=0, device=torch.device("cpu"))
     assert out["episodes"] == 4 and 0 <= out["success_rate"] <= 1
+    assert family_record("minigrid").eval_bounds == {"mean_return": (0.0, 1.0)}   # one goal reward of at most 1
     states, familiar = random_policy_states(cfg, episodes=4, seed=0)
     assert len(states) == len(familiar) and states.shape[1:] == (9, 9, 3)
     assert 0 < familiar.mean() < 1   # goal in Room 1 for some episodes, Room 3 for others

@@ -309,6 +309,13 @@ def test_t_interval_by_hand_and_deterministic():
     assert lo_ < 0 < 1 < hi_ and stats.interval(shares, "mean", method="t", bounds=(0, 1)) == (p_, 0.0, 1.0)
     assert stats.interval([0.4, 0.5, 0.6], method="t", bounds=(0, 1)) == stats.interval([0.4, 0.5, 0.6], method="t")
     assert stats.interval([0.4], method="t", bounds=(0, 1))[1] != stats.interval([0.4], method="t", bounds=(0, 1))[1]   # NaN stays
+    # a curve band likewise (a family's eval_bounds): each point cut as its interval is, NaN kept
+    rates = np.array([[0.21, 0.5, 0.4], [0.54, 0.5, np.nan], [0.68, 0.6, np.nan]])
+    cut = stats.curve_band(rates, method="t", bounds=(0, 1))
+    for j in range(3):
+        assert (cut[0][j], cut[1][j], cut[2][j]) == pytest.approx(
+            stats.interval(rates[:, j], method="t", bounds=(0, 1)), nan_ok=True)
+    assert cut[1][0] == 0.0 and cut[2][0] == 1.0 and np.isnan(cut[1][2])
     # Welch's interval of a difference of means
     d, lo, hi = stats.difference_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0, 8.0], method="t")
     assert d == pytest.approx(3.0) and lo < 3.0 < hi

@@ -352,7 +352,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
             sub = runs[runs["id"].isin(g["id"])]
             for ax, (key, ylabel) in zip(axes[ti], keys):
                 grid, ys = evalcurves.curves(store, sub, key=key)
-                mean, low, high = stats.curve_band(ys, method=INTERVALS)
+                mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=record.eval_bounds.get(key))
                 ax.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
                         label=f"{label} ({len(ys)} seeds)", color=color(method))
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
@@ -528,12 +528,13 @@ def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
     return _save(fig, out_dir, f"separation_{env}")
 
 
-def item_regularisation(store, table, env, out_dir, cmd) -> Section:
+def item_regularisation(store, table, env, out_dir, cmd, family: str) -> Section:
     """Students of energy-regularised vs plain teachers, one row per (configuration, teacher): students
     of two energy teachers with other energy settings (or other teacher runs) are never pooled."""
     sec = Section("regularisation", f"With vs without energy regularisation — {env}", "Fig. 5a",
                   command=cmd(["report", "regularisation"]))
     t = table[(table["env"] == env) & table["teacher"].notna()]
+    bounds = family_record(family).eval_bounds.get("mean_return")
     flags = _teacher_flags(store, t["teacher"])
     if len({reg for _, reg in flags.values()}) < 2:
         sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
@@ -561,7 +562,7 @@ def item_regularisation(store, table, env, out_dir, cmd) -> Section:
         for teacher, runs_of in g.groupby("teacher", sort=False):
             reg = bool(runs_of["regularised"].iloc[0])
             grid_x, ys = evalcurves.curves(store, runs_of)
-            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=bounds)
             ax.plot(grid_x, mean, ls="-" if reg else "--", color=palette[teacher],
                     label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
             ax.fill_between(grid_x, low, high, alpha=0.08, color=palette[teacher])
@@ -708,7 +709,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                                                 record.eval_labels.get(record.headline_eval, "evaluation return")))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
-            sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
+            sections += [item_regularisation(store, table, env, figs, cmd, family), item_heatmap(store, transfers, env, figs, cmd)]
     if across:
         say(f"the setups figure: {len(across)} setup(s)")
         first = next(i for i, sec in enumerate(sections) if sec.key in ("curves", "energy") and across[0] in sec.title)

@@ -131,7 +131,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             sub = runs[runs["id"].isin(g["id"])]
             grid, ys = evalcurves.curves(store, sub, key=key)
             if len(ys):   # runs that recorded the key (an older database may have none)
-                mean, low, high = stats.curve_band(ys, method=INTERVALS)
+                mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=first.eval_bounds.get(key))
                 bottom.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
                             color=color(method), label=label)
                 bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))

@@ -230,14 +230,16 @@ def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence:
 
 
 def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: int = DEFAULT_REPS,
-               seed: int = 0, method: str = "percentile") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               seed: int = 0, method: str = "percentile",
+               bounds: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-point ``statistic`` of learning curves (``curves``: [seeds, points], e.g. evaluation returns
     on a common step grid) with a percentile-bootstrap band: ``(point, low, high)``, arrays of length
     ``points``. A resample draws whole seeds (a seed's curve stays together), the same draws at every
     point, so point ``j`` equals :func:`interval` of ``curves[:, j]`` with the same ``seed``. A point
     with NaN values (a seed without that evaluation) is :func:`interval` of its other values; the
     bounds are NaN where fewer than two seeds have a value. ``method="t"``: each point's interval is
-    :func:`interval`'s t interval."""
+    :func:`interval`'s t interval. ``bounds``: the range every value lies in; the band is cut to it
+    (as :func:`interval`'s)."""
     _check(statistic, confidence, reps, method)
     c = np.asarray(curves, dtype=float)
     if c.ndim == 1:
@@ -266,6 +268,8 @@ def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: 
                     low[cols], high[cols] = _bounds(boot, confidence)
     for j in np.flatnonzero(holes):
         point[j], low[j], high[j] = interval(c[:, j], statistic, confidence, reps, seed, method)
+    if bounds is not None:   # NaN stays NaN (np.clip keeps it)
+        low, high = np.clip(low, *bounds), np.clip(high, *bounds)
     return point, low, high
 
 

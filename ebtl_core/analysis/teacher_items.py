@@ -90,7 +90,7 @@ def _teacher_curves(store, frame: pd.DataFrame, by: list[str], out_dir):
         key = record.headline_eval
         for keys, g in sub.groupby([k for k in by if k != "env"], sort=True):
             grid, ys = evalcurves.curves(store, g, key=key)
-            mean, low, high = stats.curve_band(ys, method=INTERVALS)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=record.eval_bounds.get(key))
             label = ", ".join(f"{k} {v:,}" if k == "steps" else f"{k} {v}"
                               for k, v in zip([k for k in by if k != "env"], keys if isinstance(keys, tuple) else (keys,)))
             c = palette.setdefault(label, f"C{len(palette) % 10}")

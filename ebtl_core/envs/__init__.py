@@ -48,6 +48,9 @@ class EnvFamily:
     report_items: tuple[str, ...] = ("curves", "energy")  # the `ebtl report paper` items for its transfer runs
     eval_labels: dict[str, str] = field(default_factory=lambda: {"mean_return": "evaluation return"})
     #                                            evaluation keys the curves plot (mean_return or an extra key) -> label
+    # the range an evaluation key's values lie in (a share: (0, 1)); curve bands are cut to it, so a
+    # t band over a few seeds never draws a success rate below 0
+    eval_bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     paper_figures: dict[str, str] = field(default_factory=dict)  # report item -> the paper figure it reproduces
     headline_eval: str = "mean_return"          # the evaluation key (of eval_labels) the setups item compares
     # a target task's label -> (room, setup name, shift key: sorts setups from the smallest covariate shift)

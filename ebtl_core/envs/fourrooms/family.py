@@ -82,6 +82,7 @@ def _family():
         make_on_device=make_on_device, legend=LEGEND, describe=describe,
         report_items=("transfer_grid", "guidance", "curves", "energy", "regularisation", "heatmap"),
         eval_labels={"mean_return": "evaluation return (success reward)"}, paper_figures={"curves": "Fig. 3b/4b"},
+        eval_bounds={"mean_return": (0.0, 1.0)},   # one goal reward, at most 1 (either reward form)
         grid_shape=grid_shape,
     )
 

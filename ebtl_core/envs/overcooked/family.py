@@ -102,6 +102,8 @@ FAMILY = EnvFamily(
     report_items=("setups", "curves", "energy"),
     eval_labels={"mean_return": "shaped return", "sparse_return": "sparse return (deliveries only)",
                  "correct_deliveries": "correct deliveries per episode"},
+    # every reward of the kitchen is >= 0 (rules.R_*), and so are the counts
+    eval_bounds={key: (0.0, float("inf")) for key in ("mean_return", "sparse_return", "correct_deliveries")},
     paper_figures={"setups": "Figs. 6-7", "curves": "Fig. 7", "energy": "Fig. 6"},
     headline_eval="correct_deliveries", grid_shape=grid_shape, setup=setup,
 )
