@@ -316,6 +316,12 @@ def test_t_interval_by_hand_and_deterministic():
         assert (cut[0][j], cut[1][j], cut[2][j]) == pytest.approx(
             stats.interval(rates[:, j], method="t", bounds=(0, 1)), nan_ok=True)
     assert cut[1][0] == 0.0 and cut[2][0] == 1.0 and np.isnan(cut[1][2])
+    # and a summary's cells, per value (an unbounded value, a difference, is left as it is)
+    frame = pd.DataFrame({"g": ["a"] * 3, "rate": shares, "diff": shares})
+    out = stats.summarize(frame, ["g"], ["rate", "diff"], method="t", bounds={"rate": stats.SHARE}).iloc[0]
+    assert (out["rate_mean_low"], out["rate_mean_high"]) == (0.0, 1.0)
+    assert (out["diff_mean_low"], out["diff_mean_high"]) == (lo_, hi_)
+    assert 0.0 <= out["rate_iqm_low"] <= out["rate_iqm_high"] <= 1.0
     # Welch's interval of a difference of means
     d, lo, hi = stats.difference_interval([1.0, 2.0, 3.0], [2.0, 4.0, 6.0, 8.0], method="t")
     assert d == pytest.approx(3.0) and lo < 3.0 < hi

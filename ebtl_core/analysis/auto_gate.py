@@ -59,8 +59,10 @@ def _verdict(name: str, label: str, auto, best, best_label, none, n_fixed) -> tu
 
 
 def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_dir, cmd, names: dict,
-              key: str = "mean_return", key_label: str = "evaluation return") -> Section:
-    """``key``: the evaluation key the AUCs are of (the family's headline: Overcooked's correct deliveries)."""
+              key: str = "mean_return", key_label: str = "evaluation return",
+              bounds: tuple[float, float] | None = None) -> Section:
+    """``key``: the evaluation key the AUCs are of (the family's headline: Overcooked's correct deliveries);
+    ``bounds``: the range its values lie in (the family's ``eval_bounds``), which the AUC intervals are cut to."""
     sec = Section("auto", f"The threshold-free gate (EBTL-auto) against the best fixed q — {env}",
                   "beyond the paper (its limitation: a threshold to choose)", command=cmd(["report", "auto"]))
     t = table[table["env"] == env]
@@ -76,7 +78,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
                 continue
             none = baseline(tt, g)   # the same setting and budget
             row = {"teacher": name, "configuration": label + (" (best fixed q, chosen after the fact)" if method == "ebtl" else ""),
-                   f"AUC of {key_label} [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS)),
+                   f"AUC of {key_label} [95% CI]": _fmt_ci(*stats.interval(g["auc"], "mean", method=INTERVALS, bounds=bounds)),
                    "guided fraction": _mean_text(g, "guided_fraction", method),
                    "correct rate": _mean_text(g, "correct_rate", method)}
             for other, what in ((none, "no transfer's"), (best, "best fixed q's")):
@@ -107,7 +109,7 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         name = names.get(teacher, str(teacher))
         mine = [(label, method, g) for n, label, method, g in panels if n == name]
         for x, (label, method, g) in enumerate(mine):
-            point, low, high = stats.interval(g["auc"], "mean", method=INTERVALS)
+            point, low, high = stats.interval(g["auc"], "mean", method=INTERVALS, bounds=bounds)
             ax.errorbar([x], [point], yerr=[[point - low if low == low else 0], [high - point if high == high else 0]],
                         fmt="o", capsize=4, color=color(method))
             ax.scatter(np.full(len(g), x) + 0.12, g["auc"], s=8, alpha=0.5, color=color(method))

@@ -17,7 +17,8 @@ from ebtl_core.analysis import claims, stats
 #: with 3 to 10 seeds, where the percentile bootstrap covers 0.75 / 0.83 / 0.89 (tests/test_stats.py)
 INTERVALS = "t"
 INTERVALS_TEXT = ("95% t intervals (Student's t over the seeds' standard error; the IQM's from 2000 bootstrap "
-                  "resamples)")
+                  "resamples), a value's cut to the range it lies in (a share, an AUROC: [0, 1]; an evaluation "
+                  "return, its AUC and bands: the env family's range), never a difference's")
 
 
 @dataclass

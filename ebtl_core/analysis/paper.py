@@ -150,8 +150,8 @@ def _key_cell(value):
     return "–" if isinstance(value, float) and value != value else value
 
 
-def _summary_rows(table: pd.DataFrame, by: list[str], values: list[str]) -> list[dict]:
-    summ = stats.summarize(table, by, values, method=INTERVALS)
+def _summary_rows(table: pd.DataFrame, by: list[str], values: list[str], bounds: dict | None = None) -> list[dict]:
+    summ = stats.summarize(table, by, values, method=INTERVALS, bounds=bounds)
     rows = []
     for r in summ.to_dict("records"):
         row = {k: _key_cell(r[k]) for k in by}
@@ -186,8 +186,22 @@ def _study_to_run(env: str, item: str, family: str | None = None) -> str:
 
 def _family(table: pd.DataFrame, env: str) -> str | None:
     """The env family (the runs' stored ``env.family``) of ``env``'s runs."""
+    if "family" not in table:   # a table of runs that never stored one
+        return None
     fams = table.loc[table["env"] == env, "family"].dropna().unique()
     return str(fams[0]) if len(fams) else None
+
+
+#: per-run values that are shares of steps (the guidance items')
+SHARES = ("correct_of_steps", "incorrect_of_steps", "correct_rate")
+
+
+def _value_bounds(table: pd.DataFrame, env: str) -> dict[str, tuple[float, float]]:
+    """Per-run value -> the range it lies in (its intervals are cut to it): the shares, and the AUC and
+    final return within the range of the family's evaluation return (MiniGrid's [0, 1])."""
+    fam = _family(table, env)
+    ret = family_record(fam).eval_bounds.get("mean_return") if fam else None
+    return {**dict.fromkeys(SHARES, stats.SHARE), **({"auc": ret, "final_return": ret} if ret else {})}
 
 
 def _items(record) -> set[str]:
@@ -217,7 +231,7 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
     names = _teacher_names(store, grid)
     grid["teacher"] = grid["teacher"].map(names)
     by = _with_variant(grid, ["teacher", "decay", "q"])
-    rows = _summary_rows(grid, by, ["auc", "rtp", "dauc"])
+    rows = _summary_rows(grid, by, ["auc", "rtp", "dauc"], _value_bounds(table, env))
     for row, (_, g) in zip(rows, grid.groupby(by, dropna=False)):   # summarize's groups, in its order
         row.pop("dauc IQM [95% CI]")
         row["AUC − no transfer's, same seed, mean [95% CI]"] = row.pop("dauc mean [95% CI]")
@@ -287,9 +301,10 @@ def item_guidance(store, table, env, out_dir, cmd) -> Section:
     values = ["correct_of_steps", "incorrect_of_steps", "correct_rate"]
     t["decay"] = t["decay"].astype(float)
     by = _with_variant(t, ["teacher", "q", "decay"])   # decay schedules (and other variants) are never pooled either
-    rows = _summary_rows(t, by, values)
+    bounds = _value_bounds(table, env)
+    rows = _summary_rows(t, by, values, bounds)
     sec.verdicts = [v for v in (verdicts.correct_guidance(t, [k for k in by if k != "q"]),) if v]
-    summ = stats.summarize(t, by, values, method=INTERVALS)
+    summ = stats.summarize(t, by, values, method=INTERVALS, bounds=bounds)
     several_decays = t["decay"].nunique() > 1
     if "variant" not in summ:
         summ = summ.assign(variant="")
@@ -358,7 +373,8 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
-            one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"])[0]
+            one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"],
+                                _value_bounds(table, env))[0]
             one.update(paired_to_none(evalcurves.baseline(tt, g) if method != "none" else None, g))
             labelled.append(g.assign(configuration=label))
             if teacher is not None:
@@ -441,7 +457,7 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
         ax.set_xlabel("energy score phi(s) = T logsumexp(f(s)/T) under the teacher")
         ax.set_ylabel("density")
         ax.legend(fontsize=6)
-        point, low, high = stats.interval(e["auroc"], "mean", method=INTERVALS)
+        point, low, high = stats.interval(e["auroc"], "mean", method=INTERVALS, bounds=stats.SHARE)
         ood = store.ood_scores(tid)
         ood_fam = ood["familiar"].astype(bool).to_numpy() if len(ood) else np.zeros(0, bool)
         ood_auc = stats.auroc(ood["phi"].to_numpy(float)[ood_fam], ood["phi"].to_numpy(float)[~ood_fam]) if len(ood) else float("nan")
@@ -534,7 +550,7 @@ def item_regularisation(store, table, env, out_dir, cmd, family: str) -> Section
     sec = Section("regularisation", f"With vs without energy regularisation — {env}", "Fig. 5a",
                   command=cmd(["report", "regularisation"]))
     t = table[(table["env"] == env) & table["teacher"].notna()]
-    bounds = family_record(family).eval_bounds.get("mean_return")
+    bounds = family_record(family).eval_bounds.get("mean_return")   # the curves' band
     flags = _teacher_flags(store, t["teacher"])
     if len({reg for _, reg in flags.values()}) < 2:
         sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
@@ -544,9 +560,10 @@ def item_regularisation(store, table, env, out_dir, cmd, family: str) -> Section
                  teacher=t["teacher"].map(names))
     # EBTL's q / decay variants stay apart, and so does every teacher (its energy settings, its run)
     by = _with_variant(t, ["method", "q", "decay"]) + ["teacher", "regularised"]
-    rows = _summary_rows(t, by, ["auc"])
+    cut = _value_bounds(table, env)
+    rows = _summary_rows(t, by, ["auc"], cut)
     sec.verdicts = [v for v in (verdicts.regularisation(t, [k for k in by if k not in ("teacher", "regularised")]),) if v]
-    summ = stats.summarize(t, by, ["auc"], method=INTERVALS)
+    summ = stats.summarize(t, by, ["auc"], method=INTERVALS, bounds=cut)
     if "variant" not in summ:
         summ = summ.assign(variant="")
     # the paper's Fig. 5a: learning curves with (solid) vs without (dashed) energy regularisation, one panel
@@ -706,7 +723,8 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
             record = family_record(family)
             sections.append(auto_gate.item_auto(store, table, env, energy[env], figs, cmd, _teacher_names(store, table),
                                                 record.headline_eval,
-                                                record.eval_labels.get(record.headline_eval, "evaluation return")))
+                                                record.eval_labels.get(record.headline_eval, "evaluation return"),
+                                                record.eval_bounds.get(record.headline_eval)))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
             sections += [item_regularisation(store, table, env, figs, cmd, family), item_heatmap(store, transfers, env, figs, cmd)]

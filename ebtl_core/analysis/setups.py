@@ -85,6 +85,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
     first = record_of(envs[0])
     key = first.headline_eval
     ylabel = first.eval_labels.get(key, key)
+    cut = first.eval_bounds.get(key)   # its bands and intervals are cut to the range it lies in
     sec = Section("setups", "Energy scores and returns across the transfer setups",
                   first.paper_figures.get("setups", "Figs. 6-7"), command=cmd(["report", "setups"]))
     cols = _columns(energy, table, runs, envs, record_of)
@@ -131,15 +132,15 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
             sub = runs[runs["id"].isin(g["id"])]
             grid, ys = evalcurves.curves(store, sub, key=key)
             if len(ys):   # runs that recorded the key (an older database may have none)
-                mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=first.eval_bounds.get(key))
+                mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=cut)
                 bottom.plot(grid, mean, **styles.get(label, style), markevery=max(1, len(grid) // 10), markersize=4,
                             color=color(method), label=label)
                 bottom.fill_between(grid, low, high, alpha=0.10, color=color(method))
             vals = _run_values(store, g, key)
             per_config[label] = (method, vals, g)
             row = {"setup": col["label"], "teacher": teacher, "configuration": label,
-                   f"AUC of {key} [95% CI]": _fmt_ci(*stats.interval(vals["auc"], "mean", method=INTERVALS)),
-                   f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS))}
+                   f"AUC of {key} [95% CI]": _fmt_ci(*stats.interval(vals["auc"], "mean", method=INTERVALS, bounds=cut)),
+                   f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS, bounds=cut))}
             # the same seed's no-transfer run, same setting and budget
             row.update(paired_to_none(_run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None, vals))
             row["seeds"] = len(vals)

@@ -39,6 +39,9 @@ STATISTICS = ("mean", "iqm")
 #: seeds' standard error; the IQM's standard error from the bootstrap), which `ebtl report paper` uses
 METHODS = ("percentile", "t")
 
+#: the range of a share (a rate, an AUROC): what ``bounds=`` cuts its interval to
+SHARE = (0.0, 1.0)
+
 #: default bootstrap resamples (rliable's default for figures and profiles; enough for 95% bounds to
 #: about +-0.01 of the spread of the statistic); ``reps`` raises it
 DEFAULT_REPS = 2000
@@ -200,14 +203,16 @@ def stratified_interval(groups: Mapping[str, object], statistic: str = "mean", c
 
 
 def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence: float = 0.95,
-              reps: int = DEFAULT_REPS, seed: int = 0, method: str = "percentile") -> pd.DataFrame:
+              reps: int = DEFAULT_REPS, seed: int = 0, method: str = "percentile",
+              bounds: dict[str, tuple[float, float]] | None = None) -> pd.DataFrame:
     """Per group of ``by`` (NaN keys are a group, as in :func:`ebtl_core.analysis.metrics.aggregate`):
     for each of ``values`` the columns ``<v>_mean``, ``<v>_mean_low``, ``<v>_mean_high``, ``<v>_std``
     (ddof=1, as ``aggregate``), ``<v>_iqm``, ``<v>_iqm_low``, ``<v>_iqm_high``, then ``seeds`` (rows
     in the group). A drop-in richer ``aggregate``: the same groups, order and ``_mean``/``_std``/
     ``seeds`` columns. Every cell is :func:`interval` of that group's values with the same ``seed``,
     so adding or removing a group never changes another group's numbers. A value's NaNs are left out
-    of its statistics (``seeds`` still counts the group's runs)."""
+    of its statistics (``seeds`` still counts the group's runs). ``bounds``: value -> the range its
+    values lie in, which its intervals are cut to (as :func:`interval`'s)."""
     columns = [f"{v}_{s}" for v in values for s in ("mean", "mean_low", "mean_high", "std", "iqm", "iqm_low", "iqm_high")]
     g = frame.groupby(by, dropna=False)[values]
 
@@ -215,8 +220,9 @@ def summarize(frame: pd.DataFrame, by: list[str], values: list[str], confidence:
         row: dict[str, float] = {}
         for v in values:
             x = sub[v].to_numpy(dtype=float)
-            mean, m_lo, m_hi = interval(x, "mean", confidence, reps, seed, method)
-            point, i_lo, i_hi = interval(x, "iqm", confidence, reps, seed, method)
+            cut = (bounds or {}).get(v)
+            mean, m_lo, m_hi = interval(x, "mean", confidence, reps, seed, method, cut)
+            point, i_lo, i_hi = interval(x, "iqm", confidence, reps, seed, method, cut)
             finite = _values(x)
             row.update({f"{v}_mean": mean, f"{v}_mean_low": m_lo, f"{v}_mean_high": m_hi,
                         f"{v}_std": float(finite.std(ddof=1)) if finite.size > 1 else float("nan"),
@@ -273,7 +279,7 @@ def curve_band(curves, statistic: str = "mean", confidence: float = 0.95, reps: 
     return point, low, high
 
 
-__all__ = ["STATISTICS", "METHODS", "DEFAULT_REPS", "iqm", "interval", "difference_interval", "stratified_interval",
+__all__ = ["STATISTICS", "METHODS", "SHARE", "DEFAULT_REPS", "iqm", "interval", "difference_interval", "stratified_interval",
            "summarize", "curve_band", "permutation_p", "auroc"]
 
 

@@ -14,8 +14,8 @@ INTERVALS = "t"
 OURS = ("ebtl", "ebtl_auto")
 
 
-def _mean_ci(values) -> tuple[float, float, float]:
-    return stats.interval(pd.Series(values, dtype=float).dropna(), "mean", method=INTERVALS)
+def _mean_ci(values, bounds: tuple[float, float] | None = None) -> tuple[float, float, float]:
+    return stats.interval(pd.Series(values, dtype=float).dropna(), "mean", method=INTERVALS, bounds=bounds)
 
 
 def _line_name(key: dict) -> str:
@@ -132,7 +132,7 @@ def separates(aurocs: dict[str, list[float]], what: str) -> Verdict | None:
     """C2: per teacher (or teacher configuration), whether the 95% t interval of its AUROCs lies above 0.5."""
     parts, words = [], []
     for name, values in aurocs.items():
-        point, low, high = _mean_ci(values)
+        point, low, high = _mean_ci(values, stats.SHARE)   # cut to [0, 1]: it never moves an interval across 0.5
         if point != point:
             continue
         where = side(low, high, 0.5)
@@ -180,10 +180,10 @@ def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdic
     AUROC interval never lies above 0.5): with nothing separated, the margins have nothing to change."""
     ps = pd.concat([tests["anova_p"], tests["kruskal_p"]]).astype(float)
     word = "agrees" if (ps > 0.1).all() else "disagrees"
-    sep = {g: side(*_mean_ci(v)[1:], 0.5) > 0 for g, v in group_aurocs.items()}
+    sep = {g: side(*_mean_ci(v, stats.SHARE)[1:], 0.5) > 0 for g, v in group_aurocs.items()}
     if word == "agrees" and not any(sep.values()):
         word = "vacuous"
-    groups = "; ".join(f"{g}: OOD-set AUROC {fmt(*_mean_ci(v))}" for g, v in group_aurocs.items())
+    groups = "; ".join(f"{g}: OOD-set AUROC {fmt(*_mean_ci(v, stats.SHARE))}" for g, v in group_aurocs.items())
     return Verdict("C5", f"p-values {ps.min():.3f}-{ps.max():.3f} over {len(tests)} tests; {groups}.", word,
                    "agrees where every ANOVA and Kruskal-Wallis p-value is above 0.1; disagrees otherwise; vacuous "
                    "where it agrees but no (m_in, m_out) group separates familiar from unfamiliar states (95% t "
