@@ -189,3 +189,10 @@ def test_parts_combine_into_one_verdict_word():
     assert combine(["agrees", "disagrees", "inconclusive"]) == "mixed"
     assert combine(["inconclusive", "vacuous"]) == "inconclusive"
     assert combine(["not tested", "inconclusive"]) == "inconclusive" and combine(["not tested"]) == "not tested"
+
+
+def test_a_p_value_below_the_shown_decimals_reads_below_them_never_zero():
+    from ebtl_core.analysis.claims import p_cell, p_text
+    assert p_cell(1e-5) == "< 0.001" and p_text(1e-5) == "p < 0.001"
+    assert p_cell(0.0005) == "0.001" and p_text(0.0234) == "p = 0.023"
+    assert p_cell(float("nan")) == "–" and p_text(float("nan")) == "p –"

@@ -143,5 +143,12 @@ def combine(words: list[str]) -> str:
     return "mixed"
 
 
+def p_cell(p: float) -> str:
+    """A p-value as a table shows it: three decimals, "< 0.001" below them (never "0.000": a
+    permutation test's p is never 0), "–" for none."""
+    return "–" if p != p else "< 0.001" if p < 0.0005 else f"{p:.3f}"
+
+
 def p_text(p: float) -> str:
-    return "p –" if p != p else f"p = {p:.3f}"
+    cell = p_cell(p)
+    return "p –" if p != p else f"p {cell}" if cell.startswith("<") else f"p = {cell}"

@@ -56,7 +56,7 @@ def paired_to_none(none: pd.DataFrame | None, rows: pd.DataFrame) -> dict[str, s
     if none is None or not len(none):
         return {PAIRED_AUC: "–", P_PAIRED: "–"}
     ci, p, _ = paired_difference(none, rows)
-    return {PAIRED_AUC: _fmt_ci(*ci), P_PAIRED: "–" if p != p else f"{p:.3f}"}
+    return {PAIRED_AUC: _fmt_ci(*ci), P_PAIRED: claims.p_cell(p)}
 
 
 def _fmt_ci(point, low, high, digits=3) -> str:

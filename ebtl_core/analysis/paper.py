@@ -236,7 +236,7 @@ def item_transfer_grid(store, table, env, out_dir, cmd) -> Section:
         row.pop("dauc IQM [95% CI]")
         row["AUC − no transfer's, same seed, mean [95% CI]"] = row.pop("dauc mean [95% CI]")
         p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
-        row[P_PAIRED] = "–" if p != p else f"{p:.3f}"
+        row[P_PAIRED] = claims.p_cell(p)
     lines = [k for k in by if k != "q"]
     sec.verdicts = [v for v in (verdicts.mountain(grid, lines), verdicts.beats_none(grid, lines)) if v]
     none_auc = t.loc[t["method"] == "none", "auc"]
@@ -611,7 +611,7 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
                 row["AUC energy − plain, mean [95% CI]"] = _fmt_ci(*stats.difference_interval(
                     plain["auc"], energy["auc"], "mean", method=INTERVALS))
                 p = stats.permutation_p(plain["auc"], energy["auc"], paired=False)
-                row["p (permutation)"] = "–" if p != p else f"{p:.3f}"
+                row["p (permutation)"] = claims.p_cell(p)
                 row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
                 rows.append(row)
     if not rows:
