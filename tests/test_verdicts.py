@@ -196,3 +196,4 @@ def test_a_p_value_below_the_shown_decimals_reads_below_them_never_zero():
     assert p_cell(1e-5) == "< 0.001" and p_text(1e-5) == "p < 0.001"
     assert p_cell(0.0005) == "0.001" and p_text(0.0234) == "p = 0.023"
     assert p_cell(float("nan")) == "–" and p_text(float("nan")) == "p –"
+    assert p_cell(3e-5, 4) == "< 0.0001" and p_cell(0.12345, 4) == "0.1235"   # the margin tests' four decimals

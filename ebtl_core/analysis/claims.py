@@ -143,10 +143,12 @@ def combine(words: list[str]) -> str:
     return "mixed"
 
 
-def p_cell(p: float) -> str:
-    """A p-value as a table shows it: three decimals, "< 0.001" below them (never "0.000": a
-    permutation test's p is never 0), "–" for none."""
-    return "–" if p != p else "< 0.001" if p < 0.0005 else f"{p:.3f}"
+def p_cell(p: float, digits: int = 3) -> str:
+    """A p-value as a table shows it: ``digits`` decimals, "< 0.001" below them (never "0.000": a
+    p-value is never 0), "–" for none."""
+    if p != p:
+        return "–"
+    return f"< {10.0 ** -digits:.{digits}f}" if p < 0.5 * 10.0 ** -digits else f"{p:.{digits}f}"
 
 
 def p_text(p: float) -> str:

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import evalcurves, stats, verdicts
+from ebtl_core.analysis.claims import p_cell
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.figures import _legend_below, _panels, _save, _steps_axis
 from ebtl_core.analysis.frame import HEAD_SATURATION, teacher_metric
@@ -247,7 +248,7 @@ def item_sensitivity(store, teachers: pd.DataFrame, cmd) -> Section:
         sec.missing = "no setting has two or more (m_in, m_out) groups of two or more teachers each"
         return sec
     rows = [{"env": r["env"], **({"setting": r["setting"]} if several else {}), "metric": r["metric"], "groups": r["groups"],
-             "teachers": r["teachers"], "ANOVA p": f"{r['anova_p']:.4f}", "Kruskal-Wallis p": f"{r['kruskal_p']:.4f}"}
+             "teachers": r["teachers"], "ANOVA p": p_cell(r["anova_p"], 4), "Kruskal-Wallis p": p_cell(r["kruskal_p"], 4)}
             for r in tests.to_dict("records")]
     sec.rows, sec.body = rows, _table(rows, list(rows[0]))
     sec.verdicts = [verdicts.margins(tests, _margin_aurocs(store, per))]
