@@ -89,10 +89,11 @@ def compare(
     db: Optional[str] = DbOption,
 ):
     """Compare transfer runs: area under the evaluation-return curve (mean return over training),
-    final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95%
-    percentile-bootstrap interval, mean [low, high] (json/csv also have the std, the IQM and its
+    final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95% t
+    interval, mean \[low, high] (as `ebtl report paper`; json/csv also have the std, the IQM and its
     interval). One row per configuration (everything but the seed): q, decay, teacher and budget are
-    never pooled. A row of fewer than 5 seeds is warned about: its interval is too narrow to trust."""
+    never pooled. A row of fewer than 5 seeds is warned about: its interval is wide and rests on
+    the seeds' values being roughly normal, which so few cannot show."""
     with user_errors():
         from ebtl_core.analysis.tables import GroupError, compare_methods, display_table, run_summaries
         with read_store(db) as store:
@@ -107,8 +108,9 @@ def compare(
         if not per_run and (table["seeds"] < FEW_SEEDS).any():
             few = table["seeds"] < FEW_SEEDS
             warnings.warn(f"{int(few.sum())} of {len(table)} rows rest on fewer than {FEW_SEEDS} seeds (fewest: "
-                          f"{int(table['seeds'].min())}): a bootstrap interval over so few seeds is narrower than the "
-                          f"truth; add seeds before reading differences from it", EbtlWarning)
+                          f"{int(table['seeds'].min())}): a t interval over so few seeds is wide and assumes roughly "
+                          f"normal per-seed values, which so few cannot show; add seeds before reading differences "
+                          f"from it", EbtlWarning)
         if fmt is Format.table and not per_run:
             try:
                 table = display_table(table, names, [c.strip() for c in columns.split(",")] if columns else None)

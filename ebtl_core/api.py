@@ -120,7 +120,7 @@ def summary(db: "Store", *, study: str | Path | None = None, env: str | None = N
             pool_teacher_seeds: bool = False) -> "pd.DataFrame":
     """``ebtl report compare`` as a frame: the finished transfer runs the filters pick (a study's, when
     ``study`` is given; the others narrow them), one row per configuration with each value's mean,
-    std, IQM and 95% bootstrap interval over seeds (``auc_mean``, ``auc_mean_low``, ...; the frame
+    std, IQM and 95% t interval over seeds (``auc_mean``, ``auc_mean_low``, ...; the frame
     ``report compare --format json`` prints), or with ``per_run`` one row per run."""
     from ebtl_core.analysis.tables import compare_methods, run_summaries, transfer_runs
     tag_filter = _tag_filter(tags)

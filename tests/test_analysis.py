@@ -83,3 +83,22 @@ def test_students_of_teacher_seeds_pool_only_when_asked(tmp_path):
     assert len(apart) == 3 and set(apart["seeds"]) == {1}
     assert sorted(zip(pooled["teacher_config"], pooled["seeds"], pooled["auc_mean"].round(3))) == [
         ("energy.m_in=10.0", 1, 0.3), ("energy.m_in=12.0", 2, 0.7)]
+
+
+def test_compare_gives_the_paper_reports_t_intervals_with_shares_cut_to_0_1():
+    """`report compare` and `report paper` give one interval for one group: the 95% t interval (it holds
+    its coverage at 3 seeds, where a percentile bootstrap is [min, max]); a share's is cut to [0, 1]."""
+    import pandas as pd
+    from ebtl_core.analysis import stats
+    from ebtl_core.analysis.tables import compare_methods
+
+    auc, rate = [0.30, 0.55, 0.40], [0.05, 0.90, 0.95]
+    summaries = pd.DataFrame({"id": [1, 2, 3], "name": ["a", "b", "c"], "env": "e", "method": "ebtl", "q": 0.2,
+                              "seed": [0, 1, 2], "teacher": 7, "steps": 100, "group": "g", "auc": auc, "final_return": auc,
+                              "correct_rate": rate})
+    row = compare_methods(summaries).iloc[0]
+    assert (row["auc_mean"], row["auc_mean_low"], row["auc_mean_high"]) == stats.interval(auc, "mean", method="t")
+    assert row["auc_mean_low"] < min(auc)    # wider than [min, max]
+    assert (row["correct_rate_mean_low"], row["correct_rate_mean_high"]) == (0.0, 1.0)
+    _, low, high = stats.interval(rate, "mean", method="t")
+    assert low < 0 and high > 1.0   # the cut, not the data, keeps it in [0, 1]

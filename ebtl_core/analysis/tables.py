@@ -14,7 +14,7 @@ import pandas as pd
 
 from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.frame import RESULTS, identity, run_results
-from ebtl_core.analysis.stats import summarize
+from ebtl_core.analysis.stats import SHARE, summarize
 from ebtl_core.errors import EbtlWarning, lookup_run
 from ebtl_core.methods.registry import method_order
 from ebtl_core.recipe import marked_keys
@@ -165,16 +165,21 @@ def group_columns(summaries: pd.DataFrame) -> list[str]:
     return ["env", "method", *[c for c in summaries.columns if c not in fixed], "q", "teacher", "steps"]
 
 
+#: the per-run values that are shares, whose intervals are cut to [0, 1]
+SHARE_COLUMNS = ("final_success", "guided_fraction", "correct_rate")
+
+
 def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
     """Mean (with std) and IQM over seeds of each configuration group's AUC, final return and
-    guidance figures, each with its 95% bootstrap interval: one row per group, never pooled across
-    configurations, with its seed count."""
+    guidance figures, each with its 95% t interval (the paper report's: it holds its coverage with 3
+    to 10 seeds; the shares' cut to [0, 1]): one row per group, never pooled across configurations,
+    with its seed count."""
     if summaries.empty:
         return summaries
     check_groups(summaries)
     values = [c for c in VALUE_COLUMNS if c in summaries]
     by = group_columns(summaries)
-    out = summarize(summaries, ["group", *by], values)   # mean, std, IQM with 95% bootstrap intervals
+    out = summarize(summaries, ["group", *by], values, method="t", bounds=dict.fromkeys(SHARE_COLUMNS, SHARE))
     out["_order"] = out["method"].map(method_order)
     return out.sort_values(["env", "_order", *by[2:]], na_position="first").drop(columns=["_order", "group"]).reset_index(drop=True)
 
