@@ -4,11 +4,15 @@
 # studies list add up to ~210M distinct ones, and the three reruns issue 26 asks for (Locked Room's
 # energy-teacher baselines and low q at 10 seeds, unfrozen fine-tuning at 10 seeds; their pages are new)
 # add ~100M: ~310M, ~25-40 h of one core here (2,100-3,500 MiniGrid steps/s), about half that with
-# --jobs 2 on two free cores. Resumable: run it again and every finished run is skipped, a stopped
-# one resumes (`ebtl study status FILE --db DB` shows where each stands).
+# --jobs 2 on two free cores; the four EBTL-auto pages (issue 29) add ~86M listed env steps, fewer
+# distinct (their no-transfer, fixed-q and teacher runs are shared). Resumable: run it again and every
+# finished run is skipped, a stopped one resumes (`ebtl study status FILE --db DB` shows where each stands).
 #   studies/rebuild_reports.sh [DB] [JOBS]      DB default sqlite:///runs/reports.db, JOBS default 1
+#   studies/rebuild_reports.sh --dry-run [DB]   what each study still has to train, nothing run or written
 set -euo pipefail
 cd "$(dirname "$0")/.."
+DRY=0
+if [ "${1:-}" = "--dry-run" ]; then DRY=1; shift; fi
 DB="${1:-sqlite:///runs/reports.db}"
 JOBS="${2:-1}"
 mkdir -p runs
@@ -37,8 +41,18 @@ PAGES=(
   "ablations/alt_goal_q_gap_teacher:studies/ablations/alt_goal_q_gap_teacher.yaml"
   "ablations/energy_margins_gap:studies/ablations/energy_margins_gap.yaml"
   "ablations/locked_room_margins_gap:studies/ablations/locked_room_margins_gap.yaml studies/locked_room_main.yaml"
+  "auto/alt_goal_auto10:studies/auto/alt_goal_auto10.yaml"
+  "auto/alt_goal_auto_strict10:studies/auto/alt_goal_auto_strict10.yaml"
+  "auto/locked_room_auto10:studies/auto/locked_room_auto10.yaml"
+  "auto/locked_room_auto_strict10:studies/auto/locked_room_auto_strict10.yaml"
 )
 export OMP_NUM_THREADS=1
+if [ "$DRY" = 1 ]; then   # each study once, its summary line (shared runs count in every study that lists them)
+  for page in "${PAGES[@]}"; do printf '%s\n' ${page#*:}; done | awk '!seen[$0]++' | while read -r f; do
+    ebtl study run "$f" --db "$DB" --dry-run | grep '^study '
+  done
+  exit 0
+fi
 for page in "${PAGES[@]}"; do
   dir="${page%%:*}"; files="${page#*:}"
   for f in $files; do ebtl study run "$f" --db "$DB" --jobs "$JOBS"; done

@@ -374,8 +374,17 @@ def test_the_rebuild_script_covers_every_committed_report_with_studies_that_exis
     text = (root / "studies/rebuild_reports.sh").read_text()
     pages = dict(m.groups() for m in re.finditer(r'^\s+"([^":]+):([^"]+)"$', text, re.M))
     committed = {str(p.parent.relative_to(root / "docs/report")) for p in (root / "docs/report").rglob("report.md")}
-    assert set(pages) >= committed - {d for d in committed if d.startswith("overcooked") or d.startswith("auto")}
-    for files in pages.values():
+    overcooked = (root / "studies/overcooked/rebuild_reports.sh").read_text()   # issue 25's pages: their own script
+    names = {}
+    for name, value in re.findall(r'^([A-Z]+)="?([^"\n]+)"?$', overcooked, re.M):   # its S=..., QUARTER="$S/..."
+        for known, v in names.items():
+            value = value.replace(f"${known}", v)
+        names[name] = value
+    for name in ("QUARTER", "S"):   # the longer name first
+        overcooked = overcooked.replace(f"${name}", names[name])
+    oc_pages = dict(m.groups() for m in re.finditer(r'^\s+"([^":]+):([^"]+)"$', overcooked, re.M))
+    assert set(pages) | set(oc_pages) >= committed, committed - set(pages) - set(oc_pages)
+    for files in [*pages.values(), *oc_pages.values()]:
         assert all((root / f).is_file() for f in files.split()), files
 
 

@@ -6,8 +6,11 @@
 # here at 3,100-3,700 Overcooked steps/s per job, about half that with JOBS=2 on two free cores
 # (`ebtl study run FILE --dry-run --db DB` gives each study's own estimate); a page takes under a minute.
 #   studies/overcooked/rebuild_reports.sh [DB] [JOBS]    DB default sqlite:///runs/overcooked.db, JOBS 1
+#   studies/overcooked/rebuild_reports.sh --dry-run [DB] what each study still has to train, nothing run
 set -euo pipefail
 cd "$(dirname "$0")/../.."
+DRY=0
+if [ "${1:-}" = "--dry-run" ]; then DRY=1; shift; fi
 DB="${1:-sqlite:///runs/overcooked.db}"
 JOBS="${2:-1}"
 mkdir -p runs
@@ -23,6 +26,12 @@ PAGES=(
   "auto/overcooked_simple_1to3:studies/auto/overcooked_simple_1to3_auto.yaml $S/simple_recipe_1to3_quarter.yaml"
 )
 export OMP_NUM_THREADS=1
+if [ "$DRY" = 1 ]; then   # each study once, its summary line (shared runs count in every study that lists them)
+  for page in "${PAGES[@]}"; do printf '%s\n' ${page#*:}; done | awk '!seen[$0]++' | while read -r f; do
+    ebtl study run "$f" --db "$DB" --dry-run | grep '^study '
+  done
+  exit 0
+fi
 for page in "${PAGES[@]}"; do
   dir="${page%%:*}"; files="${page#*:}"
   for f in $files; do ebtl study run "$f" --db "$DB" --jobs "$JOBS"; done
