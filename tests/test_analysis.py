@@ -102,3 +102,9 @@ def test_compare_gives_the_paper_reports_t_intervals_with_shares_cut_to_0_1():
     assert (row["correct_rate_mean_low"], row["correct_rate_mean_high"]) == (0.0, 1.0)
     _, low, high = stats.interval(rate, "mean", method="t")
     assert low < 0 and high > 1.0   # the cut, not the data, keeps it in [0, 1]
+    # the AUC is cut to the range of its family's evaluation return, where the runs' families agree
+    low_auc = [0.02, 0.30, 0.04]
+    minigrid = compare_methods(summaries.assign(family="minigrid", auc=low_auc)).iloc[0]
+    assert stats.interval(low_auc, "mean", method="t")[1] < 0 and minigrid["auc_mean_low"] == 0.0
+    mixed = compare_methods(summaries.assign(family=["minigrid", "minigrid", "elsewhere"], auc=low_auc)).iloc[0]
+    assert mixed["auc_mean_low"] < 0    # no one range to cut to

@@ -130,7 +130,8 @@ def run_summaries(store, runs: pd.DataFrame, guidance: bool = True, pool_teacher
         own = identity(run)
         row = {"id": own["id"], "name": own["name"], "env": own["env"], "method": own["method"], "q": own["q"],
                "seed": own["seed"], "teacher": run.get("teacher_run_id"), "steps": own["steps"], "group": config_key(cfg),
-               **{names[k]: _cell(cfg.get(k)) for k in vary}, **run_results(store, int(run["id"]), wanted)}
+               **{names[k]: _cell(cfg.get(k)) for k in vary}, **run_results(store, int(run["id"]), wanted),
+               "family": own["family"]}   # last: what the intervals are cut to (compare_methods)
         rows.append(row)
     df = pd.DataFrame(rows)
     if not df.empty:
@@ -161,7 +162,7 @@ def check_groups(summaries: pd.DataFrame) -> None:
 
 def group_columns(summaries: pd.DataFrame) -> list[str]:
     """What tells a group apart in a table: env, method, then the varying configuration keys."""
-    fixed = ("id", "name", "env", "method", "q", "seed", "teacher", "steps", "group", *VALUE_COLUMNS)
+    fixed = ("id", "name", "env", "family", "method", "q", "seed", "teacher", "steps", "group", *VALUE_COLUMNS)
     return ["env", "method", *[c for c in summaries.columns if c not in fixed], "q", "teacher", "steps"]
 
 
@@ -169,17 +170,27 @@ def group_columns(summaries: pd.DataFrame) -> list[str]:
 SHARE_COLUMNS = ("final_success", "guided_fraction", "correct_rate")
 
 
+def _bounds(summaries: pd.DataFrame) -> dict[str, tuple[float, float]]:
+    """Value -> the range its intervals are cut to (as the paper report's items cut them)."""
+    from ebtl_core.envs import family_record
+    returns = {family_record(f).eval_bounds.get("mean_return")
+               for f in (summaries["family"].dropna().unique() if "family" in summaries else [])}
+    ret = returns.pop() if len(returns) == 1 else None
+    return {**dict.fromkeys(SHARE_COLUMNS, SHARE), **({"auc": ret, "final_return": ret} if ret else {})}
+
+
 def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
     """Mean (with std) and IQM over seeds of each configuration group's AUC, final return and
     guidance figures, each with its 95% t interval (the paper report's: it holds its coverage with 3
-    to 10 seeds; the shares' cut to [0, 1]): one row per group, never pooled across configurations,
-    with its seed count."""
+    to 10 seeds; the shares' cut to [0, 1], the AUC's and final return's to the range of the runs'
+    evaluation return where their env families agree on one): one row per group, never pooled across
+    configurations, with its seed count."""
     if summaries.empty:
         return summaries
     check_groups(summaries)
     values = [c for c in VALUE_COLUMNS if c in summaries]
     by = group_columns(summaries)
-    out = summarize(summaries, ["group", *by], values, method="t", bounds=dict.fromkeys(SHARE_COLUMNS, SHARE))
+    out = summarize(summaries, ["group", *by], values, method="t", bounds=_bounds(summaries))
     out["_order"] = out["method"].map(method_order)
     return out.sort_values(["env", "_order", *by[2:]], na_position="first").drop(columns=["_order", "group"]).reset_index(drop=True)
 
