@@ -349,8 +349,9 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     sec = Section("curves", f"Evaluation returns, EBTL vs baselines — {env}",
                   record.paper_figures.get("curves", "Fig. 3b/4b, 7"), command=cmd(["report", "curves"]))
     t = table[table["env"] == env]
-    if t["method"].nunique() < 2:
-        sec.missing = f"needs runs of EBTL and at least one baseline: {_study_to_run(env, 'main', family)}"
+    if sum(1 for _ in evalcurves.configurations(table, t)) < 2:   # an ablation of one method's setting counts
+        sec.missing = (f"needs runs of two configurations (EBTL and a baseline, or one method in two settings): "
+                       f"{_study_to_run(env, 'main', family)}")
         return sec
     keys = list(record.eval_labels.items())[:3]
     teachers = sorted(t["teacher"].dropna().unique()) or [None]
