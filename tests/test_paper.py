@@ -533,3 +533,30 @@ grids:
     part = md[md.index("## Energy scores and returns across the transfer setups"):]
     c7 = part[part.index("(C7)"):part.index("\n- **Verdict", part.index("(C7)"))]
     assert "(its own students only, 1 of 2 pooled teacher seeds)" in c7
+
+
+def test_curves_fill_for_one_method_in_two_settings(tmp_path, monkeypatch):
+    """An ablation of one method's setting (fine-tuning frozen vs not) is two configurations: the
+    curves item draws and tables both, instead of asking for EBTL and a baseline; one configuration
+    alone still says what to run."""
+    import numpy as np
+    import pandas as pd
+    from ebtl_core.analysis import evalcurves
+    from ebtl_core.analysis.paper import item_curves
+
+    class Store:
+        def get_run(self, run_id):
+            return {"name": f"teacher-{run_id}"}
+    monkeypatch.setattr(evalcurves, "curves", lambda store, runs, key="mean_return": (
+        np.array([0, 50, 100]), np.tile([0.2, 0.5, 0.9], (len(runs), 1))))
+    rows = [{"id": i, "name": f"ft-{frozen}-s{s}", "env": "e", "family": "minigrid", "method": "finetune",
+             "q": np.nan, "decay": np.nan, "variant": f"freeze_trunk={frozen}", "seed": s, "teacher": 7,
+             "steps": 100, "setting": "", "auc": 0.3 if frozen else 0.8, "final_return": 0.5}
+            for i, (frozen, s) in enumerate([(f, s) for f in (True, False) for s in (0, 1, 2)])]
+    table = pd.DataFrame(rows)
+    sec = item_curves(Store(), table, table.rename(columns={"teacher": "teacher_run_id"}), "e", tmp_path,
+                      lambda args: "", "minigrid")
+    assert not sec.missing and len(sec.rows) == 2 and sec.figures
+    assert {r["configuration"] for r in sec.rows} == {"Fine-tuning, freeze_trunk=True", "Fine-tuning, freeze_trunk=False"}
+    one = table[table["variant"] == "freeze_trunk=True"]
+    assert "two configurations" in item_curves(Store(), one, one, "e", tmp_path, lambda args: "", "minigrid").missing
