@@ -21,7 +21,7 @@ EnvFilter = typer.Option(None, "--env", help="env label of the target task, e.g.
 RecipeFilter = typer.Option(None, "--recipe", help="substring of the recipe path or run name, or a pattern such as 'alt-*'")
 RunsOption = typer.Option(None, "--run", help="explicit run ids or names (repeatable)")
 TeacherFilter = typer.Option(None, "--teacher", "-t", help="only students of this teacher run (id or name)")
-StudyFilter = typer.Option(None, "--study", help="a study file: its finished runs (`ebtl study run`); --env, --recipe, --run, --teacher and --method narrow them")
+StudyFilter = typer.Option(None, "--study", help="a study file (repeatable: every one's runs): its finished runs (`ebtl study run`); --env, --recipe, --run, --teacher and --method narrow them")
 MethodFilter = typer.Option(None, "--method", "-m", help="only runs of this transfer method (see `ebtl transfer --list-methods`)")
 #: fewer seeds than this in a row of `report compare`: its interval is said to be unreliable
 FEW_SEEDS = 5
@@ -40,8 +40,9 @@ class TableFormat(str, Enum):
 
 
 def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="transfer", method=None, tags=None):
-    """The finished runs of ``kind`` (None: teachers and students) the filters pick, within a study's
-    when one is given; a one-line error when none match. ``tags``: --tag texts (key=value or key)."""
+    """The finished runs of ``kind`` (None: teachers and students) the filters pick, within the
+    studies' when any are given (``study``: a path or a list of them; a run two studies share counts
+    once); a one-line error when none match. ``tags``: --tag texts (key=value or key)."""
     tags = tag_pairs(tags, bare=True) or None
     from ebtl_core.analysis.tables import transfer_runs
     what = f"finished {kind} runs" if kind else "finished runs"
@@ -52,9 +53,13 @@ def _transfer_selection(store, env, recipe, runs, teacher, study=None, kind="tra
             raise UserError(f"--method {method!r} is not a method{did_you_mean(method, methods())}; "
                             f"choose one of: {', '.join(methods())}")
     filtered = any(f is not None and f != [] for f in (env, recipe, runs, teacher, method, tags))
-    if study is not None:
+    studies = [study] if isinstance(study, (str, Path)) else list(study or [])
+    if studies:
+        import pandas as pd
         from ebtl_core.studies import load_study, study_runs
-        chosen = study_runs(load_study(study), store)
+        chosen = pd.concat([study_runs(load_study(s), store) for s in studies], ignore_index=True)
+        chosen = chosen.drop_duplicates("id").reset_index(drop=True) if not chosen.empty else chosen
+        study = " and ".join(str(s) for s in studies)
         if kind and not chosen.empty:
             chosen = chosen[chosen["kind"] == kind].reset_index(drop=True)
         if chosen.empty:
@@ -80,7 +85,7 @@ PoolTeacherSeeds = typer.Option(False, "--pool-teacher-seeds", help="students of
 @report_app.command("compare")
 def compare(
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
-    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter, method: Optional[str] = MethodFilter,
+    teacher: Optional[str] = TeacherFilter, study: Optional[list[Path]] = StudyFilter, method: Optional[str] = MethodFilter,
     tags: Optional[list[str]] = TagFilterOption,
     per_run: bool = typer.Option(False, "--per-run", help="one row per run instead of the aggregates over seeds"),
     pool_teacher_seeds: bool = PoolTeacherSeeds,
@@ -126,7 +131,7 @@ def compare(
 def plot(
     out: Path = typer.Option(Path("ebtl-curves.png"), "--out", "-o", help="PNG file to write"),
     env: Optional[str] = EnvFilter, recipe: Optional[str] = RecipeFilter, runs: Optional[list[str]] = RunsOption,
-    teacher: Optional[str] = TeacherFilter, study: Optional[Path] = StudyFilter, method: Optional[str] = MethodFilter,
+    teacher: Optional[str] = TeacherFilter, study: Optional[list[Path]] = StudyFilter, method: Optional[str] = MethodFilter,
     db: Optional[str] = DbOption,
 ):
     """Training curves per configuration (mean over seeds, shaded +- 1 std), one column per env: evaluation

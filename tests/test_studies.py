@@ -243,6 +243,13 @@ grids:
     assert [(r["method"], r["seeds"]) for r in json.loads(res.stdout)] == [("none", 2)]
     res = ebtl("report", "compare", "--study", study, "--env", "overcooked", "--db", db)
     assert res.exit_code == 1 and "none of study" in res.output and len(res.output.strip().splitlines()) == 1
+    # --study repeats: every study's runs, a run two studies share once (it was the last study alone)
+    part = env / "part.yaml"
+    part.write_text(study.read_text().replace("name: grid", "name: part").split("  - {transfer.method: [ebtl]")[0])
+    res = ebtl("report", "compare", "--study", part, "--format", "json", "--db", db)
+    assert res.exit_code == 0 and [r["method"] for r in json.loads(res.stdout)] == ["none"], res.output
+    res = ebtl("report", "compare", "--study", study, "--study", part, "--format", "json", "--db", db)
+    assert res.exit_code == 0 and len(json.loads(res.stdout)) == 5 and all(r["seeds"] == 2 for r in json.loads(res.stdout))
     # a group whose runs reached different budgets is refused in one line
     with Store.open(db) as store:
         a, b = store.get_run("grid/ebtl-q0.2-d0.25-s0"), store.get_run("grid/ebtl-q0.2-d0.25-s1")
