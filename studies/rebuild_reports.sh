@@ -16,8 +16,9 @@ if [ "${1:-}" = "--dry-run" ]; then DRY=1; shift; fi
 DB="${1:-sqlite:///runs/reports.db}"
 JOBS="${2:-1}"
 mkdir -p runs
-# report directory = the studies its page is built from (the first one names it); supersets first, so
-# the smaller studies find their runs already trained
+# report directory = the studies its page is built from (the first one names it), then any flags of
+# its `ebtl report paper` (--pool-teacher-seeds: student seed s has teacher seed s); supersets first,
+# so the smaller studies find their runs already trained
 PAGES=(
   "alt_goal_main_10seeds:studies/alt_goal_main_10seeds.yaml"
   "alt_goal_main:studies/alt_goal_main.yaml"
@@ -38,7 +39,7 @@ PAGES=(
   "ablations/alt_goal_finetune_unfrozen10:studies/ablations/alt_goal_finetune_unfrozen10.yaml"
   "ablations/alt_goal_greedy_eval:studies/ablations/alt_goal_greedy_eval.yaml"
   "ablations/alt_goal_minigrid_reward:studies/ablations/alt_goal_minigrid_reward.yaml"
-  "ablations/alt_goal_q_gap_teacher:studies/ablations/alt_goal_q_gap_teacher.yaml"
+  "ablations/alt_goal_q_gap_teacher:studies/ablations/alt_goal_q_gap_teacher.yaml --pool-teacher-seeds"
   "ablations/energy_margins_gap:studies/ablations/energy_margins_gap.yaml"
   "ablations/locked_room_margins_gap:studies/ablations/locked_room_margins_gap.yaml studies/locked_room_main.yaml"
   "auto/alt_goal_auto10:studies/auto/alt_goal_auto10.yaml"
@@ -48,14 +49,14 @@ PAGES=(
 )
 export OMP_NUM_THREADS=1
 if [ "$DRY" = 1 ]; then   # each study once, its summary line (shared runs count in every study that lists them)
-  for page in "${PAGES[@]}"; do printf '%s\n' ${page#*:}; done | awk '!seen[$0]++' | while read -r f; do
+  for page in "${PAGES[@]}"; do printf '%s\n' ${page#*:}; done | grep -v '^--' | awk '!seen[$0]++' | while read -r f; do
     ebtl study run "$f" --db "$DB" --dry-run | grep '^study '
   done
   exit 0
 fi
 for page in "${PAGES[@]}"; do
   dir="${page%%:*}"; files="${page#*:}"
-  for f in $files; do ebtl study run "$f" --db "$DB" --jobs "$JOBS"; done
+  for f in $files; do case "$f" in --*) ;; *) ebtl study run "$f" --db "$DB" --jobs "$JOBS" ;; esac; done
   # shellcheck disable=SC2086  # files is a list of study paths
   ebtl report paper $files --out "docs/report/$dir" --db "$DB"
 done

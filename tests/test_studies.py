@@ -391,8 +391,8 @@ def test_the_rebuild_script_covers_every_committed_report_with_studies_that_exis
         overcooked = overcooked.replace(f"${name}", names[name])
     oc_pages = dict(m.groups() for m in re.finditer(r'^\s+"([^":]+):([^"]+)"$', overcooked, re.M))
     assert set(pages) | set(oc_pages) >= committed, committed - set(pages) - set(oc_pages)
-    for files in [*pages.values(), *oc_pages.values()]:
-        assert all((root / f).is_file() for f in files.split()), files
+    for files in [*pages.values(), *oc_pages.values()]:   # study files, then any `report paper` flags
+        assert all((root / f).is_file() or f in ("--pool-teacher-seeds",) for f in files.split()), files
 
 
 def test_every_shipped_study_is_listed_in_docs_studies():
