@@ -153,4 +153,4 @@ def p_cell(p: float, digits: int = 3) -> str:
 
 def p_text(p: float) -> str:
     cell = p_cell(p)
-    return "p –" if p != p else f"p {cell}" if cell.startswith("<") else f"p = {cell}"
+    return f"p {cell}" if cell.startswith(("<", "–")) else f"p = {cell}"

@@ -41,7 +41,7 @@ from ebtl_core.analysis.figures import ENERGY_PARTS, _legend_below, _panel_title
 from ebtl_core.analysis.frame import GUIDANCE, run_frame
 from ebtl_core.analysis.page import INTERVALS, P_PAIRED, Section, _fmt_ci, _table, paired_to_none, run_ref
 from ebtl_core.analysis.page import _cell_text, provenance, study_summary, write_report  # noqa: F401 - the page, re-exported
-from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names
+from ebtl_core.analysis.tables import config_key, config_label, config_of, distinguishing_keys, short_names, value_bounds
 from ebtl_core.analysis.teacher_items import item_sensitivity, item_tables, item_teachers
 from ebtl_core.envs import family_record
 from ebtl_core.methods.registry import method_order
@@ -192,16 +192,9 @@ def _family(table: pd.DataFrame, env: str) -> str | None:
     return str(fams[0]) if len(fams) else None
 
 
-#: per-run values that are shares of steps (the guidance items')
-SHARES = ("correct_of_steps", "incorrect_of_steps", "correct_rate")
-
-
 def _value_bounds(table: pd.DataFrame, env: str) -> dict[str, tuple[float, float]]:
-    """Per-run value -> the range it lies in (its intervals are cut to it): the shares, and the AUC and
-    final return within the range of the family's evaluation return (MiniGrid's [0, 1])."""
-    fam = _family(table, env)
-    ret = family_record(fam).eval_bounds.get("mean_return") if fam else None
-    return {**dict.fromkeys(SHARES, stats.SHARE), **({"auc": ret, "final_return": ret} if ret else {})}
+    """``tables.value_bounds`` of ``env``'s runs (MiniGrid's return, AUC and final value: [0, 1])."""
+    return value_bounds([_family(table, env)])
 
 
 def _items(record) -> set[str]:
@@ -361,6 +354,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     per_teacher: dict[str, pd.DataFrame] = {}   # the verdict's data: each teacher's configurations, labelled
     # one line style per configuration label over every teacher's panel (one legend serves them all)
     styles = {label: style for label, _, style, _ in evalcurves.configurations(table, t)}
+    cut = _value_bounds(table, env)
     for ti, teacher in enumerate(teachers):
         tt = t if teacher is None else evalcurves.of_teacher(t, teacher)
         labelled = []
@@ -374,8 +368,7 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
                 ax.fill_between(grid, low, high, alpha=0.10, color=color(method))
                 ax.set_ylabel(ylabel)
                 _steps_axis(ax)
-            one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"],
-                                _value_bounds(table, env))[0]
+            one = _summary_rows(g.assign(configuration=label), ["configuration"], ["auc", "final_return"], cut)[0]
             one.update(paired_to_none(evalcurves.baseline(tt, g) if method != "none" else None, g))
             labelled.append(g.assign(configuration=label))
             if teacher is not None:
@@ -545,13 +538,12 @@ def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
     return _save(fig, out_dir, f"separation_{env}")
 
 
-def item_regularisation(store, table, env, out_dir, cmd, family: str) -> Section:
+def item_regularisation(store, table, env, out_dir, cmd) -> Section:
     """Students of energy-regularised vs plain teachers, one row per (configuration, teacher): students
     of two energy teachers with other energy settings (or other teacher runs) are never pooled."""
     sec = Section("regularisation", f"With vs without energy regularisation — {env}", "Fig. 5a",
                   command=cmd(["report", "regularisation"]))
     t = table[(table["env"] == env) & table["teacher"].notna()]
-    bounds = family_record(family).eval_bounds.get("mean_return")   # the curves' band
     flags = _teacher_flags(store, t["teacher"])
     if len({reg for _, reg in flags.values()}) < 2:
         sec.missing = f"needs students of a plain and of an energy-regularised teacher: {_study_to_run(env, 'regularisation')}"
@@ -580,7 +572,7 @@ def item_regularisation(store, table, env, out_dir, cmd, family: str) -> Section
         for teacher, runs_of in g.groupby("teacher", sort=False):
             reg = bool(runs_of["regularised"].iloc[0])
             grid_x, ys = evalcurves.curves(store, runs_of)
-            mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=bounds)
+            mean, low, high = stats.curve_band(ys, method=INTERVALS, bounds=cut.get("mean_return"))
             ax.plot(grid_x, mean, ls="-" if reg else "--", color=palette[teacher],
                     label=f"{teacher} ({'energy-regularised' if reg else 'plain'})")
             ax.fill_between(grid_x, low, high, alpha=0.08, color=palette[teacher])
@@ -728,7 +720,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                                                 record.eval_bounds.get(record.headline_eval)))
         if "regularisation" in items:
             say(f"{env}: energy regularisation and the energy heatmap")
-            sections += [item_regularisation(store, table, env, figs, cmd, family), item_heatmap(store, transfers, env, figs, cmd)]
+            sections += [item_regularisation(store, table, env, figs, cmd), item_heatmap(store, transfers, env, figs, cmd)]
     if across:
         say(f"the setups figure: {len(across)} setup(s)")
         first = next(i for i, sec in enumerate(sections) if sec.key in ("curves", "energy") and across[0] in sec.title)

@@ -166,17 +166,20 @@ def group_columns(summaries: pd.DataFrame) -> list[str]:
     return ["env", "method", *[c for c in summaries.columns if c not in fixed], "q", "teacher", "steps"]
 
 
-#: the per-run values that are shares, whose intervals are cut to [0, 1]
-SHARE_COLUMNS = ("final_success", "guided_fraction", "correct_rate")
+#: the per-run values that are shares (of steps, of teacher actions, of episodes): cut to [0, 1]
+SHARE_COLUMNS = ("final_success", "guided_fraction", "correct_rate", "correct_of_steps", "incorrect_of_steps")
 
 
-def _bounds(summaries: pd.DataFrame) -> dict[str, tuple[float, float]]:
-    """Value -> the range its intervals are cut to (as the paper report's items cut them)."""
+def value_bounds(families) -> dict[str, tuple[float, float]]:
+    """Per-run value -> the range its intervals are cut to: the shares, and the evaluation return, its
+    AUC and final value within the range the runs' env families (``families``: their names) declare
+    for ``mean_return``, where they agree on one. Every table of ebtl (pages, `report compare`) cuts
+    with it."""
     from ebtl_core.envs import family_record
-    returns = {family_record(f).eval_bounds.get("mean_return")
-               for f in (summaries["family"].dropna().unique() if "family" in summaries else [])}
+    returns = {family_record(f).eval_bounds.get("mean_return") for f in pd.Series(families, dtype=object).dropna().unique()}
     ret = returns.pop() if len(returns) == 1 else None
-    return {**dict.fromkeys(SHARE_COLUMNS, SHARE), **({"auc": ret, "final_return": ret} if ret else {})}
+    return {**dict.fromkeys(SHARE_COLUMNS, SHARE),
+            **({key: ret for key in ("mean_return", "auc", "final_return")} if ret else {})}
 
 
 def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
@@ -190,7 +193,8 @@ def compare_methods(summaries: pd.DataFrame) -> pd.DataFrame:
     check_groups(summaries)
     values = [c for c in VALUE_COLUMNS if c in summaries]
     by = group_columns(summaries)
-    out = summarize(summaries, ["group", *by], values, method="t", bounds=_bounds(summaries))
+    out = summarize(summaries, ["group", *by], values, method="t",
+                    bounds=value_bounds(summaries["family"] if "family" in summaries else []))
     out["_order"] = out["method"].map(method_order)
     return out.sort_values(["env", "_order", *by[2:]], na_position="first").drop(columns=["_order", "group"]).reset_index(drop=True)
 

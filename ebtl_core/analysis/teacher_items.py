@@ -169,7 +169,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
         for col, label in (("final_success", "final source success"), ("auroc", "AUROC, OOD set")):
             share = col == "auroc" or not g["final_is_return"].any()   # a rate or AUROC: its mean lies in [0, 1]
             row[f"{label} [95% CI]"] = _fmt_ci(*stats.interval(g[col], "mean", method=INTERVALS,
-                                                              bounds=(0.0, 1.0) if share else None))
+                                                              bounds=stats.SHARE if share else None))
         if g["final_is_return"].all():  # not a rate: say so in the cell, the column is shared with MiniGrid
             row["final source success [95% CI]"] = f"return {row['final source success [95% CI]']}"
         if frame["saturation"].notna().any() or not frame["saturation_recorded"].all():
@@ -180,7 +180,7 @@ def item_teachers(store, teachers: pd.DataFrame, cmd, out_dir=None) -> Section:
                 row["policy-head tanh saturation [95% CI]"] = row["collapsed"] = "not recorded"
             else:
                 row["policy-head tanh saturation [95% CI]"] = _fmt_ci(*stats.interval(measured, "mean", method=INTERVALS,
-                                                                                      bounds=(0.0, 1.0)))
+                                                                                      bounds=stats.SHARE))
                 row["collapsed"] = f"{int((measured >= COLLAPSED).sum())}/{len(measured)}" if len(measured) else "–"
                 if not recorded.all():
                     row["collapsed"] += f" ({int((~recorded).sum())} not recorded)"
