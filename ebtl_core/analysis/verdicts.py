@@ -128,21 +128,38 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
                    "inconclusive otherwise")
 
 
+#: the AUROC of an "acceptable" separation (Hosmer & Lemeshow, Applied Logistic Regression, 2000:
+#: 0.7-0.8 acceptable, 0.5 none): an interval that holds 0.5 but reaches this far cannot rule out the
+#: claimed separation, so it is inconclusive rather than a disagreement
+CLEAR_AUROC = 0.7
+
+
+def separation_word(low: float, high: float) -> str:
+    """C2's word for one 95% interval of AUROCs: above 0.5 agrees; wholly below ``CLEAR_AUROC`` (no
+    separation, or too weak to be called one) disagrees; otherwise, or without an interval, inconclusive."""
+    if low != low:
+        return "inconclusive"
+    return "agrees" if low > 0.5 else "disagrees" if high < CLEAR_AUROC else "inconclusive"
+
+
+SEPARATION_RULE = ("agrees where the 95% t interval of the AUROC (familiar vs unfamiliar, 0.5 = no separation) lies "
+                   f"above 0.5; disagrees where it holds 0.5 or lies below and stays below {CLEAR_AUROC:g} (an "
+                   "acceptable separation, Hosmer & Lemeshow); inconclusive where it holds 0.5 but reaches "
+                   f"{CLEAR_AUROC:g} (too wide to tell), or with one value (no interval)")
+
+
 def separates(aurocs: dict[str, list[float]], what: str) -> Verdict | None:
-    """C2: per teacher (or teacher configuration), whether the 95% t interval of its AUROCs lies above 0.5."""
+    """C2: per teacher (or teacher configuration), the word of the 95% t interval of its AUROCs."""
     parts, words = [], []
     for name, values in aurocs.items():
         point, low, high = _mean_ci(values, stats.SHARE)   # cut to [0, 1]: it never moves an interval across 0.5
         if point != point:
             continue
-        where = side(low, high, 0.5)
-        words.append("inconclusive" if low != low else "agrees" if where > 0 else "disagrees")
+        words.append(separation_word(low, high))
         parts.append(f"{name}: AUROC {fmt(point, low, high)} ({len(values)} {what})")
     if not words:
         return None
-    return Verdict("C2", "; ".join(parts) + ".", combine(words),
-                   "agrees where the 95% t interval of the AUROC (familiar vs unfamiliar, 0.5 = no separation) lies "
-                   "above 0.5; disagrees where it holds 0.5 or lies below; inconclusive with one value (no interval)")
+    return Verdict("C2", "; ".join(parts) + ".", combine(words), SEPARATION_RULE)
 
 
 def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
@@ -318,7 +335,8 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
         word = "agrees in part"   # no room had all three of the paper's setups: the trend is not tested whole
     return Verdict("C7", "; ".join(parts) + ".", word,
                    "recipe shifts: separation as C2 (the AUROC's 95% t interval above 0.5 agrees: a separation, "
-                   "weaker than the paper's 'clearly bimodal'; holding or below 0.5 disagrees); the layout shift "
+                   f"weaker than the paper's 'clearly bimodal'; holding or below 0.5 and below {CLEAR_AUROC:g} "
+                   "disagrees, holding 0.5 and reaching it inconclusive); the layout shift "
                    "(the paper: familiar states score lower and the boundary blurs): agrees where its AUROC is below "
                    "the same room and kind of teacher's recipe shifts (the Welch 95% t interval of the difference "
                    "below 0; above disagrees, holding 0 inconclusive) and where its familiar states' mean phi, in "
