@@ -358,7 +358,7 @@ grids:
     assert "| ebtl | 0.5 | decay_fraction 0.5; delta0 1; q 0.5 |" in md
     # verdicts on the page: claim, measurement, verdict and its rule, the link to docs/results.md
     assert page.count("The paper claims</strong>") >= 4 and page.count("Verdict: ") >= 4 and "Rule: " in page
-    assert "docs/results.md#the-papers-claims-measured" in page
+    assert 'Discussed in docs/results.md, section "The paper\'s claims, measured" (the ebtl repository)' in md   # out is no checkout
     # what the study runs: its settings against its recipes, and what its grids vary
     assert "What these studies run" in page and "teacher train.steps=512" in page and "varies: " in page
 

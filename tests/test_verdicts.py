@@ -45,7 +45,18 @@ def test_regularisation_says_when_no_baseline_ran_with_both_teachers():
     assert v.verdict == "agrees in part"
     assert "untested" in v.measured
     block = markdown([v])
-    assert "**The paper claims** (C4)" in block and "**We measure**" in block and "docs/results.md#the-papers-claims-measured" in block
+    assert "**The paper claims** (C4)" in block and "**We measure**" in block
+    assert 'docs/results.md, section "The paper\'s claims, measured" (the ebtl repository)' in block   # no href: a path
+    assert "](../../results.md#the-papers-claims-measured)" in markdown([v], "../../results.md")
+
+
+def test_a_page_links_results_md_relative_to_where_it_is_written(tmp_path):
+    from ebtl_core.analysis.claims import results_href
+    (tmp_path / "repo" / "docs" / "report" / "x").mkdir(parents=True)
+    (tmp_path / "repo" / "docs" / "results.md").write_text("# Results\n")
+    assert results_href(tmp_path / "repo" / "docs" / "report" / "x") == "../../results.md"
+    assert results_href(tmp_path / "repo" / "docs") == "results.md"
+    assert results_href(tmp_path / "elsewhere") is None   # outside a checkout: no link that would break
 
 
 def _config(method: str, aucs: list[float], finals: list[float]):
@@ -186,6 +197,8 @@ def test_parts_combine_into_one_verdict_word():
     assert combine(["agrees", "inconclusive"]) == "agrees in part"
     assert combine(["agrees in part", "agrees", "vacuous"]) == "agrees in part"
     assert combine(["disagrees", "inconclusive"]) == "disagrees in part"
+    assert combine(["disagrees", "disagrees in part"]) == "disagrees in part"   # both go one way: never mixed
+    assert combine(["agrees in part", "disagrees in part"]) == "mixed"
     assert combine(["agrees", "disagrees", "inconclusive"]) == "mixed"
     assert combine(["inconclusive", "vacuous"]) == "inconclusive"
     assert combine(["not tested", "inconclusive"]) == "inconclusive" and combine(["not tested"]) == "not tested"

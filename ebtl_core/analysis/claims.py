@@ -56,8 +56,24 @@ def slug(title: str) -> str:
     return re.sub(r"[^\w\- ]", "", title.lower()).replace(" ", "-")
 
 
-def link(section: str = CLAIMS_SECTION) -> str:
-    return f"[{RESULTS}: {section}]({RESULTS}#{slug(section)})"
+def results_href(out) -> str | None:
+    """The relative path from a page written to ``out`` to the repository's docs/results.md, where
+    ``out`` lies in a checkout that has one (docs/report/X/ -> ../../results.md); None elsewhere."""
+    import os
+    from pathlib import Path
+    out = Path(out).resolve()
+    for root in (out, *out.parents):
+        if (root / RESULTS).is_file():
+            return Path(os.path.relpath(root / RESULTS, out)).as_posix()
+    return None
+
+
+def link(href: str | None, section: str = CLAIMS_SECTION) -> str:
+    """The claims section of docs/results.md: a link where the page can reach it (``href``), its path
+    in the ebtl repository where it cannot (a page written outside a checkout)."""
+    if href is None:
+        return f"{RESULTS}, section \"{section}\" (the ebtl repository)"
+    return f"[{RESULTS}: {section}]({href}#{slug(section)})"
 
 
 @dataclass
@@ -74,11 +90,12 @@ class Verdict:
                 f"- **Verdict: {self.verdict}**. Rule: {self.rule}\n")
 
 
-def markdown(verdicts: list[Verdict]) -> str:
-    """The verdict block of a section (empty without verdicts), with the link to docs/results.md."""
+def markdown(verdicts: list[Verdict], href: str | None = None) -> str:
+    """The verdict block of a section (empty without verdicts), with the link to docs/results.md
+    (``href``, see :func:`results_href`)."""
     if not verdicts:
         return ""
-    return "\n".join(v.markdown() for v in verdicts) + f"\nDiscussed in {link()} (the ebtl repository).\n"
+    return "\n".join(v.markdown() for v in verdicts) + f"\nDiscussed in {link(href)}.\n"
 
 
 def fmt(point, low, high, digits: int = 3) -> str:
@@ -138,7 +155,7 @@ def combine(words: list[str]) -> str:
         return "inconclusive"
     if decided <= {"agrees", "agrees in part"}:
         return "agrees in part"
-    if decided == {"disagrees"}:
+    if decided <= {"disagrees", "disagrees in part"}:
         return "disagrees in part"
     return "mixed"
 

@@ -178,6 +178,7 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
     out.mkdir(parents=True, exist_ok=True)
     def text(value: str) -> str:   # names come from the database: no raw HTML in the markdown either
         return html.escape(value, quote=False)
+    href = claims.results_href(out)
     md = [f"# {text(title)}\n", *([provenance] if provenance else []), definitions, ""]
     parts = [f"<h1>{html.escape(title)}</h1>",
              *([f"<div class='provenance'>{_md_to_html(provenance)}</div>"] if provenance else []),
@@ -186,7 +187,7 @@ def write_report(sections: list[Section], out: Path, title: str, definitions: st
         md.append(f"## {text(s.title)}\n\n*Paper: {text(s.paper)}. Rebuilt by `{s.command}`.*\n")
         parts.append(f"<h2>{html.escape(s.title)}</h2><p><em>Paper: {html.escape(s.paper)}. Rebuilt by "
                      f"<code>{html.escape(s.command)}</code>.</em></p>")
-        block = claims.markdown(s.verdicts)
+        block = claims.markdown(s.verdicts, href)
         if block:
             md.append(text(block))
             parts.append(f"<div class='verdict'>{_md_to_html(block)}</div>")
