@@ -85,7 +85,7 @@ def test_tables_of_a_teachers_only_study_name_no_transfer_horizon(tmp_path):
     from ebtl_core.store import Store
     with Store.open(f"sqlite:///{tmp_path / 'f.db'}") as store:
         _runs(store)
-        sec = item_tables(store, pd.DataFrame(), store.list_runs(kind="teacher"))
+        sec = item_tables(store, pd.DataFrame(), store.list_runs(kind="teacher"), lambda args: "ebtl " + " ".join(args))
     assert "Transfer horizons" not in sec.body and "No transfer runs in these studies" in sec.body
     assert "| training steps |" in sec.body.replace("| seed | training steps |", "| training steps |")
     assert "normalize_advantage" in sec.body

@@ -560,3 +560,18 @@ def test_curves_fill_for_one_method_in_two_settings(tmp_path, monkeypatch):
     assert {r["configuration"] for r in sec.rows} == {"Fine-tuning, freeze_trunk=True", "Fine-tuning, freeze_trunk=False"}
     one = table[table["variant"] == "freeze_trunk=True"]
     assert "two configurations" in item_curves(Store(), one, one, "e", tmp_path, lambda args: "", "minigrid").missing
+
+
+def test_regularisation_differences_leave_out_no_transfer_which_asks_no_teacher():
+    """No transfer's runs stand beside a plain and an energy teacher alike (shared): their difference is
+    0 by construction, never a row; with nothing else paired the section says C4 is not tested."""
+    import pandas as pd
+    from ebtl_core.analysis.paper import _regularisation_differences
+    none = [{"method": "none", "q": float("nan"), "decay": float("nan"), "teacher": f"t{reg}", "regularised": reg,
+             "auc": 0.5 + 0.01 * s} for reg in (False, True) for s in range(3)]
+    by = ["method", "q", "decay", "teacher", "regularised"]
+    text = _regularisation_differences(pd.DataFrame(none), by)
+    assert "| none |" not in text and "not tested" in text
+    ebtl = [{**r, "method": "ebtl", "q": 0.2, "decay": 0.5, "auc": r["auc"] + 0.2 * r["regularised"]} for r in none]
+    text = _regularisation_differences(pd.DataFrame(none + ebtl), by)
+    assert "| ebtl |" in text and "| none |" not in text and "0.200 [" in text

@@ -70,6 +70,9 @@ def test_page_tables_markup_layout_and_provenance(report):
     rev = git_revision()
     assert "git revision" in page and (rev is None or rev in page)
     assert f"rebuild this page: <code>ebtl report paper {study} --out {out}" in page
+    # every item's own command names the study and the database it was built from
+    commands = re.findall(r"Rebuilt by <code>(ebtl report [^<]*)</code>", page)
+    assert len(commands) >= 8 and all("--study" in c and "--db" in c for c in commands), commands
     # a verdict per section that has data: the claim, the measurement and the verdict, with the link
     filled = len(re.findall(r"<h2>", page)) - page.count("class='missing'")
     assert page.count("class='verdict'") >= filled - 2   # the environments and the appendix tables claim nothing

@@ -595,7 +595,8 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
     (``stats.difference_interval``) and an unpaired permutation test's p-value."""
     keys = [k for k in by if k not in ("regularised", "teacher")]
     rows = []
-    for key, g in t.groupby(keys, dropna=False, sort=True):
+    # no transfer never asks its teacher: its runs stand beside each teacher alike, a difference of 0 by construction
+    for key, g in t[t["method"] != "none"].groupby(keys, dropna=False, sort=True):
         regularised = g["regularised"].astype(bool)
         for plain_teacher, plain in g[~regularised].groupby("teacher", sort=True):
             for energy_teacher, energy in g[regularised].groupby("teacher", sort=True):
@@ -608,7 +609,8 @@ def _regularisation_differences(t: pd.DataFrame, by: list[str]) -> str:
                 row["seeds plain / energy"] = f"{len(plain)} / {len(energy)}"
                 rows.append(row)
     if not rows:
-        return ""
+        return ("\nNo configuration that asks its teacher ran with both a plain and an energy-regularised teacher "
+                "here, so there is no difference to test (the claim C4 is not tested by these studies).\n")
     return ("\nThe difference per configuration and pair of teachers (each teacher's students on their own: "
             "Welch's t interval, and a two-sided permutation test of the students' labels; an interval that "
             "excludes 0 says the energy-regularised teacher changed that method's AUC):\n\n"
@@ -730,7 +732,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     if not teachers.empty:
         say(f"teachers ({len(teachers)}), tables and sensitivity")
         sections.append(item_teachers(store, teachers, cmd, figs))
-        sections.append(item_tables(store, transfers, teachers))
+        sections.append(item_tables(store, transfers, teachers, cmd))
         sections.append(item_sensitivity(store, teachers, cmd))
     known = {r["name"]: r for r in [*runs.to_dict("records"), *teachers.to_dict("records")]}
     for sec in sections:

@@ -46,9 +46,9 @@ def _transfer_settings(store, transfers: pd.DataFrame) -> list[dict]:
     return rows
 
 
-def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame) -> Section:
+def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame, cmd) -> Section:
     sec = Section("tables", "Teacher checkpoints, transfer horizons, hyperparameters", "Appendix tables",
-                  command="ebtl report tables")
+                  command=cmd(["report", "tables"]))
     rows_t = []
     for t in teachers.to_dict("records"):
         ck = store.checkpoints(t["id"])

@@ -8,7 +8,7 @@
 # The no-transfer towers students are alt_goal_arch's (seeds 0-2); compare with alt_goal_teachers'
 # energy teachers (shared trunk). 6 runs (3 teachers + 3 students), ~1.2M env steps: ~12 min on 2 cores.
 #   ebtl study run studies/ablations/alt_goal_energy_towers.yaml --jobs 2
-#   ebtl report paper studies/ablations/alt_goal_energy_towers.yaml studies/ablations/alt_goal_arch.yaml --out OUT
+#   ebtl report paper studies/ablations/alt_goal_energy_towers.yaml studies/ablations/alt_goal_arch.yaml --pool-teacher-seeds --out OUT
 name: alt-goal-energy-towers
 recipe: ../../recipes/minigrid/alt_goal/transfer.yaml
 teacher: {recipe: ../../recipes/minigrid/alt_goal/teacher.yaml, set: {energy.regularize: true, model.arch: towers}}
