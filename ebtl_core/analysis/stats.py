@@ -1,4 +1,5 @@
-"""Interval estimates over seeds: IQM and mean with 95% percentile-bootstrap confidence intervals.
+"""Interval estimates over seeds: IQM and mean with 95% intervals, Student's t (what the report pages
+use: it holds its coverage at 3-10 seeds) or the percentile bootstrap (rliable's).
 
 The statistics of Agarwal et al. 2021, "Deep Reinforcement Learning at the Edge of the Statistical
 Precipice" (NeurIPS), as in their library ``rliable``; definitions and reasons in docs/statistics.md.
