@@ -50,6 +50,20 @@ def test_regularisation_says_when_no_baseline_ran_with_both_teachers():
     assert "](../../results.md#the-papers-claims-measured)" in markdown([v], "../../results.md")
 
 
+def test_regularisation_that_helps_a_baseline_but_not_measurably_ebtl_disagrees_in_part():
+    def rows(method, plain, energy):
+        return [{"method": method, "q": 0.2, "decay": 0.5, "teacher": f"t{reg}", "regularised": reg, "auc": a}
+                for reg, values in ((False, plain), (True, energy)) for a in values]
+    ebtl_flat = rows("ebtl", [0.60, 0.70, 0.65], [0.62, 0.72, 0.64])   # its interval holds 0
+    helped = rows("finetune", [0.30, 0.31, 0.32], [0.60, 0.61, 0.62])
+    hurt = rows("aa", [0.60, 0.61, 0.62], [0.30, 0.31, 0.32])
+    keys = ["method", "q", "decay"]
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + helped), keys).verdict == "disagrees in part"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + hurt), keys).verdict == "inconclusive"
+    ebtl_down = rows("ebtl", [0.60, 0.61, 0.62], [0.30, 0.31, 0.32])
+    assert verdicts.regularisation(pd.DataFrame(ebtl_down + hurt), keys).verdict == "disagrees"
+
+
 def test_a_page_links_results_md_relative_to_where_it_is_written(tmp_path):
     from ebtl_core.analysis.claims import results_href
     (tmp_path / "repo" / "docs" / "report" / "x").mkdir(parents=True)

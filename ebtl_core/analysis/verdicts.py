@@ -183,13 +183,16 @@ def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
         word = "mixed" if any(s > 0 for s in others) else "agrees" if others else "agrees in part"
     elif any(s < 0 for s in ebtl):
         word = "disagrees"
-    else:
-        word = "inconclusive" if not any(s > 0 for s in ebtl) else "mixed"
+    elif any(s > 0 for s in ebtl):
+        word = "mixed"
+    else:   # EBTL's intervals hold 0: only the baselines can decide a part, and only against the claim
+        word = "disagrees in part" if any(s > 0 for s in others) else "inconclusive"
     note = "" if others else " No baseline ran with both kinds of teacher here, so the claim's \"not the baselines\" is untested."
     return Verdict("C4", "AUC with the energy teacher minus with the plain one, 95% Welch t: " + "; ".join(parts) + "." + note,
                    word, "agrees where every EBTL difference interval lies above 0 and no baseline's does (agrees in "
-                         "part where no baseline was measured); mixed where EBTL's and some baseline's do; disagrees where an EBTL interval lies below 0; inconclusive "
-                         "where EBTL's hold 0")
+                         "part where no baseline was measured); mixed where EBTL's and some baseline's do; disagrees where an EBTL interval lies below 0; "
+                         "where EBTL's hold 0, disagrees in part if some baseline's lies above 0 (it helps a baseline, and EBTL "
+                         "by no measurable amount), inconclusive otherwise")
 
 
 def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdict:
