@@ -226,14 +226,15 @@ def test_a_p_value_below_the_shown_decimals_reads_below_them_never_zero():
     assert p_cell(3e-5, 4) == "< 0.0001" and p_cell(0.12345, 4) == "0.1235"   # the margin tests' four decimals
 
 
-def test_c2_separation_needs_an_interval_above_half_and_a_wide_one_decides_nothing():
+def test_c2_separation_is_read_against_an_acceptable_auroc_of_0_7():
     assert verdicts.separates({"t": [0.9, 0.92, 0.95]}, "teachers").verdict == "agrees"
-    # holds 0.5 and stays below an acceptable separation (0.7): the claim is ruled out
+    # below 0.7: none, or a faint one (above 0.5) that a threshold cannot use, which the text says
     assert verdicts.separates({"t": [0.49, 0.52, 0.5]}, "teachers").verdict == "disagrees"
     assert verdicts.separates({"t": [0.3, 0.31, 0.29]}, "teachers").verdict == "disagrees"
+    v = verdicts.separates({"t": [0.54, 0.55, 0.56]}, "teachers")
+    assert v.verdict == "disagrees" and "faint" in v.measured and "0.7" in v.rule
     # three spread-out teachers (an interval from ~0 to ~1) neither show nor rule out a separation
-    v = verdicts.separates({"t": [0.21, 0.55, 0.68]}, "teachers")
-    assert v.verdict == "inconclusive" and "0.7" in v.rule
+    assert verdicts.separates({"t": [0.21, 0.55, 0.68]}, "teachers").verdict == "inconclusive"
     assert verdicts.separates({"t": [0.9]}, "teachers").verdict == "inconclusive"   # one value: no interval
     both = verdicts.separates({"a": [0.9, 0.92, 0.95], "b": [0.21, 0.55, 0.68]}, "teachers")
     assert both.verdict == "agrees in part"

@@ -128,35 +128,35 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
                    "inconclusive otherwise")
 
 
-#: the AUROC of an "acceptable" separation (Hosmer & Lemeshow, Applied Logistic Regression, 2000:
-#: 0.7-0.8 acceptable, 0.5 none): an interval that holds 0.5 but reaches this far cannot rule out the
-#: claimed separation, so it is inconclusive rather than a disagreement
+#: the AUROC of a separation worth the name (Hosmer & Lemeshow, Applied Logistic Regression, 2000:
+#: 0.7-0.8 "acceptable" discrimination, 0.5 none): C2's reference. An AUROC just above 0.5 is a
+#: separation no threshold can use; the paper's histograms show two modes, an AUROC near 1
 CLEAR_AUROC = 0.7
 
 
 def separation_word(low: float, high: float) -> str:
-    """C2's word for one 95% interval of AUROCs: above 0.5 agrees; wholly below ``CLEAR_AUROC`` (no
-    separation, or too weak to be called one) disagrees; otherwise, or without an interval, inconclusive."""
-    if low != low:
-        return "inconclusive"
-    return "agrees" if low > 0.5 else "disagrees" if high < CLEAR_AUROC else "inconclusive"
+    """C2's word for one 95% interval of AUROCs, against ``CLEAR_AUROC`` as every rule here reads an
+    interval against its reference: above agrees, below disagrees, holding it (or no interval) inconclusive."""
+    where = side(low, high, CLEAR_AUROC)
+    return "inconclusive" if low != low else "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
 
 
-SEPARATION_RULE = ("agrees where the 95% t interval of the AUROC (familiar vs unfamiliar, 0.5 = no separation) lies "
-                   f"above 0.5; disagrees where it holds 0.5 or lies below and stays below {CLEAR_AUROC:g} (an "
-                   "acceptable separation, Hosmer & Lemeshow); inconclusive where it holds 0.5 but reaches "
-                   f"{CLEAR_AUROC:g} (too wide to tell), or with one value (no interval)")
+SEPARATION_RULE = (f"agrees where the 95% t interval of the AUROC (familiar vs unfamiliar; 0.5 = no separation) lies "
+                   f"above {CLEAR_AUROC:g}, a separation worth the name (Hosmer & Lemeshow's 'acceptable'); disagrees "
+                   f"where it lies below {CLEAR_AUROC:g} (none, or one too faint for a threshold to use: 'faint' where "
+                   f"it lies above 0.5); inconclusive where it holds {CLEAR_AUROC:g}, or with one value (no interval)")
 
 
 def separates(aurocs: dict[str, list[float]], what: str) -> Verdict | None:
     """C2: per teacher (or teacher configuration), the word of the 95% t interval of its AUROCs."""
     parts, words = [], []
     for name, values in aurocs.items():
-        point, low, high = _mean_ci(values, stats.SHARE)   # cut to [0, 1]: it never moves an interval across 0.5
+        point, low, high = _mean_ci(values, stats.SHARE)   # cut to [0, 1], where an AUROC lies
         if point != point:
             continue
         words.append(separation_word(low, high))
-        parts.append(f"{name}: AUROC {fmt(point, low, high)} ({len(values)} {what})")
+        faint = " (faint: above 0.5, below %g)" % CLEAR_AUROC if low > 0.5 and high < CLEAR_AUROC else ""
+        parts.append(f"{name}: AUROC {fmt(point, low, high)}{faint} ({len(values)} {what})")
     if not words:
         return None
     return Verdict("C2", "; ".join(parts) + ".", combine(words), SEPARATION_RULE)
@@ -284,7 +284,7 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
     ``shift`` (the family's key: (layout changed, recipes added); () where unknown), ``regularised``,
     ``aurocs`` (per student run), ``kl`` (target / familiar / unfamiliar) and ``familiar_shift`` (the
     familiar target states' mean phi minus the source's, in source standard deviations)):
-    - a recipe shift separates familiar from unfamiliar states (the AUROC's 95% t interval above 0.5);
+    - a recipe shift separates familiar from unfamiliar states (the AUROC's 95% t interval above 0.7, as C2);
     - the layout shift blurs the boundary: its AUROC below the same room and kind of teacher's recipe
       shifts (Welch 95% t interval of the difference), its familiar states shifted lower (point
       estimates); untested without a recipe shift to compare;
@@ -337,9 +337,9 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
     if word == "agrees" and not complete:
         word = "agrees in part"   # no room had all three of the paper's setups: the trend is not tested whole
     return Verdict("C7", "; ".join(parts) + ".", word,
-                   "recipe shifts: separation as C2 (the AUROC's 95% t interval above 0.5 agrees: a separation, "
-                   f"weaker than the paper's 'clearly bimodal'; holding or below 0.5 and below {CLEAR_AUROC:g} "
-                   "disagrees, holding 0.5 and reaching it inconclusive); the layout shift "
+                   f"recipe shifts: separation as C2 (the AUROC's 95% t interval above {CLEAR_AUROC:g} agrees: a "
+                   "separation, weaker than the paper's 'clearly bimodal'; below it disagrees, holding it inconclusive); "
+                   "the layout shift "
                    "(the paper: familiar states score lower and the boundary blurs): agrees where its AUROC is below "
                    "the same room and kind of teacher's recipe shifts (the Welch 95% t interval of the difference "
                    "below 0; above disagrees, holding 0 inconclusive) and where its familiar states' mean phi, in "
