@@ -89,3 +89,11 @@ def test_tables_of_a_teachers_only_study_name_no_transfer_horizon(tmp_path):
     assert "Transfer horizons" not in sec.body and "No transfer runs in these studies" in sec.body
     assert "| training steps |" in sec.body.replace("| seed | training steps |", "| training steps |")
     assert "normalize_advantage" in sec.body
+
+
+def test_a_study_description_keeps_its_indented_list_lines_and_stops_at_the_commands():
+    from ebtl_core.analysis.page import _description
+    text = ("# Two teachers:\n# - the plain one: best cell q = 0.7\n#   (docs/results.md); so only the rule differs;\n"
+            "# - a gap teacher.\n#   ebtl study run studies/x.yaml --jobs 2\n# after the command\nname: x\n")
+    assert _description(text) == ("Two teachers: - the plain one: best cell q = 0.7 (docs/results.md); so only the "
+                                   "rule differs; - a gap teacher.")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,10 +120,11 @@ def _yaml_value(v) -> str:
 
 
 def _description(text: str) -> str:
-    """A study file's leading comment, up to its first command line (``#   ebtl ...``) or key."""
+    """A study file's leading comment, up to its first command line (``#   ebtl ...``) or key; a list's
+    indented continuation lines are text and stay."""
     lines = []
     for line in text.splitlines():
-        if not line.startswith("#") or line.startswith("#  "):
+        if not line.startswith("#") or re.match(r"#\s{2,}(ebtl|\.venv/|python|nohup)\b", line):
             break
         lines.append(line[1:].strip())
     return " ".join(lines)

@@ -1,6 +1,6 @@
 # Alternating Goal, fine-tuning with nothing frozen (the shared-trunk network, grid_conv) at 10 seeds,
 # beside frozen-conv fine-tuning and no transfer at the same seeds, plain teacher (seed 0): the 3-seed
-# number of alt_goal_finetune_unfrozen (AUC 0.81 [0.78, 0.85]) in a report of its own. The frozen and
+# number of alt_goal_finetune_unfrozen (AUC 0.81 [0.78, 0.85] in the first build; 0.784 rebuilt) in a report of its own. The frozen and
 # no-transfer runs at seeds 0-9 are alt_goal_main_10seeds' (reused: the same resolved recipes), seeds 0-2 of the unfrozen ones
 # alt_goal_finetune_unfrozen's. 31 runs (1 teacher + 30 students), ~6.2M env steps; 7 new where the
 # database holds those studies (~1.4M env steps): ~6 min on 2 cores.

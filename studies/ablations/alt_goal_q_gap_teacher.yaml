@@ -2,7 +2,7 @@
 # with a gap (m_in, m_out) = (10, 5), lambda 0.01 (recipes/minigrid/alt_goal/teacher_energy_gap.yaml's
 # energy, AUROC ~1.00 on its OOD set), 3 teacher seeds, student seed s guided by teacher seed s; decay
 # at 50%, beside no transfer. With the plain teacher (alt_goal_q.yaml) AUC rises with q to no
-# transfer's level and never falls: does a teacher whose energy tells familiar from unfamiliar states
+# transfer's level with no detectable fall (3 seeds): does a teacher whose energy tells familiar from unfamiliar states
 # give the paper's mountain? The teachers and the q = 0.2 students are energy_margins_gap's (reused).
 # q = 0 differs from q = -1 here: tau is then the lowest source score, and unfamiliar target states
 # score below it. No transfer is trained again (its identity names the teacher, though it ignores it).
