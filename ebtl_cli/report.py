@@ -317,11 +317,12 @@ def paper(studies: list[Path] = StudiesArg, out: Path = OutDir, pool_teacher_see
                           *(["--pool-teacher-seeds"] if pool_teacher_seeds else [])])
             # built in a directory next to --out and swapped in whole: a kill or a full disk leaves the old report
             with replaced_dir(out) as building:
-                from ebtl_core.render import env_pictures
-                progress("pictures of the environments")
+                from ebtl_core.render import env_pictures, network_layers
+                progress("pictures of the environments and the networks")
                 teachers_first = runs.sort_values("kind", ascending=True).to_dict("records")   # source tasks first
                 sections = build_report(store, runs, building, [str(s) for s in studies], pool_teacher_seeds,
-                                        on_progress=progress, db=store.display_url, pictures=env_pictures(teachers_first))
+                                        on_progress=progress, db=store.display_url, pictures=env_pictures(teachers_first),
+                                        networks=network_layers(teachers_first))
                 write_report(sections, building, title, PAPER_DEFINITIONS,
                              provenance=provenance(store, runs, whole, pool_teacher_seeds) + "\n" +
                              study_summary([str(s) for s in studies], counts))

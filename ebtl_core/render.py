@@ -258,3 +258,71 @@ def env_pictures(runs: list[dict], seed: int = 0) -> list[tuple[str, np.ndarray]
         if isinstance(rgb, np.ndarray) and rgb.ndim == 3:
             pictures[run["env"]] = rgb
     return list(pictures.items())
+
+
+def _layer_text(module) -> str:
+    """One layer as the networks figure names it (``conv 3→16, 2x2``, ``linear 64→7``, ``ReLU``)."""
+    from torch import nn
+    if isinstance(module, nn.Conv2d):
+        k = "x".join(map(str, module.kernel_size))
+        return f"conv {module.in_channels}→{module.out_channels}, {k}"
+    if isinstance(module, nn.Linear):
+        return f"linear {module.in_features}→{module.out_features}"
+    if isinstance(module, nn.MaxPool2d):
+        k = module.kernel_size if isinstance(module.kernel_size, int) else "x".join(map(str, module.kernel_size))
+        return f"max-pool {k}x{k}" if isinstance(k, int) else f"max-pool {k}"
+    if isinstance(module, nn.Flatten):
+        return "flatten"
+    return type(module).__name__   # ReLU, Tanh, a parameter-free layout (GridInput: NHWC -> NCHW floats)
+
+
+def network_layers(runs: list[dict]) -> list[tuple[str, list[dict]]]:
+    """Every distinct network of ``runs`` (the paper's appendix Fig. 8), in their order: a label
+    (``model.arch``, observation, actions, parameters) and its layers as one forward pass of a zero
+    observation runs them: part (trunk / policy head / value head), layer, output shape, parameters.
+    Built from each run's stored recipe and its env's shapes; no checkpoint is read (the weights do not
+    change the layout). A run whose network cannot be built is left out, as in ``env_pictures``."""
+    import math
+
+    import torch
+
+    from ebtl_core.envs import make_env
+    from ebtl_core.recipe import stored_recipe
+    from ebtl_core.runner import build_net
+    seen: dict[tuple, tuple[str, list[dict]]] = {}
+    for run in runs:
+        try:
+            recipe = stored_recipe(run)
+            probe = make_env(recipe.env, seed=0, num_envs=1)
+            shape, actions = tuple(probe.obs_shape), int(probe.num_actions)
+            probe.close()
+            net = build_net(recipe, shape, actions)
+        except Exception:  # noqa: BLE001 - a picture is an illustration; the report builds without it
+            continue
+        key = (net.arch, shape, actions, recipe.model.hidden, tuple(recipe.model.trunk_hidden))
+        if key in seen:
+            continue
+        rows: list[dict] = [{"part": "input", "layer": "observation", "shape": shape, "params": 0}]
+        obs = torch.zeros((1, *shape))
+        prepared = net.inputs(obs)
+        if prepared is not obs and tuple(prepared.shape[1:]) != shape:   # parameter-free features (Overcooked's)
+            added = math.prod(prepared.shape[1:]) - math.prod(shape)
+            rows.append({"part": "trunk", "layer": f"{type(net.trunk).__name__}: {added} features added",
+                         "shape": tuple(prepared.shape[1:]), "params": 0})
+        hooks = []
+        for name, module in net.named_modules():
+            if name and not list(module.children()):
+                part = name.split(".")[0].replace("_", " ")
+                hooks.append(module.register_forward_hook(
+                    lambda m, _i, out, part=part: rows.append({"part": part, "layer": _layer_text(m),
+                                                               "shape": tuple(out.shape[1:]),
+                                                               "params": sum(p.numel() for p in m.parameters())})))
+        with torch.no_grad():
+            net(obs)
+        for h in hooks:
+            h.remove()
+        total = sum(p.numel() for p in net.parameters())
+        label = (f"{net.arch}: {'x'.join(map(str, shape))} observation, {actions} actions, "
+                 f"{total:,} parameters")
+        seen[key] = (label, rows)
+    return list(seen.values())

@@ -97,3 +97,23 @@ def test_a_study_description_keeps_its_indented_list_lines_and_stops_at_the_comm
             "# - a gap teacher.\n#   ebtl study run studies/x.yaml --jobs 2\n# after the command\nname: x\n")
     assert _description(text) == ("Two teachers: - the plain one: best cell q = 0.7 (docs/results.md); so only the "
                                    "rule differs; - a gap teacher.")
+
+
+def test_network_layers_follow_one_forward_pass_and_the_figure_joins_activations():
+    """The networks item (appendix Fig. 8) from a run's stored recipe: the layers a forward pass runs,
+    their shapes and parameter counts, the total in the label; one entry per distinct network."""
+    import yaml
+
+    from ebtl_core.analysis.paper import _network_boxes
+    from ebtl_core.recipe import load_recipe
+    from ebtl_core.render import network_layers
+    recipe = load_recipe("recipes/minigrid/alt_goal/teacher.yaml")
+    run = {"id": 1, "recipe_text": yaml.safe_dump(recipe.model_dump(mode="json"))}
+    (label, rows), = network_layers([run, {**run, "id": 2}])   # the same network twice: one entry
+    assert label == "grid_conv: 9x9x3 observation, 7 actions, 43,960 parameters"
+    assert sum(r["params"] for r in rows) == 43_960
+    assert [r["layer"] for r in rows if r["part"] == "policy head"] == ["linear 256→64", "Tanh", "linear 64→7"]
+    assert rows[0] == {"part": "input", "layer": "observation", "shape": (9, 9, 3), "params": 0}
+    boxes = _network_boxes(rows)
+    assert boxes["trunk"][-1] == ("conv 32→64, 2x2, ReLU, flatten", "256", 8256)
+    assert [b[0] for b in boxes["value head"]] == ["linear 256→64, Tanh", "linear 64→1"]

@@ -72,11 +72,12 @@ def test_page_tables_markup_layout_and_provenance(report):
     assert f"rebuild this page: <code>ebtl report paper {study} --out {out}" in page
     # every item's own command names the study and the database it was built from
     commands = re.findall(r"Rebuilt by <code>(ebtl report [^<]*)</code>", page)
-    assert len(commands) >= 8 and all("--study" in c and "--db" in c for c in commands), commands
+    assert len(commands) >= 8 and all(str(study) in c and f"--db {db}" in c for c in commands), commands
     # a verdict per section that has data: the claim, the measurement and the verdict, with the link
     filled = len(re.findall(r"<h2>", page)) - page.count("class='missing'")
-    assert page.count("class='verdict'") >= filled - 2   # the environments and the appendix tables claim nothing
+    assert page.count("class='verdict'") >= filled - 3   # the environments, the networks and the appendix tables claim nothing
     assert "Fig. 2" in page and "The environments" in page
+    assert "The networks: trunk and heads" in page and "43,960 parameters" in page and (out / "figures" / "networks.png").is_file()
     # the label-free separation of the EBTL-family students, beside the AUROC (issue 29)
     assert "separation D, label-free" in page and list((out / "figures").glob("separation_*.png"))
 

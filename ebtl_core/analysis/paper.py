@@ -672,13 +672,72 @@ def item_envs(pictures: list[tuple[str, np.ndarray]], out_dir: Path) -> Section:
     return sec
 
 
+def _network_boxes(rows: list[dict]) -> dict[str, list[tuple[str, str, int]]]:
+    """A network's layers (``render.network_layers``) as the boxes its figure draws, per part: an
+    activation or a flatten joins the layer before it; (text, output shape, parameters)."""
+    boxes: dict[str, list[tuple[str, str, int]]] = {}
+    for r in rows:
+        shape = "x".join(map(str, r["shape"]))
+        part = boxes.setdefault(r["part"], [])
+        if part and r["params"] == 0 and r["layer"] in ("ReLU", "Tanh", "flatten"):
+            text, _, params = part[-1]
+            part[-1] = (f"{text}, {r['layer']}", shape, params)
+        else:
+            part.append((r["layer"], shape, r["params"]))
+    return boxes
+
+
+def item_networks(networks: list[tuple[str, list[dict]]], out_dir: Path, command: str) -> Section:
+    """The paper's appendix Fig. 8: every network of the report's runs as a block diagram (the trunk
+    both heads read, then the policy and value heads side by side; towers keep their whole conv stack in
+    each head) and a table of its layers, output shapes and parameters."""
+    sec = Section("networks", "The networks: trunk and heads", "Appendix Fig. 8", command=command)
+    if not networks:
+        sec.missing = "no network of these runs could be built from its recipe"
+        return sec
+    drawn = [(label, _network_boxes(rows)) for label, rows in networks]
+    depth = max(len(b.get("input", [])) + len(b.get("trunk", [])) + max(len(b.get("policy head", [])), len(b.get("value head", [])))
+                for _, b in drawn)
+    fig, axes = _panels(len(drawn), 5.0, 0.55 * depth + 0.9)
+    for ax, (label, b) in zip(axes, drawn):
+        ax.set_xlim(0, 1)
+        ax.set_ylim(depth - 0.4, -0.6)
+        ax.axis("off")
+        ax.set_title(textwrap.fill(label, 60), fontsize=8)
+
+        def column(items, x, y0, colour):
+            for i, (text, shape, params) in enumerate(items):
+                ax.text(x, y0 + i, f"{text}\n→ {shape}" + (f"  ({params:,} p.)" if params else ""), ha="center",
+                        va="center", fontsize=6.5, bbox=dict(boxstyle="round,pad=0.3", fc=colour, ec="#888"))
+                if i:
+                    ax.annotate("", xy=(x, y0 + i - 0.32), xytext=(x, y0 + i - 0.68), arrowprops=dict(arrowstyle="->", lw=0.7))
+        stem = [*b.get("input", []), *b.get("trunk", [])]
+        column(stem, 0.5, 0, "#eef2f7")
+        for x, part, colour in ((0.27, "policy head", "#eaf5ea"), (0.73, "value head", "#f7eeee")):
+            column(b.get(part, []), x, len(stem), colour)
+            ax.annotate("", xy=(x, len(stem) - 0.32), xytext=(0.5, len(stem) - 0.68), arrowprops=dict(arrowstyle="->", lw=0.7))
+            ax.text(x, depth - 0.45, part, ha="center", va="bottom", fontsize=7, style="italic")
+    sec.figures.append(_save(fig, out_dir, "networks"))
+    body = []
+    for label, b in drawn:
+        rows = [{"part": part, "layer": text, "output": shape, "parameters": f"{params:,}"}
+                for part, items in b.items() for text, shape, params in items]
+        body.append(f"**{label}**\n\n" + _table(rows, ["part", "layer", "output", "parameters"]))
+    sec.body = ("Each network as one forward pass of an observation runs it (built from the runs' recipes; "
+                "`model.arch` names it). Fine-tuning copies the teacher's whole network and freezes its convolutions "
+                "(the trunk; both towers' convolutions for `towers`).\n\n" + "\n".join(body))
+    return sec
+
+
 # ---------------------------------------------------------------- the report
 
 def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
                  pool_teacher_seeds: bool = False, on_progress: Callable[[str], None] | None = None,
-                 db: str | None = None, pictures: list[tuple[str, np.ndarray]] | None = None) -> list[Section]:
+                 db: str | None = None, pictures: list[tuple[str, np.ndarray]] | None = None,
+                 networks: list[tuple[str, list[dict]]] | None = None) -> list[Section]:
     """Every paper item the selected runs can fill (per target env), in the paper's order; first, with
-    ``pictures`` (env label, RGB array), the environments (Fig. 2).
+    ``pictures`` (env label, RGB array), the environments (Fig. 2), and with ``networks``
+    (``render.network_layers``) the networks (appendix Fig. 8).
     ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
     ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes).
     ``db``: the database URL the items' commands name (``--db``). Each section's ``runs`` name every
@@ -697,6 +756,9 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
     sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
+    if networks is not None:
+        sections.append(item_networks(networks, figs, _cmd(["report", "paper", *study_args, "--out", "OUT",
+                                                              *(["--db", db] if db else [])])))
     energy: dict[str, Section] = {}   # per env: the energy item (its histograms feed the setups figure)
     across: list[str] = []            # envs of families with the setups item (Overcooked's Figs. 6-7)
     for env in sorted(transfers["env"].unique()) if not transfers.empty else []:
