@@ -77,9 +77,11 @@ def test_report_paper_fills_every_minigrid_item_of_a_small_study(tmp_path, monke
     curves = md[md.index("## Evaluation returns"):].split("\n## ")[0]
     assert "| AUC − no transfer's, same seed [95% CI] | p vs no transfer (paired by seed) |" in curves
     assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \|\n", curves)) == 10   # aa, 4 EBTL cells; 2 teachers
-    # the energy teacher's effect per configuration (none, aa, ebtl at 2 q x 2 decays): a difference with its interval
+    # the energy teacher's effect per configuration that asks its teacher (aa, ebtl at 2 q x 2 decays; no
+    # transfer's shared runs never differ): a difference with its interval
     diffs = md.split("AUC energy − plain, mean [95% CI]")[1].split("\n\n")[0]
-    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 6
+    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 5
+    assert "\n| none |" not in diffs
     for png in (out / "figures").glob("*.png"):
         assert png.with_suffix(".pdf").is_file()
     assert check_html(out / "index.html") >= (6 if task == "alt_goal" else 5)
@@ -349,8 +351,9 @@ grids:
     main = [r for r in rows if r.count("|") == 9]     # method, q, decay, teacher, regularised, mean, IQM, seeds
     assert len(main) == 6 and sum("| True |" in r for r in main) == 4 and all(r.endswith("| 2 |") for r in main)
     assert len({r.split("|")[4] for r in main}) == 3                            # three teachers, three rows each method
-    diffs = reg.split("AUC energy − plain, mean [95% CI]")[1]
-    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 4
+    diffs = reg.split("AUC energy − plain, mean [95% CI]")[1]   # EBTL against the plain teacher, once per energy teacher
+    assert len(re.findall(r"\| -?\d\.\d{3} \[-?\d\.\d{3}, -?\d\.\d{3}\] \| \d\.\d{3} \| 2 / 2 \|", diffs)) == 2
+    assert "\n| none |" not in diffs.split("<details>")[0]                 # no transfer asks no teacher
     # transfer-grid: EBTL against no transfer paired by seed
     assert "p vs no transfer (paired by seed)" in md
     # the appendix tables: normalize_advantage and the transfer settings as resolved
