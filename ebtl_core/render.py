@@ -282,47 +282,54 @@ def network_layers(runs: list[dict]) -> list[tuple[str, list[dict]]]:
     observation runs them: part (trunk / policy head / value head), layer, output shape, parameters.
     Built from each run's stored recipe and its env's shapes; no checkpoint is read (the weights do not
     change the layout). A run whose network cannot be built is left out, as in ``env_pictures``."""
-    import math
-
-    import torch
-
     from ebtl_core.envs import make_env
     from ebtl_core.recipe import stored_recipe
     from ebtl_core.runner import build_net
-    seen: dict[tuple, tuple[str, list[dict]]] = {}
+    tried: set[tuple] = set()                            # (env, model section): built once
+    seen: dict[tuple, tuple[str, list[dict]]] = {}       # the layers themselves: one entry per network
     for run in runs:
         try:
             recipe = stored_recipe(run)
+            where = (run["env"], repr(recipe.model.model_dump()))
+            if where in tried:
+                continue
+            tried.add(where)
             probe = make_env(recipe.env, seed=0, num_envs=1)
             shape, actions = tuple(probe.obs_shape), int(probe.num_actions)
             probe.close()
-            net = build_net(recipe, shape, actions)
+            label, rows = _forward_layers(build_net(recipe, shape, actions), shape, actions)
         except Exception:  # noqa: BLE001 - a picture is an illustration; the report builds without it
             continue
-        key = (net.arch, shape, actions, recipe.model.hidden, tuple(recipe.model.trunk_hidden))
-        if key in seen:
-            continue
-        rows: list[dict] = [{"part": "input", "layer": "observation", "shape": shape, "params": 0}]
-        obs = torch.zeros((1, *shape))
-        prepared = net.inputs(obs)
-        if prepared is not obs and tuple(prepared.shape[1:]) != shape:   # parameter-free features (Overcooked's)
-            added = math.prod(prepared.shape[1:]) - math.prod(shape)
-            rows.append({"part": "trunk", "layer": f"{type(net.trunk).__name__}: {added} features added",
-                         "shape": tuple(prepared.shape[1:]), "params": 0})
-        hooks = []
-        for name, module in net.named_modules():
-            if name and not list(module.children()):
-                part = name.split(".")[0].replace("_", " ")
-                hooks.append(module.register_forward_hook(
-                    lambda m, _i, out, part=part: rows.append({"part": part, "layer": _layer_text(m),
-                                                               "shape": tuple(out.shape[1:]),
-                                                               "params": sum(p.numel() for p in m.parameters())})))
+        seen.setdefault(tuple((r["part"], r["layer"], r["shape"]) for r in rows), (label, rows))
+    return list(seen.values())
+
+
+def _forward_layers(net, shape: tuple, actions: int) -> tuple[str, list[dict]]:
+    """One forward pass of a zero observation through ``net``: its label and its leaf layers in the
+    order they ran (forward hooks, removed whatever happens)."""
+    import math
+
+    import torch
+    rows: list[dict] = [{"part": "input", "layer": "observation", "shape": shape, "params": 0}]
+    obs = torch.zeros((1, *shape))
+    hooks = []
+    try:
         with torch.no_grad():
+            prepared = net.inputs(obs)
+            if prepared is not obs and tuple(prepared.shape[1:]) != shape:   # parameter-free features (Overcooked's)
+                added = math.prod(prepared.shape[1:]) - math.prod(shape)
+                rows.append({"part": "trunk", "layer": f"{type(net.trunk).__name__}: {added} features added",
+                             "shape": tuple(prepared.shape[1:]), "params": 0})
+            for name, module in net.named_modules():
+                if name and not list(module.children()):
+                    part = name.split(".")[0].replace("_", " ")
+                    hooks.append(module.register_forward_hook(
+                        lambda m, _i, out, part=part: rows.append({"part": part, "layer": _layer_text(m),
+                                                                   "shape": tuple(out.shape[1:]),
+                                                                   "params": sum(p.numel() for p in m.parameters())})))
             net(obs)
+    finally:
         for h in hooks:
             h.remove()
-        total = sum(p.numel() for p in net.parameters())
-        label = (f"{net.arch}: {'x'.join(map(str, shape))} observation, {actions} actions, "
-                 f"{total:,} parameters")
-        seen[key] = (label, rows)
-    return list(seen.values())
+    total = sum(p.numel() for p in net.parameters())
+    return f"{net.arch}: {'x'.join(map(str, shape))} observation, {actions} actions, {total:,} parameters", rows

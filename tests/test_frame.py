@@ -108,7 +108,7 @@ def test_network_layers_follow_one_forward_pass_and_the_figure_joins_activations
     from ebtl_core.recipe import load_recipe
     from ebtl_core.render import network_layers
     recipe = load_recipe("recipes/minigrid/alt_goal/teacher.yaml")
-    run = {"id": 1, "recipe_text": yaml.safe_dump(recipe.model_dump(mode="json"))}
+    run = {"id": 1, "env": "minigrid-alt_goal-source", "recipe_text": yaml.safe_dump(recipe.model_dump(mode="json"))}
     (label, rows), = network_layers([run, {**run, "id": 2}])   # the same network twice: one entry
     assert label == "grid_conv: 9x9x3 observation, 7 actions, 43,960 parameters"
     assert sum(r["params"] for r in rows) == 43_960
@@ -117,3 +117,25 @@ def test_network_layers_follow_one_forward_pass_and_the_figure_joins_activations
     boxes = _network_boxes(rows)
     assert boxes["trunk"][-1] == ("conv 32→64, 2x2, ReLU, flatten", "256", 8256)
     assert [b[0] for b in boxes["value head"]] == ["linear 256→64, Tanh", "linear 64→1"]
+
+
+def test_a_network_whose_forward_pass_fails_is_left_out_not_the_report():
+    from torch import nn
+
+    from ebtl_core.render import _forward_layers
+
+    class Broken(nn.Module):
+        trunk = nn.Identity()
+
+        def inputs(self, obs):
+            return obs
+
+        def forward(self, obs):
+            raise RuntimeError("cannot run")
+    net = Broken()
+    net.layer = nn.Linear(2, 2)
+    try:
+        _forward_layers(net, (2,), 2)
+    except RuntimeError:
+        pass
+    assert not net.layer._forward_hooks   # the hooks are removed whatever happens

@@ -58,16 +58,27 @@ def test_regularisation_that_helps_a_baseline_but_not_measurably_ebtl_disagrees_
     helped = rows("finetune", [0.30, 0.31, 0.32], [0.60, 0.61, 0.62])
     hurt = rows("aa", [0.60, 0.61, 0.62], [0.30, 0.31, 0.32])
     keys = ["method", "q", "decay"]
-    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + helped), keys).verdict == "disagrees in part"
-    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + hurt), keys).verdict == "inconclusive"
+    ebtl_up = rows("ebtl", [0.30, 0.31, 0.32], [0.60, 0.61, 0.62])
     ebtl_down = rows("ebtl", [0.60, 0.61, 0.62], [0.30, 0.31, 0.32])
-    assert verdicts.regularisation(pd.DataFrame(ebtl_down + hurt), keys).verdict == "disagrees"
+    # each interval a part: EBTL helped agrees, a baseline helped disagrees, a baseline hurt is not helped
+    assert verdicts.regularisation(pd.DataFrame(ebtl_up + hurt), keys).verdict == "agrees"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_up + helped), keys).verdict == "mixed"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + helped), keys).verdict == "disagrees in part"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + hurt), keys).verdict == "agrees in part"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_down + helped), keys).verdict == "disagrees"
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat), keys).verdict == "inconclusive"
+    # EBTL-auto is one of ours, never a baseline: its gain with EBTL's flat is agreement in part
+    auto_up = [{**r, "method": "ebtl_auto"} for r in ebtl_up]
+    assert verdicts.regularisation(pd.DataFrame(ebtl_flat + auto_up), keys).verdict == "agrees in part"
+    assert verdicts.regularisation(pd.DataFrame(helped), keys).verdict == "not tested"
 
 
 def test_a_page_links_results_md_relative_to_where_it_is_written(tmp_path):
     from ebtl_core.analysis.claims import results_href
     (tmp_path / "repo" / "docs" / "report" / "x").mkdir(parents=True)
     (tmp_path / "repo" / "docs" / "results.md").write_text("# Results\n")
+    assert results_href(tmp_path / "repo" / "docs" / "report" / "x") is None   # no ebtl project around it
+    (tmp_path / "repo" / "pyproject.toml").write_text('[project]\nname = "ebtl"\n')
     assert results_href(tmp_path / "repo" / "docs" / "report" / "x") == "../../results.md"
     assert results_href(tmp_path / "repo" / "docs") == "results.md"
     assert results_href(tmp_path / "elsewhere") is None   # outside a checkout: no link that would break

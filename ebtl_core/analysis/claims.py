@@ -58,12 +58,14 @@ def slug(title: str) -> str:
 
 def results_href(out) -> str | None:
     """The relative path from a page written to ``out`` to the repository's docs/results.md, where
-    ``out`` lies in a checkout that has one (docs/report/X/ -> ../../results.md); None elsewhere."""
+    ``out`` lies in an ebtl checkout (docs/results.md beside a pyproject.toml that names ebtl;
+    docs/report/X/ -> ../../results.md); None elsewhere."""
     import os
     from pathlib import Path
     out = Path(out).resolve()
     for root in (out, *out.parents):
-        if (root / RESULTS).is_file():
+        project = root / "pyproject.toml"
+        if (root / RESULTS).is_file() and project.is_file() and 'name = "ebtl"' in project.read_text(encoding="utf-8"):
             return Path(os.path.relpath(root / RESULTS, out)).as_posix()
     return None
 
@@ -144,7 +146,8 @@ COMBINING = ("A verdict of several parts is their word where they share one, 'ag
 def combine(words: list[str]) -> str:
     """One verdict of several parts (``not tested`` parts aside): theirs when they are one word;
     ``agrees in part`` / ``disagrees in part`` where the parts the data decide go one way and the rest
-    cannot be told (inconclusive, vacuous, or agreeing only in part); ``mixed`` where they go both ways."""
+    cannot be told (inconclusive, vacuous, or agreeing / disagreeing only in part); ``mixed`` where they
+    go both ways."""
     tested = [w for w in words if w != "not tested"]
     if not tested:
         return "not tested"

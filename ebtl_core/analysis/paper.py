@@ -724,8 +724,8 @@ def item_networks(networks: list[tuple[str, list[dict]]], out_dir: Path, command
                 for part, items in b.items() for text, shape, params in items]
         body.append(f"**{label}**\n\n" + _table(rows, ["part", "layer", "output", "parameters"]))
     sec.body = ("Each network as one forward pass of an observation runs it (built from the runs' recipes; "
-                "`model.arch` names it). Fine-tuning copies the teacher's whole network and, with "
-                "`transfer.finetune.freeze_trunk` (the shipped recipes' setting), freezes its trunk (for `towers`: both "
+                "`model.arch` names it). Fine-tuning copies the teacher's whole network and, where "
+                "`transfer.finetune.freeze_trunk` is true (the default), freezes its trunk (for `towers`: both "
                 "towers' convolutions).\n\n" + "\n".join(body))
     return sec
 

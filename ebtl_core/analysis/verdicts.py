@@ -163,8 +163,11 @@ def separates(aurocs: dict[str, list[float]], what: str) -> Verdict | None:
 
 
 def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
-    """C4: per configuration and pair of teachers, the 95% Welch t interval of AUC energy - plain."""
-    effects: dict[bool, list[int]] = {True: [], False: []}   # is EBTL -> signs
+    """C4: per configuration and pair of teachers, the 95% Welch t interval of AUC energy - plain; each
+    interval is a part of the claim (EBTL's, EBTL-auto's: helped; a baseline's: not helped), and the
+    parts combine as every verdict's do (``claims.combine``)."""
+    ours: list[str] = []     # per EBTL-family difference: its word for "helps EBTL"
+    theirs: list[str] = []   # per baseline difference: its word for "not the baselines"
     parts = []
     for key, g in _lines(t[t["method"] != "none"], keys):   # no transfer never asks its teacher
         regularised = g["regularised"].astype(bool)
@@ -172,42 +175,42 @@ def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
             for _, energy in g[regularised].groupby("teacher"):
                 point, low, high = stats.difference_interval(plain["auc"], energy["auc"], "mean", method=INTERVALS)
                 sign = side(low, high, 0.0)
-                effects[key.get("method") == "ebtl"].append(sign)
+                if key.get("method") in OURS:
+                    ours.append("agrees" if sign > 0 else "disagrees" if sign < 0 else "inconclusive")
+                else:   # a baseline it hurts is not helped either
+                    theirs.append("disagrees" if sign > 0 else "agrees" if sign < 0 else "inconclusive")
                 parts.append(f"{_line_name(key)}: {fmt(point, low, high)}")
     if not parts:
         return None
-    ebtl, others = effects[True], effects[False]
-    if not ebtl:
+    if not ours:
         word = "not tested"
-    elif all(s > 0 for s in ebtl):
-        word = "mixed" if any(s > 0 for s in others) else "agrees" if others else "agrees in part"
-    elif any(s < 0 for s in ebtl):
-        word = "disagrees"
-    elif any(s > 0 for s in ebtl):
-        word = "mixed"
-    else:   # EBTL's intervals hold 0: only the baselines can decide a part, and only against the claim
-        word = "disagrees in part" if any(s > 0 for s in others) else "inconclusive"
-    note = "" if others else " No baseline ran with both kinds of teacher here, so the claim's \"not the baselines\" is untested."
+    else:
+        word = combine(ours + theirs)
+        if word == "agrees" and not theirs:
+            word = "agrees in part"
+    note = "" if theirs else " No baseline ran with both kinds of teacher here, so the claim's \"not the baselines\" is untested."
     return Verdict("C4", "AUC with the energy teacher minus with the plain one, 95% Welch t: " + "; ".join(parts) + "." + note,
-                   word, "agrees where every EBTL difference interval lies above 0 and no baseline's does (agrees in "
-                         "part where no baseline was measured); mixed where EBTL's and some baseline's do; disagrees where an EBTL interval lies below 0; "
-                         "where EBTL's hold 0, disagrees in part if some baseline's lies above 0 (it helps a baseline, and EBTL "
-                         "by no measurable amount), inconclusive otherwise")
+                   word, "each difference interval is a part: an EBTL configuration's agrees above 0 (helped) and "
+                         "disagrees below; a baseline's agrees below 0 (not helped) and disagrees above; holding 0 is "
+                         "inconclusive; the parts combine as every verdict's (agrees in part where no baseline was "
+                         "measured); not tested without an EBTL configuration paired across the two kinds of teacher")
 
 
 def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdict:
-    """C5: every p > 0.1 agrees; vacuous where no (m_in, m_out) group's teachers separate (their OOD-set
-    AUROC interval never lies above 0.5): with nothing separated, the margins have nothing to change."""
+    """C5: every p > 0.1 agrees; vacuous where no (m_in, m_out) group's teachers separate (as C2: their
+    OOD-set AUROC interval never lies above ``CLEAR_AUROC``): with nothing separated, the margins have
+    nothing to change."""
     ps = pd.concat([tests["anova_p"], tests["kruskal_p"]]).astype(float)
     word = "agrees" if (ps > 0.1).all() else "disagrees"
-    sep = {g: side(*_mean_ci(v, stats.SHARE)[1:], 0.5) > 0 for g, v in group_aurocs.items()}
+    sep = {g: separation_word(*_mean_ci(v, stats.SHARE)[1:]) == "agrees" for g, v in group_aurocs.items()}
     if word == "agrees" and not any(sep.values()):
         word = "vacuous"
     groups = "; ".join(f"{g}: OOD-set AUROC {fmt(*_mean_ci(v, stats.SHARE))}" for g, v in group_aurocs.items())
     return Verdict("C5", f"p-values {ps.min():.3f}-{ps.max():.3f} over {len(tests)} tests; {groups}.", word,
                    "agrees where every ANOVA and Kruskal-Wallis p-value is above 0.1; disagrees otherwise; vacuous "
-                   "where it agrees but no (m_in, m_out) group separates familiar from unfamiliar states (95% t "
-                   "interval of its teachers' OOD-set AUROC above 0.5): the test then had no separation to detect")
+                   "where it agrees but no (m_in, m_out) group separates familiar from unfamiliar states (as C2: the "
+                   f"95% t interval of its teachers' OOD-set AUROC above {CLEAR_AUROC:g}): the test then had no "
+                   "separation to detect")
 
 
 #: the paper's six Overcooked setups (Sec. 5.2): two rooms x three shifts, and the baselines C6 names
