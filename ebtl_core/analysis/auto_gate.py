@@ -16,6 +16,7 @@ from ebtl_core.analysis.config import flat_config
 from ebtl_core.analysis.evalcurves import baseline, configurations, of_teacher
 from ebtl_core.analysis.figures import _panel_title, _panels, _save, color
 from ebtl_core.analysis.page import INTERVALS, Section, _fmt_ci, _table, paired_difference
+from ebtl_core.analysis.verdicts import CLEAR_AUROC
 
 AUTO = "ebtl_auto"
 
@@ -123,9 +124,10 @@ def item_auto(store, table: pd.DataFrame, env: str, energy: Section | None, out_
         for bar in bars:
             ax.axvline(bar, color="#2ca02c", ls=":", lw=1)
         ax.axhline(0.5, color="#d62728", ls=":", lw=1)
+        ax.axhline(CLEAR_AUROC, color="#d62728", ls="--", lw=0.8)   # C2's bar
         ax.set_xlabel(f"separation D per run (label-free; dotted: {bar_text}, the gate's bar"
                       f"{'s' if len(bars) > 1 else ''} here)")
-        ax.set_ylabel("AUROC of phi (familiar labels)")
+        ax.set_ylabel(f"AUROC of phi (familiar labels; dotted 0.5, dashed {CLEAR_AUROC:g})", fontsize=8)
         ax.set_title(f"every EBTL-family run: Spearman rho {rho[0]:.2f} ({p_text(rho[1])}, {len(per_run)} runs)", fontsize=8)
         ax.legend(fontsize=6)
     sec.figures.append(_save(fig, out_dir, f"auto_{env}"))

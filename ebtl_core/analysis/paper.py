@@ -525,6 +525,7 @@ def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
         right = ax.twinx()
         right.plot(w["fraction"], w["auroc"], marker="s", ms=3, color="#d62728", label="AUROC (familiar labels)")
         right.axhline(0.5, color="#d62728", ls=":", lw=1)
+        right.axhline(verdicts.CLEAR_AUROC, color="#d62728", ls="--", lw=0.8)   # C2's reference
         right.set_ylim(0, 1)
         right.set_ylabel("AUROC of phi", color="#d62728")
         name, regularised = flags[tid]
@@ -532,7 +533,8 @@ def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
                                    f"{len(teachers[tid]['windows'])} runs", 60), fontsize=8)
         lines = ax.get_legend_handles_labels(), right.get_legend_handles_labels()
         ax.legend(lines[0][0] + lines[1][0], lines[0][1] + lines[1][1], fontsize=6, loc="lower right")
-    fig.suptitle(f"{env}: can the energy tell familiar from unfamiliar states? (dotted: D = 2, AUROC = 0.5)",
+    fig.suptitle(f"{env}: can the energy tell familiar from unfamiliar states? (dotted: D = 2, AUROC = 0.5; "
+                 f"dashed: AUROC = {verdicts.CLEAR_AUROC:g}, C2's bar)",
                  fontsize=9)
     fig.tight_layout()
     return _save(fig, out_dir, f"separation_{env}")
