@@ -269,8 +269,8 @@ def _layer_text(module) -> str:
     if isinstance(module, nn.Linear):
         return f"linear {module.in_features}→{module.out_features}"
     if isinstance(module, nn.MaxPool2d):
-        k = module.kernel_size if isinstance(module.kernel_size, int) else "x".join(map(str, module.kernel_size))
-        return f"max-pool {k}x{k}" if isinstance(k, int) else f"max-pool {k}"
+        k = module.kernel_size
+        return "max-pool " + "x".join(map(str, (k, k) if isinstance(k, int) else k))
     if isinstance(module, nn.Flatten):
         return "flatten"
     return type(module).__name__   # ReLU, Tanh, a parameter-free layout (GridInput: NHWC -> NCHW floats)
@@ -316,7 +316,7 @@ def _forward_layers(net, shape: tuple, actions: int) -> tuple[str, list[dict]]:
     try:
         with torch.no_grad():
             prepared = net.inputs(obs)
-            if prepared is not obs and tuple(prepared.shape[1:]) != shape:   # parameter-free features (Overcooked's)
+            if tuple(prepared.shape[1:]) != shape:   # parameter-free features added (Overcooked's trunk)
                 added = math.prod(prepared.shape[1:]) - math.prod(shape)
                 rows.append({"part": "trunk", "layer": f"{type(net.trunk).__name__}: {added} features added",
                              "shape": tuple(prepared.shape[1:]), "params": 0})

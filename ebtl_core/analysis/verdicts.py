@@ -137,8 +137,8 @@ CLEAR_AUROC = 0.7
 def separation_word(low: float, high: float) -> str:
     """C2's word for one 95% interval of AUROCs, against ``CLEAR_AUROC`` as every rule here reads an
     interval against its reference: above agrees, below disagrees, holding it (or no interval) inconclusive."""
-    where = side(low, high, CLEAR_AUROC)
-    return "inconclusive" if low != low else "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
+    where = side(low, high, CLEAR_AUROC)   # 0 without an interval (NaN bounds)
+    return "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
 
 
 SEPARATION_RULE = (f"agrees where the 95% t interval of the AUROC (familiar vs unfamiliar; 0.5 = no separation) lies "
