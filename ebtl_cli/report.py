@@ -93,7 +93,7 @@ def compare(
     fmt: Format = typer.Option(Format.table, "--format", "-f", help="table | json | csv"),
     db: Optional[str] = DbOption,
 ):
-    """Compare transfer runs: area under the evaluation-return curve (mean return over training),
+    r"""Compare transfer runs: area under the evaluation-return curve (mean return over training),
     final return, guided fraction and correct-guidance rate, each as the mean over seeds with its 95% t
     interval, mean \[low, high] (as `ebtl report paper`; json/csv also have the std, the IQM and its
     interval). One row per configuration (everything but the seed): q, decay, teacher and budget are
