@@ -9,9 +9,16 @@ numbers depend on them.
 """
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# A shell starts a background job (`cmd &`, `nohup ... &`) with SIGINT ignored, and an ignored signal
+# stays ignored across exec: the CLI subprocesses the tests Ctrl-C would never see it (a Python
+# started with SIGINT ignored installs no KeyboardInterrupt handler). Restore it for the suite.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: what makes an Overcooked run tiny: 4 copies, one 400-step batch a rollout, one epoch
 OVERCOOKED_TINY = ("env.num_envs=4", "ppo.batch_size=400", "ppo.minibatch_size=200", "ppo.epochs=1")
