@@ -29,6 +29,17 @@ def test_beats_none_pairs_by_seed_and_names_the_selection_bias():
     assert v.verdict == "inconclusive" and "the best of 2 cells" in v.measured
 
 
+def test_a_paired_comparison_reads_the_t_interval_and_the_permutation_test_where_it_can_decide():
+    from ebtl_core.analysis.claims import paired_sign
+    # 3 pairs: the exact test's smallest p is 0.25, so the interval decides alone (as C6 always did)
+    v = verdicts.beats_none(_grid({0.2: [0.35, 0.34, 0.36]}), ["teacher", "decay"])
+    assert v.verdict == "disagrees" and "p = 0.250" in v.measured and "below 6 pairs" in v.rule
+    # 6 pairs and more: an interval clear of 0 with p >= 0.05 is not enough
+    assert paired_sign(0.01, 0.2, 0.06, 6) == 0 and paired_sign(0.01, 0.2, 0.03, 6) == 1
+    assert paired_sign(-0.2, -0.01, 0.5, 5) == -1 and paired_sign(-0.2, 0.01, 0.0, 10) == 0
+    assert paired_sign(0.1, 0.2, 0.0, 1) == 0   # one pair: no comparison
+
+
 def test_margin_test_that_passes_with_nothing_separated_is_vacuous():
     tests = pd.DataFrame({"anova_p": [0.96, 0.7], "kruskal_p": [0.5, 0.3]})
     v = verdicts.margins(tests, {"(10, 15)": [0.49, 0.51, 0.5], "(12, 14)": [0.5, 0.52, 0.48]})

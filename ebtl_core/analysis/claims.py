@@ -115,6 +115,22 @@ def side(low: float, high: float, ref: float) -> int:
     return 1 if low > ref else -1 if high < ref else 0
 
 
+#: how every seed-paired comparison is read (C1 against no transfer, C6), said in its rule
+PAIRED_RULE = ("the 95% t interval of the seed-paired difference decides, and the paired permutation test must "
+               f"agree (p < {ALPHA}) where it can: with n pairs its smallest p is 2 / 2^n, so below 6 pairs it "
+               "cannot reach it and the interval decides alone")
+
+
+def paired_sign(low: float, high: float, p: float, pairs: int) -> int:
+    """+1 / -1 where a seed-paired difference is above / below 0 by PAIRED_RULE (its 95% t interval
+    [low, high], its paired permutation ``p`` over ``pairs`` pairs), 0 where the rule cannot tell."""
+    if pairs < 2:
+        return 0
+    if 2.0 / 2 ** pairs < ALPHA and not p < ALPHA:
+        return 0   # the exact test could have decided and did not
+    return side(low, high, 0.0)
+
+
 def compare(a, b, paired: bool = False) -> tuple[int, float]:
     """(+1: ``b``'s mean above ``a``'s, -1: below, 0: the permutation test cannot tell at ``ALPHA``;
     its p-value) of two samples of per-seed values."""

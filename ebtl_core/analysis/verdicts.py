@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import ALPHA, Verdict, combine, compare, fmt, p_text, paired_by_seed, side
+from ebtl_core.analysis.claims import (ALPHA, PAIRED_RULE, Verdict, combine, compare, fmt, p_text, paired_by_seed,
+                                      paired_sign, side)
 from ebtl_core.analysis.figures import method_name
 
 INTERVALS = "t"
@@ -68,18 +69,18 @@ def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
     best = means.idxmax()
     best = best if isinstance(best, tuple) else (best,)
     g = cells[np.logical_and.reduce([cells[k].eq(v) if v == v else cells[k].isna() for k, v in zip(keys, best)])]
-    diff = g["auc"] - g["none_auc"]
+    diff = (g["auc"] - g["none_auc"]).dropna()
     point, low, high = _mean_ci(diff)
-    s, p = compare(g["none_auc"], g["auc"], paired=True)
-    where = side(low, high, 0.0)
-    word = "agrees" if where > 0 and s > 0 else "disagrees" if where < 0 and s < 0 else "inconclusive"
+    p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
+    where = paired_sign(low, high, p, len(diff))
+    word = "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
     n_cells = len(means)
     return Verdict("C1 (vs no transfer)", f"the best of {n_cells} cell{'s' * (n_cells > 1)} ({_line_name(dict(zip(keys, best)))}): "
                          f"AUC minus the same seed's no-transfer AUC {fmt(point, low, high)} (95% t), paired permutation "
                          f"{p_text(p)}, {len(g)} seeds" + (" (the best of several cells: chosen on these seeds, so "
                                                            "biased upwards)" if n_cells > 1 else "") + ".",
-                   word, "agrees where the 95% t interval of the seed-paired AUC difference lies above 0 and the "
-                         f"paired permutation test gives p < {ALPHA}; disagrees where both say below; inconclusive otherwise")
+                   word, f"agrees where EBTL's AUC is above no transfer's, disagrees where below, inconclusive otherwise: "
+                         f"{PAIRED_RULE}")
 
 
 def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
@@ -229,8 +230,8 @@ def _horizon_text(ran: float, horizon: float) -> str:
 def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
     """C6: per setup (and teacher), EBTL's best configuration (by AUC, then judged by AUC and by final
     value: one q per setup, as the paper sets one) against the best baseline by each value (EBTL-auto
-    is no baseline): the 95% t interval of their seed-paired difference (at the issue's 3 seeds a
-    permutation test cannot decide: 3 vs 3 gives p >= 0.10 unpaired, 3 pairs p >= 0.25). ``setups``:
+    is no baseline): their seed-paired difference by ``claims.PAIRED_RULE`` (at the issue's 3 seeds the
+    permutation test cannot decide, 3 pairs give p >= 0.25, so the t interval does). ``setups``:
     "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
     ``final``, rows); ``where``: the same names -> {"room", "setup", "ran", "horizon"} (steps run, the
     schedule's steps), which counts only the paper's six setups and names a reduced horizon."""
@@ -255,7 +256,7 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
             point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
-            above = side(low, high, 0.0)
+            above = paired_sign(low, high, stats.permutation_p(a, b, paired=True), len(a))
             words.append("agrees" if above > 0 else "disagrees" if above < 0 else "inconclusive")
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
@@ -273,10 +274,10 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
     if word == "agrees" and (len(measured) < 6 or short):
         word = "agrees in part"   # the claim is "all six", against every baseline, at the paper's horizons
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
-                   "per setup, for the AUC and for the final value: agrees where the 95% t interval of EBTL's best "
-                   "configuration (the highest mean AUC, judged by both values) minus the best baseline's, paired "
-                   "by seed, lies above 0; disagrees where it lies below 0; inconclusive where it holds 0 or fewer "
-                   "than two seeds pair; 'agrees in part' where every measured part agrees but fewer than the "
+                   "per setup, for the AUC and for the final value: agrees where EBTL's best configuration (the "
+                   "highest mean AUC, judged by both values) is above the best baseline, disagrees where below, "
+                   f"inconclusive where the rule cannot tell or fewer than two seeds pair ({PAIRED_RULE}); "
+                   "'agrees in part' where every measured part agrees but fewer than the "
                    "paper's six setups were measured, a baseline is missing, or the runs stop before the paper's "
                    "horizon. Each best is the highest mean over its own seeds, chosen on the seeds it is then "
                    "judged on, which favours the side with more configurations (EBTL-auto is no baseline)")
