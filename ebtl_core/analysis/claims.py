@@ -115,33 +115,60 @@ def side(low: float, high: float, ref: float) -> int:
     return 1 if low > ref else -1 if high < ref else 0
 
 
-#: how every seed-paired comparison is read (C1 against no transfer, C6), said in its rule
-PAIRED_RULE = ("the 95% t interval of the seed-paired difference decides, and the paired permutation test must "
-               f"agree (p < {ALPHA}) where it can: with n pairs its smallest p is 2 / 2^n, so below 6 pairs it "
-               "cannot reach it and the interval decides alone")
+#: how every comparison of per-seed values is read (C1, C3, C6), said in each rule that uses it
+COMPARE_RULE = ("the 95% t interval of the difference (paired by seed where the runs pair, else Welch's) decides, "
+                f"and the exact permutation test must agree (p < {ALPHA}) where it can: its smallest p is 2 / 2^n "
+                "for n pairs and 2 / C(n + m, n) for n and m seeds (0.25 at 3 pairs, 0.10 at 3 vs 3), so at so few "
+                "seeds the interval decides alone")
 
 
-def paired_sign(low: float, high: float, p: float, pairs: int) -> int:
-    """+1 / -1 where a seed-paired difference is above / below 0 by PAIRED_RULE (its 95% t interval
-    [low, high], its paired permutation ``p`` over ``pairs`` pairs), 0 where the rule cannot tell."""
-    if pairs < 2:
-        return 0
-    if 2.0 / 2 ** pairs < ALPHA and not p < ALPHA:
+def decided(low: float, high: float, p: float, smallest_p: float) -> int:
+    """+1 / -1 where a difference is above / below 0 by COMPARE_RULE (its 95% t interval [low, high],
+    its permutation ``p``, the smallest p that test can give at these seeds), 0 where it cannot tell."""
+    if smallest_p < ALPHA and not p < ALPHA:
         return 0   # the exact test could have decided and did not
     return side(low, high, 0.0)
 
 
-def compare(a, b, paired: bool = False) -> tuple[int, float]:
-    """(+1: ``b``'s mean above ``a``'s, -1: below, 0: the permutation test cannot tell at ``ALPHA``;
-    its p-value) of two samples of per-seed values."""
+def paired_sign(low: float, high: float, p: float, pairs: int) -> int:
+    """:func:`decided` for a seed-paired difference over ``pairs`` pairs (0 below two pairs)."""
+    return decided(low, high, p, 2.0 / 2 ** pairs) if pairs >= 2 else 0
+
+
+@dataclass
+class Comparison:
+    """Two samples of per-seed values compared by COMPARE_RULE: ``sign`` +1 (the second's mean above
+    the first's), -1 (below), 0 (cannot tell); the difference's 95% t interval; the permutation p."""
+    sign: int
+    point: float
+    low: float
+    high: float
+    p: float
+
+    def text(self) -> str:
+        return f"{fmt(self.point, self.low, self.high)}, {p_text(self.p)}"
+
+
+def compare(a, b, paired: bool = False) -> Comparison:
+    """``b`` against ``a`` (per-seed values) by COMPARE_RULE; ``paired``: ``a[i]`` and ``b[i]`` are one
+    seed's (pairs with a NaN dropped), else Welch's interval and an unpaired permutation test."""
+    from math import comb
     a, b = np.asarray(a, float), np.asarray(b, float)
+    nan = float("nan")
+    if paired and len(a) == len(b):
+        keep = ~(np.isnan(a) | np.isnan(b))
+        a, b = a[keep], b[keep]
+        if len(a) < 2:
+            return Comparison(0, nan, nan, nan, nan)
+        p = stats.permutation_p(a, b, paired=True)
+        point, low, high = stats.interval(b - a, "mean", method="t")
+        return Comparison(paired_sign(low, high, p, len(a)), point, low, high, p)
     a, b = a[~np.isnan(a)], b[~np.isnan(b)]
     if len(a) < 2 or len(b) < 2:
-        return 0, float("nan")
-    p = stats.permutation_p(a, b, paired=paired and len(a) == len(b))
-    if p != p or p >= ALPHA:
-        return 0, p
-    return (1 if b.mean() > a.mean() else -1), p
+        return Comparison(0, nan, nan, nan, nan)
+    p = stats.permutation_p(a, b, paired=False)
+    point, low, high = stats.difference_interval(a, b, "mean", method="t")
+    return Comparison(decided(low, high, p, 2.0 / comb(len(a) + len(b), len(a))), point, low, high, p)
 
 
 def paired_by_seed(a, b, value: str = "auc") -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,7 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import (ALPHA, PAIRED_RULE, Verdict, combine, compare, fmt, p_text, paired_by_seed,
-                                      paired_sign, side)
+from ebtl_core.analysis.claims import COMPARE_RULE, Verdict, combine, compare, fmt, p_text, paired_by_seed, side
 from ebtl_core.analysis.figures import method_name
 
 INTERVALS = "t"
@@ -44,10 +43,10 @@ def mountain(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
         elif peak == float(means.index.min()):
             word, why = "disagrees", f"highest at the smallest q ({peak:g})"
         else:
-            s, p = compare(g.loc[g["q"] == peak, "auc"], g.loc[g["q"] == top, "auc"])
-            word = "agrees" if s < 0 else "inconclusive"
-            why = (f"peak at q = {peak:g}, " + (f"falls to q = {top:g} ({p_text(p)})" if s < 0 else
-                                                 f"no detectable fall to q = {top:g} ({p_text(p)}, {len(g) // len(means)} seeds)"))
+            c = compare(g.loc[g["q"] == peak, "auc"], g.loc[g["q"] == top, "auc"])
+            word = "agrees" if c.sign < 0 else "inconclusive"
+            why = (f"peak at q = {peak:g}, " + (f"falls to q = {top:g} ({c.text()})" if c.sign < 0 else
+                                                 f"no detectable fall to q = {top:g} ({c.text()}, {len(g) // len(means)} seeds)"))
         parts.append(f"{_line_name(key)}: AUC {means.min():.3f}-{means.max():.3f} over q = "
                      f"{', '.join(f'{q:g}' for q in means.index)}, {why}")
         words.append(word)
@@ -55,8 +54,8 @@ def mountain(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
         return None
     return Verdict("C3", "; ".join(parts) + ".", combine(words),
                    "per line (teacher, decay), over q >= 0: agrees where the highest mean AUC is at an inner q and "
-                   f"the largest q's AUC is below it (unpaired permutation test, p < {ALPHA}); disagrees where the "
-                   "highest mean is at the smallest or the largest q; inconclusive otherwise")
+                   "the largest q's AUC is below it; disagrees where the highest mean is at the smallest or the "
+                   f"largest q; inconclusive otherwise. A comparison: {COMPARE_RULE}")
 
 
 def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
@@ -69,18 +68,16 @@ def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
     best = means.idxmax()
     best = best if isinstance(best, tuple) else (best,)
     g = cells[np.logical_and.reduce([cells[k].eq(v) if v == v else cells[k].isna() for k, v in zip(keys, best)])]
-    diff = (g["auc"] - g["none_auc"]).dropna()
-    point, low, high = _mean_ci(diff)
-    p = stats.permutation_p(g["none_auc"], g["auc"], paired=True)
-    where = paired_sign(low, high, p, len(diff))
-    word = "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
+    c = compare(g["none_auc"], g["auc"], paired=True)   # rows are one seed's cell and its no-transfer run
+    pairs = int((g["auc"] - g["none_auc"]).notna().sum())
+    word = "agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive"
     n_cells = len(means)
     return Verdict("C1 (vs no transfer)", f"the best of {n_cells} cell{'s' * (n_cells > 1)} ({_line_name(dict(zip(keys, best)))}): "
-                         f"AUC minus the same seed's no-transfer AUC {fmt(point, low, high)} (95% t), paired permutation "
-                         f"{p_text(p)}, {len(g)} seeds" + (" (the best of several cells: chosen on these seeds, so "
+                         f"AUC minus the same seed's no-transfer AUC {fmt(c.point, c.low, c.high)} (95% t), paired "
+                         f"permutation {p_text(c.p)}, {pairs} seeds" + (" (the best of several cells: chosen on these seeds, so "
                                                            "biased upwards)" if n_cells > 1 else "") + ".",
                    word, f"agrees where EBTL's AUC is above no transfer's, disagrees where below, inconclusive otherwise: "
-                         f"{PAIRED_RULE}")
+                         f"{COMPARE_RULE}")
 
 
 def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
@@ -91,16 +88,16 @@ def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
         if len(qs) < 2:
             continue
         lo, hi = g.loc[g["q"] == qs[0], "correct_rate"], g.loc[g["q"] == qs[-1], "correct_rate"]
-        s, p = compare(lo, hi)
-        words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
+        c = compare(lo, hi)
+        words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
         parts.append(f"{_line_name(key)}: correct-guidance rate {lo.mean():.3f} at q = {qs[0]:g} -> {hi.mean():.3f} at "
-                     f"q = {qs[-1]:g} ({p_text(p)})")
+                     f"q = {qs[-1]:g} (difference {c.text()})")
     if not words:
         return None
     return Verdict("C3", "; ".join(parts) + ".", combine(words),
                    "per line: agrees where the largest q's correct-guidance rate (teacher actions in familiar states / "
-                   f"teacher actions) is above the smallest q's (unpaired permutation test, p < {ALPHA}); disagrees "
-                   "where it is below; inconclusive otherwise")
+                   "teacher actions) is above the smallest q's; disagrees where it is below; inconclusive otherwise. "
+                   f"A comparison: {COMPARE_RULE}")
 
 
 def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list[str]) -> Verdict | None:
@@ -115,18 +112,18 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
             continue
         best_ours = max(ours.values(), key=lambda c: c["auc"].mean())
         best_theirs = max(theirs.values(), key=lambda c: c["auc"].mean())
-        s, p = compare(best_theirs["auc"], best_ours["auc"])
-        words.append("agrees" if s > 0 else "disagrees" if s < 0 else "inconclusive")
+        c = compare(best_theirs["auc"], best_ours["auc"])
+        words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
         parts.append(f"{name}: best EBTL "
                      f"({label(best_ours)}) AUC {best_ours['auc'].mean():.3f} vs best other ({label(best_theirs)}) "
-                     f"{best_theirs['auc'].mean():.3f} ({p_text(p)}; {len(best_ours)} / {len(best_theirs)} seeds"
+                     f"{best_theirs['auc'].mean():.3f} (difference {c.text()}; {len(best_ours)} / {len(best_theirs)} seeds"
                      + (f"; the best of {len(ours)} EBTL configurations" if len(ours) > 1 else "") + ")")
     if not words:
         return None
     return Verdict("C1", "; ".join(parts) + ".", combine(words),
                    "per teacher: agrees where EBTL's best configuration has a higher AUC than the best other "
-                   f"configuration (unpaired permutation test, p < {ALPHA}); disagrees where it is lower; "
-                   "inconclusive otherwise")
+                   "configuration; disagrees where it is lower; inconclusive otherwise. A comparison: "
+                   f"{COMPARE_RULE}")
 
 
 #: the AUROC of a separation worth the name (Hosmer & Lemeshow, Applied Logistic Regression, 2000:
@@ -230,7 +227,7 @@ def _horizon_text(ran: float, horizon: float) -> str:
 def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
     """C6: per setup (and teacher), EBTL's best configuration (by AUC, then judged by AUC and by final
     value: one q per setup, as the paper sets one) against the best baseline by each value (EBTL-auto
-    is no baseline): their seed-paired difference by ``claims.PAIRED_RULE`` (at the issue's 3 seeds the
+    is no baseline): their seed-paired difference by ``claims.COMPARE_RULE`` (at the issue's 3 seeds the
     permutation test cannot decide, 3 pairs give p >= 0.25, so the t interval does). ``setups``:
     "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
     ``final``, rows); ``where``: the same names -> {"room", "setup", "ran", "horizon"} (steps run, the
@@ -256,7 +253,7 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
             point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
-            above = paired_sign(low, high, stats.permutation_p(a, b, paired=True), len(a))
+            above = compare(a, b, paired=True).sign
             words.append("agrees" if above > 0 else "disagrees" if above < 0 else "inconclusive")
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
@@ -276,7 +273,7 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
                    "per setup, for the AUC and for the final value: agrees where EBTL's best configuration (the "
                    "highest mean AUC, judged by both values) is above the best baseline, disagrees where below, "
-                   f"inconclusive where the rule cannot tell or fewer than two seeds pair ({PAIRED_RULE}); "
+                   f"inconclusive where the rule cannot tell or fewer than two seeds pair ({COMPARE_RULE}); "
                    "'agrees in part' where every measured part agrees but fewer than the "
                    "paper's six setups were measured, a baseline is missing, or the runs stop before the paper's "
                    "horizon. Each best is the highest mean over its own seeds, chosen on the seeds it is then "
