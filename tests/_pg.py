@@ -44,14 +44,16 @@ def _worker_database(url: str, worker: str) -> str:
         import sqlalchemy as sa
 
         base = sa.engine.make_url(url)
+        if not base.database:
+            pytest.fail(f"EBTL_TEST_PG_URL names no database ({base.render_as_string()}): add /ebtl_test")
         name = f"{base.database}_{worker}"
         engine = sa.create_engine(base, isolation_level="AUTOCOMMIT")
         try:
             with engine.connect() as conn:
                 if conn.exec_driver_sql("SELECT 1 FROM pg_database WHERE datname = %s", (name,)).first() is None:
-                    conn.exec_driver_sql(f'CREATE DATABASE "{name}"')
+                    conn.exec_driver_sql(f"CREATE DATABASE {conn.dialect.identifier_preparer.quote(name)}")
         except sa.exc.DBAPIError as e:
-            pytest.fail(f"cannot create the worker's test database {name!r} on {base.host}: {e.orig}; "
+            pytest.fail(f"cannot create the worker's test database {name!r} ({base.render_as_string()}): {e.orig}; "
                         "grant the role CREATEDB, or run the suite in one process (pytest -n 0)")
         finally:
             engine.dispose()

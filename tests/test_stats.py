@@ -334,3 +334,13 @@ def test_paired_permutation_p():
     assert stats.permutation_p(a, a + 1.0) == stats.permutation_p(a, a + 1.0)   # deterministic
     assert np.isnan(stats.permutation_p([0.1], [0.2]))
     assert stats.permutation_p([0.1, 0.2, 0.3], [0.5, 0.6, 0.7], paired=False) == pytest.approx(0.1)  # 2 of 20 splits
+
+
+def test_permutation_p_says_the_smallest_p_its_null_distribution_allows():
+    p, floor = stats.permutation_p([0.1, 0.2, 0.3], [0.5, 0.6, 0.7], paired=True, floor=True)
+    assert p == floor == 0.25                                  # 3 pairs: 2 / 2^3
+    _, floor = stats.permutation_p([0.1, 0.2, 0.3, 0.4], [0.1, 0.6, 0.7, 0.8], paired=True, floor=True)
+    assert floor == 0.25                                       # a tied pair swaps to itself: 2 / 2^3, not 2 / 2^4
+    _, floor = stats.permutation_p([0.1, 0.2, 0.3], [0.5, 0.6, 0.7, 0.8], paired=False, floor=True)
+    assert abs(floor - 2 / 35) < 1e-12                         # 3 vs 4: 2 / C(7, 3)
+    assert stats.permutation_p([1.0, 1.0], [1.0, 1.0], floor=True) == (1.0, 1.0)

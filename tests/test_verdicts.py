@@ -30,14 +30,13 @@ def test_beats_none_pairs_by_seed_and_names_the_selection_bias():
 
 
 def test_a_comparison_reads_the_t_interval_and_the_permutation_test_where_it_can_decide():
-    from ebtl_core.analysis.claims import compare, paired_sign
+    from ebtl_core.analysis.claims import compare, decided
     # 3 pairs: the exact test's smallest p is 0.25, so the interval decides alone (as C6 always did)
     v = verdicts.beats_none(_grid({0.2: [0.35, 0.34, 0.36]}), ["teacher", "decay"])
-    assert v.verdict == "disagrees" and "p = 0.250" in v.measured and "0.25 at 3 pairs" in v.rule
-    # 6 pairs and more: an interval clear of 0 with p >= 0.05 is not enough
-    assert paired_sign(0.01, 0.2, 0.06, 6) == 0 and paired_sign(0.01, 0.2, 0.03, 6) == 1
-    assert paired_sign(-0.2, -0.01, 0.5, 5) == -1 and paired_sign(-0.2, 0.01, 0.0, 10) == 0
-    assert paired_sign(0.1, 0.2, 0.0, 1) == 0   # one pair: no comparison
+    assert v.verdict == "disagrees" and "p = 0.250" in v.measured and "0.25 at 3" in v.rule
+    # where the test can reach p < 0.05, an interval clear of 0 with p >= 0.05 is not enough
+    assert decided(0.01, 0.2, 0.06, 0.03) == 0 and decided(0.01, 0.2, 0.03, 0.03) == 1
+    assert decided(-0.2, -0.01, 0.5, 0.0625) == -1 and decided(-0.2, 0.01, 0.0, 0.002) == 0
     # unpaired, 3 vs 3: the smallest p is 2 / C(6, 3) = 0.10, so Welch's interval decides alone
     c = compare([0.50, 0.51, 0.52], [0.70, 0.71, 0.72])
     assert c.sign == 1 and abs(c.p - 0.1) < 1e-9 and c.low > 0
@@ -45,6 +44,14 @@ def test_a_comparison_reads_the_t_interval_and_the_permutation_test_where_it_can
     assert compare([0.5, 0.51, 0.52, 0.5, 0.49], [0.3, 0.31, 0.29, 0.3, 0.32]).sign == -1
     assert compare([0.5, 0.6, 0.4], [0.52, 0.621, 0.419]).sign == 0   # unpaired, the spread swamps it
     assert compare([0.5, 0.6, 0.4], [0.52, 0.621, 0.419], paired=True).sign == 1   # paired: every seed up by ~0.02
+    # a tied seed (its two values equal) cannot be swapped: 6 pairs reach no lower p than 5 would,
+    # so the interval decides alone, as it does without that seed
+    a, b = [0.30, 0.31, 0.29, 0.33, 0.30, 0.32], [0.30, 0.36, 0.35, 0.37, 0.35, 0.39]
+    assert compare(a, b, paired=True).sign == 1 == compare(a[1:], b[1:], paired=True).sign
+    assert compare([0.1, 0.2], [0.1, 0.2, 0.3], paired=False).sign == 0
+    import pytest
+    with pytest.raises(ValueError):
+        compare([0.1, 0.2], [0.1, 0.2, 0.3], paired=True)
 
 
 def test_margin_test_that_passes_with_nothing_separated_is_vacuous():

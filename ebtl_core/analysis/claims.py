@@ -2,8 +2,8 @@
 
 ``CLAIMS`` is the small table of what the paper claims (C1-C5, docs/results.md's claims table); each
 report item measures its own numbers and asks a rule here for the verdict: an interval against a
-reference value (``side``), or two samples of per-seed values compared by a permutation test
-(``compare``). Nothing here knows an item's text: the items pass numbers and labels.
+reference value (``side``), or two samples of per-seed values compared by their difference's t
+interval and a permutation test (``compare``, ``compare_rule``). Nothing here knows an item's text: the items pass numbers and labels.
 
 Verdict words: ``agrees`` / ``disagrees`` (the data decide it, by the rule; ``agrees in part`` /
 ``disagrees in part``: the part of a claim the data decide goes that way, the rest was not measured or
@@ -115,29 +115,27 @@ def side(low: float, high: float, ref: float) -> int:
     return 1 if low > ref else -1 if high < ref else 0
 
 
-#: how every comparison of per-seed values is read (C1, C3, C6), said in each rule that uses it
-COMPARE_RULE = ("the 95% t interval of the difference (paired by seed where the runs pair, else Welch's) decides, "
-                f"and the exact permutation test must agree (p < {ALPHA}) where it can: its smallest p is 2 / 2^n "
-                "for n pairs and 2 / C(n + m, n) for n and m seeds (0.25 at 3 pairs, 0.10 at 3 vs 3), so at so few "
-                "seeds the interval decides alone")
+def compare_rule(paired: bool) -> str:
+    """How :func:`compare` reads a comparison (``paired``: by seed, else two independent groups), said
+    in each verdict's rule."""
+    how, floor = (("seed-paired", "2 / 2^n for n pairs (0.25 at 3)") if paired else
+                  ("Welch's", "2 / C(n + m, n) for n and m seeds (0.10 at 3 vs 3)"))
+    return (f"the 95% t interval of the difference ({how}) decides, and the permutation test (exact up to "
+            f"9,999 arrangements) must agree (p < {ALPHA}) where it can: its smallest p is {floor}, more with "
+            "ties, so at so few seeds the interval decides alone")
 
 
 def decided(low: float, high: float, p: float, smallest_p: float) -> int:
-    """+1 / -1 where a difference is above / below 0 by COMPARE_RULE (its 95% t interval [low, high],
-    its permutation ``p``, the smallest p that test can give at these seeds), 0 where it cannot tell."""
+    """+1 / -1 where a difference is above / below 0 by :func:`compare_rule` (its 95% t interval [low,
+    high], its permutation ``p``, the smallest p that test could give over these values), 0 where not."""
     if smallest_p < ALPHA and not p < ALPHA:
-        return 0   # the exact test could have decided and did not
+        return 0   # the test could have decided and did not
     return side(low, high, 0.0)
-
-
-def paired_sign(low: float, high: float, p: float, pairs: int) -> int:
-    """:func:`decided` for a seed-paired difference over ``pairs`` pairs (0 below two pairs)."""
-    return decided(low, high, p, 2.0 / 2 ** pairs) if pairs >= 2 else 0
 
 
 @dataclass
 class Comparison:
-    """Two samples of per-seed values compared by COMPARE_RULE: ``sign`` +1 (the second's mean above
+    """Two samples of per-seed values compared by :func:`compare_rule`: ``sign`` +1 (the second's mean above
     the first's), -1 (below), 0 (cannot tell); the difference's 95% t interval; the permutation p."""
     sign: int
     point: float
@@ -150,25 +148,25 @@ class Comparison:
 
 
 def compare(a, b, paired: bool = False) -> Comparison:
-    """``b`` against ``a`` (per-seed values) by COMPARE_RULE; ``paired``: ``a[i]`` and ``b[i]`` are one
-    seed's (pairs with a NaN dropped), else Welch's interval and an unpaired permutation test."""
-    from math import comb
+    """``b`` against ``a`` (per-seed values) by :func:`compare_rule`; ``paired``: ``a[i]`` and ``b[i]``
+    are one seed's (pairs with a NaN dropped), else Welch's interval and an unpaired permutation test."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     nan = float("nan")
-    if paired and len(a) == len(b):
+    if paired:
+        if len(a) != len(b):
+            raise ValueError(f"paired samples need as many values each, not {len(a)} and {len(b)}")
         keep = ~(np.isnan(a) | np.isnan(b))
         a, b = a[keep], b[keep]
         if len(a) < 2:
             return Comparison(0, nan, nan, nan, nan)
-        p = stats.permutation_p(a, b, paired=True)
         point, low, high = stats.interval(b - a, "mean", method="t")
-        return Comparison(paired_sign(low, high, p, len(a)), point, low, high, p)
-    a, b = a[~np.isnan(a)], b[~np.isnan(b)]
-    if len(a) < 2 or len(b) < 2:
-        return Comparison(0, nan, nan, nan, nan)
-    p = stats.permutation_p(a, b, paired=False)
-    point, low, high = stats.difference_interval(a, b, "mean", method="t")
-    return Comparison(decided(low, high, p, 2.0 / comb(len(a) + len(b), len(a))), point, low, high, p)
+    else:
+        a, b = a[~np.isnan(a)], b[~np.isnan(b)]
+        if len(a) < 2 or len(b) < 2:
+            return Comparison(0, nan, nan, nan, nan)
+        point, low, high = stats.difference_interval(a, b, "mean", method="t")
+    p, smallest = stats.permutation_p(a, b, paired=paired, floor=True)
+    return Comparison(decided(low, high, p, smallest), point, low, high, p)
 
 
 def paired_by_seed(a, b, value: str = "auc") -> tuple[np.ndarray, np.ndarray]:

@@ -300,14 +300,17 @@ def auroc(positive, negative) -> float:
     return float(u / (pos.size * neg.size))
 
 
-def permutation_p(a, b, paired: bool = True, reps: int = 9999, seed: int = 0) -> float:
+def permutation_p(a, b, paired: bool = True, reps: int = 9999, seed: int = 0, floor: bool = False):
     """Two-sided p-value of "``a`` and ``b`` have the same mean" by a permutation test
     (``scipy.stats.permutation_test``, statistic mean(b) - mean(a), ``random_state=seed``).
     ``paired=True``: ``a[i]`` and ``b[i]`` are one seed's two runs, and a permutation swaps them
     within seeds (``permutation_type="samples"``; 2**n arrangements, enumerated exactly up to
     ``reps``); pairs with a NaN are dropped. ``paired=False``: the pooled values are relabelled
     (``"independent"``). NaN with fewer than two pairs (or values per side). With n seeds the
-    smallest paired p-value is 2 / 2**n (0.25 at 3 seeds, 0.0625 at 5)."""
+    smallest paired p-value is 2 / 2**n (0.25 at 3 seeds, 0.0625 at 5); ties raise it (a seed whose
+    two values are equal changes nothing when swapped). ``floor=True``: ``(p, smallest)``, where
+    ``smallest`` is the least p this test could give over these values in any arrangement, read off
+    its own null distribution (the share of arrangements at either extreme, doubled)."""
     from scipy.stats import permutation_test
 
     if paired:
@@ -323,10 +326,16 @@ def permutation_p(a, b, paired: bool = True, reps: int = 9999, seed: int = 0) ->
         if x.size < 2 or y.size < 2:
             return float("nan")
     if np.all(np.concatenate([x, y]) == x[0]):
-        return 1.0
+        return (1.0, 1.0) if floor else 1.0
 
     def statistic(u, v, axis):
         return np.mean(v, axis=axis) - np.mean(u, axis=axis)
     res = permutation_test((x, y), statistic, permutation_type="samples" if paired else "independent",
                            vectorized=True, n_resamples=int(reps), alternative="two-sided", random_state=seed)
-    return float(min(1.0, res.pvalue))
+    p = float(min(1.0, res.pvalue))
+    if not floor:
+        return p
+    null = np.asarray(res.null_distribution, dtype=float)
+    tol = 1e-12 * max(1.0, float(np.abs(null).max()))   # ties of the statistic up to rounding
+    extreme = min(int((null >= null.max() - tol).sum()), int((null <= null.min() + tol).sum()))
+    return p, float(min(1.0, 2.0 * extreme / null.size))

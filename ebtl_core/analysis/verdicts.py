@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import COMPARE_RULE, Verdict, combine, compare, fmt, p_text, paired_by_seed, side
+from ebtl_core.analysis.claims import Verdict, combine, compare, compare_rule, fmt, p_text, paired_by_seed, side
 from ebtl_core.analysis.figures import method_name
 
 INTERVALS = "t"
@@ -55,7 +55,7 @@ def mountain(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
     return Verdict("C3", "; ".join(parts) + ".", combine(words),
                    "per line (teacher, decay), over q >= 0: agrees where the highest mean AUC is at an inner q and "
                    "the largest q's AUC is below it; disagrees where the highest mean is at the smallest or the "
-                   f"largest q; inconclusive otherwise. A comparison: {COMPARE_RULE}")
+                   f"largest q; inconclusive otherwise. A comparison: {compare_rule(False)}")
 
 
 def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
@@ -77,7 +77,7 @@ def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
                          f"permutation {p_text(c.p)}, {pairs} seeds" + (" (the best of several cells: chosen on these seeds, so "
                                                            "biased upwards)" if n_cells > 1 else "") + ".",
                    word, f"agrees where EBTL's AUC is above no transfer's, disagrees where below, inconclusive otherwise: "
-                         f"{COMPARE_RULE}")
+                         f"{compare_rule(True)}")
 
 
 def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
@@ -97,7 +97,7 @@ def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
     return Verdict("C3", "; ".join(parts) + ".", combine(words),
                    "per line: agrees where the largest q's correct-guidance rate (teacher actions in familiar states / "
                    "teacher actions) is above the smallest q's; disagrees where it is below; inconclusive otherwise. "
-                   f"A comparison: {COMPARE_RULE}")
+                   f"A comparison: {compare_rule(False)}")
 
 
 def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list[str]) -> Verdict | None:
@@ -123,7 +123,7 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
     return Verdict("C1", "; ".join(parts) + ".", combine(words),
                    "per teacher: agrees where EBTL's best configuration has a higher AUC than the best other "
                    "configuration; disagrees where it is lower; inconclusive otherwise. A comparison: "
-                   f"{COMPARE_RULE}")
+                   f"{compare_rule(False)}")
 
 
 #: the AUROC of a separation worth the name (Hosmer & Lemeshow, Applied Logistic Regression, 2000:
@@ -171,13 +171,13 @@ def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
         regularised = g["regularised"].astype(bool)
         for _, plain in g[~regularised].groupby("teacher"):
             for _, energy in g[regularised].groupby("teacher"):
-                point, low, high = stats.difference_interval(plain["auc"], energy["auc"], "mean", method=INTERVALS)
-                sign = side(low, high, 0.0)
+                c = compare(plain["auc"], energy["auc"])
+                sign = c.sign
                 if key.get("method") in OURS:
                     ours.append("agrees" if sign > 0 else "disagrees" if sign < 0 else "inconclusive")
                 else:   # a baseline it hurts is not helped either
                     theirs.append("disagrees" if sign > 0 else "agrees" if sign < 0 else "inconclusive")
-                parts.append(f"{_line_name(key)}: {fmt(point, low, high)}")
+                parts.append(f"{_line_name(key)}: {c.text()}")
     if not parts:
         return None
     if not ours:
@@ -188,10 +188,11 @@ def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
             word = "agrees in part"
     note = "" if theirs else " No baseline ran with both kinds of teacher here, so the claim's \"not the baselines\" is untested."
     return Verdict("C4", "AUC with the energy teacher minus with the plain one, 95% Welch t: " + "; ".join(parts) + "." + note,
-                   word, "each difference interval is a part: an EBTL configuration's agrees above 0 (helped) and "
-                         "disagrees below; a baseline's agrees below 0 (not helped) and disagrees above; holding 0 is "
-                         "inconclusive; the parts combine as every verdict's (agrees in part where no baseline was "
-                         "measured); not tested without an EBTL configuration paired across the two kinds of teacher")
+                   word, "each difference is a part: an EBTL configuration's agrees above 0 (helped) and disagrees "
+                         "below; a baseline's agrees below 0 (not helped) and disagrees above; inconclusive where the "
+                         "comparison cannot tell; the parts combine as every verdict's (agrees in part where no baseline "
+                         "was measured); not tested without an EBTL configuration paired across the two kinds of "
+                         f"teacher. A comparison: {compare_rule(False)}")
 
 
 def margins(tests: pd.DataFrame, group_aurocs: dict[str, list[float]]) -> Verdict:
@@ -227,7 +228,7 @@ def _horizon_text(ran: float, horizon: float) -> str:
 def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
     """C6: per setup (and teacher), EBTL's best configuration (by AUC, then judged by AUC and by final
     value: one q per setup, as the paper sets one) against the best baseline by each value (EBTL-auto
-    is no baseline): their seed-paired difference by ``claims.COMPARE_RULE`` (at the issue's 3 seeds the
+    is no baseline): their seed-paired difference by ``claims.compare_rule(True)`` (at the issue's 3 seeds the
     permutation test cannot decide, 3 pairs give p >= 0.25, so the t interval does). ``setups``:
     "setup, teacher NAME" -> configuration label -> (method, per-run values with ``seed``, ``auc``,
     ``final``, rows); ``where``: the same names -> {"room", "setup", "ran", "horizon"} (steps run, the
@@ -252,14 +253,13 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
                 measured.add((at["room"], at["setup"]))
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
-            point, low, high = _mean_ci(b - a) if len(a) >= 2 else (float("nan"),) * 3
-            above = compare(a, b, paired=True).sign
-            words.append("agrees" if above > 0 else "disagrees" if above < 0 else "inconclusive")
+            c = compare(a, b, paired=True)
+            words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
             short |= bool(missing or reduced)
             parts.append(f"{name}: {what} {mine} {means[0]} minus the best baseline's ({best_theirs}) "
-                         f"{means[1]}, same seed, {fmt(point, low, high)} ({len(a)} pairs"
+                         f"{means[1]}, same seed, {c.text()} ({len(a)} pairs"
                          + (f"; EBTL's best of {len(ours)} configurations by AUC" if len(ours) > 1 else "")
                          + (f"; the best of {len(theirs)} baseline configurations" if len(theirs) > 1 else "")
                          + (f"; no {', '.join(method_name(m) for m in missing)} runs here" if missing else "")
@@ -273,7 +273,7 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
     return Verdict("C6", "; ".join(parts) + f". {len(measured)} of the paper's six setups measured here.", word,
                    "per setup, for the AUC and for the final value: agrees where EBTL's best configuration (the "
                    "highest mean AUC, judged by both values) is above the best baseline, disagrees where below, "
-                   f"inconclusive where the rule cannot tell or fewer than two seeds pair ({COMPARE_RULE}); "
+                   f"inconclusive where the rule cannot tell or fewer than two seeds pair ({compare_rule(True)}); "
                    "'agrees in part' where every measured part agrees but fewer than the "
                    "paper's six setups were measured, a baseline is missing, or the runs stop before the paper's "
                    "horizon. Each best is the highest mean over its own seeds, chosen on the seeds it is then "
@@ -310,13 +310,13 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
                 words.append("not tested")
                 continue
             pooled = [a for c in recipes for a in c["aurocs"]]
-            point, low, high = stats.difference_interval(pooled, lay["aurocs"], method=INTERVALS)
-            where = side(low, high, 0.0)
+            c = compare(pooled, lay["aurocs"])
+            where = c.sign
             words.append("agrees" if where < 0 else "disagrees" if where > 0 else "inconclusive")
             shifted = [c["familiar_shift"] for c in (lay, *recipes)]
             if all(v == v for v in shifted):   # every column has its familiar and source histograms
                 words.append("agrees" if all(shifted[0] < v for v in shifted[1:]) else "disagrees")
-            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(point, low, high)} (Welch 95% t); "
+            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {c.text()} (Welch 95% t); "
                          f"familiar states' phi {lay['familiar_shift']:+.2f} source SDs from the source's mean against "
                          + ", ".join(f"{c['setup']} {c['familiar_shift']:+.2f}" for c in recipes))
         kls: dict[tuple, list[float]] = {}   # (shift, setup) -> its teachers' KLs, averaged per setup
@@ -342,8 +342,9 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
                    "separation, weaker than the paper's 'clearly bimodal'; below it disagrees, holding it inconclusive); "
                    "the layout shift "
                    "(the paper: familiar states score lower and the boundary blurs): agrees where its AUROC is below "
-                   "the same room and kind of teacher's recipe shifts (the Welch 95% t interval of the difference "
-                   "below 0; above disagrees, holding 0 inconclusive) and where its familiar states' mean phi, in "
+                   "the same room and kind of teacher's recipe shifts (the difference below 0, read as every "
+                   "comparison: Welch's 95% t interval, the permutation test agreeing where it can; above "
+                   "disagrees, neither inconclusive) and where its familiar states' mean phi, in "
                    "source SDs from the source's mean, is below each recipe shift's (point estimates); the trend "
                    "agrees where KL(source || target) rises strictly from the smallest shift to the largest within a "
                    "room and kind of teacher (one point estimate per setup, no interval; the setups' horizons and the "
