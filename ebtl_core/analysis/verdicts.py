@@ -316,7 +316,8 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
             shifted = [c["familiar_shift"] for c in (lay, *recipes)]
             if all(v == v for v in shifted):   # every column has its familiar and source histograms
                 words.append("agrees" if all(shifted[0] < v for v in shifted[1:]) else "disagrees")
-            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {c.text()} (Welch 95% t); "
+            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(c.point, c.low, c.high)} (Welch 95% t), "
+                         f"{p_text(c.p)}; "
                          f"familiar states' phi {lay['familiar_shift']:+.2f} source SDs from the source's mean against "
                          + ", ".join(f"{c['setup']} {c['familiar_shift']:+.2f}" for c in recipes))
         kls: dict[tuple, list[float]] = {}   # (shift, setup) -> its teachers' KLs, averaged per setup
