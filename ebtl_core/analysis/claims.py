@@ -115,6 +115,12 @@ def side(low: float, high: float, ref: float) -> int:
     return 1 if low > ref else -1 if high < ref else 0
 
 
+def verdict_word(sign: int) -> str:
+    """The verdict of one decided part: +1 agrees, -1 disagrees, 0 inconclusive (negate ``sign``
+    where the claim is that a difference lies below 0)."""
+    return "agrees" if sign > 0 else "disagrees" if sign < 0 else "inconclusive"
+
+
 def compare_rule(paired: bool) -> str:
     """How :func:`compare` reads a comparison (``paired``: by seed, else two independent groups), said
     in each verdict's rule."""

@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 
 from ebtl_core.analysis import stats
-from ebtl_core.analysis.claims import Verdict, combine, compare, compare_rule, fmt, p_text, paired_by_seed, side
+from ebtl_core.analysis.claims import (Verdict, combine, compare, compare_rule, fmt, p_text, paired_by_seed, side,
+                                      verdict_word)
 from ebtl_core.analysis.figures import method_name
 
 INTERVALS = "t"
@@ -70,13 +71,12 @@ def beats_none(grid: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
     g = cells[np.logical_and.reduce([cells[k].eq(v) if v == v else cells[k].isna() for k, v in zip(keys, best)])]
     c = compare(g["none_auc"], g["auc"], paired=True)   # rows are one seed's cell and its no-transfer run
     pairs = int((g["auc"] - g["none_auc"]).notna().sum())
-    word = "agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive"
     n_cells = len(means)
     return Verdict("C1 (vs no transfer)", f"the best of {n_cells} cell{'s' * (n_cells > 1)} ({_line_name(dict(zip(keys, best)))}): "
                          f"AUC minus the same seed's no-transfer AUC {fmt(c.point, c.low, c.high)} (95% t), paired "
                          f"permutation {p_text(c.p)}, {pairs} seeds" + (" (the best of several cells: chosen on these seeds, so "
                                                            "biased upwards)" if n_cells > 1 else "") + ".",
-                   word, f"agrees where EBTL's AUC is above no transfer's, disagrees where below, inconclusive otherwise: "
+                   verdict_word(c.sign), f"agrees where EBTL's AUC is above no transfer's, disagrees where below, inconclusive otherwise: "
                          f"{compare_rule(True)}")
 
 
@@ -89,7 +89,7 @@ def correct_guidance(t: pd.DataFrame, line_keys: list[str]) -> Verdict | None:
             continue
         lo, hi = g.loc[g["q"] == qs[0], "correct_rate"], g.loc[g["q"] == qs[-1], "correct_rate"]
         c = compare(lo, hi)
-        words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
+        words.append(verdict_word(c.sign))
         parts.append(f"{_line_name(key)}: correct-guidance rate {lo.mean():.3f} at q = {qs[0]:g} -> {hi.mean():.3f} at "
                      f"q = {qs[-1]:g} (difference {c.text()})")
     if not words:
@@ -113,7 +113,7 @@ def most_efficient(per_teacher: dict[str, pd.DataFrame], label, group_keys: list
         best_ours = max(ours.values(), key=lambda c: c["auc"].mean())
         best_theirs = max(theirs.values(), key=lambda c: c["auc"].mean())
         c = compare(best_theirs["auc"], best_ours["auc"])
-        words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
+        words.append(verdict_word(c.sign))
         parts.append(f"{name}: best EBTL "
                      f"({label(best_ours)}) AUC {best_ours['auc'].mean():.3f} vs best other ({label(best_theirs)}) "
                      f"{best_theirs['auc'].mean():.3f} (difference {c.text()}; {len(best_ours)} / {len(best_theirs)} seeds"
@@ -135,8 +135,7 @@ CLEAR_AUROC = 0.7
 def separation_word(low: float, high: float) -> str:
     """C2's word for one 95% interval of AUROCs, against ``CLEAR_AUROC`` as every rule here reads an
     interval against its reference: above agrees, below disagrees, holding it (or no interval) inconclusive."""
-    where = side(low, high, CLEAR_AUROC)   # 0 without an interval (NaN bounds)
-    return "agrees" if where > 0 else "disagrees" if where < 0 else "inconclusive"
+    return verdict_word(side(low, high, CLEAR_AUROC))   # 0 without an interval (NaN bounds): inconclusive
 
 
 SEPARATION_RULE = (f"agrees where the 95% t interval of the AUROC (familiar vs unfamiliar; 0.5 = no separation) lies "
@@ -172,11 +171,10 @@ def regularisation(t: pd.DataFrame, keys: list[str]) -> Verdict | None:
         for _, plain in g[~regularised].groupby("teacher"):
             for _, energy in g[regularised].groupby("teacher"):
                 c = compare(plain["auc"], energy["auc"])
-                sign = c.sign
                 if key.get("method") in OURS:
-                    ours.append("agrees" if sign > 0 else "disagrees" if sign < 0 else "inconclusive")
+                    ours.append(verdict_word(c.sign))
                 else:   # a baseline it hurts is not helped either
-                    theirs.append("disagrees" if sign > 0 else "agrees" if sign < 0 else "inconclusive")
+                    theirs.append(verdict_word(-c.sign))
                 parts.append(f"{_line_name(key)}: {c.text()}")
     if not parts:
         return None
@@ -253,13 +251,13 @@ def outperforms_everywhere(setups: dict[str, dict], where: dict[str, dict] | Non
                 measured.add((at["room"], at["setup"]))
             best_theirs = max(theirs, key=lambda k: theirs[k][1][value].mean())
             a, b = paired_by_seed(theirs[best_theirs][1], ours[mine][1], value)
-            c = compare(a, b, paired=True)
-            words.append("agrees" if c.sign > 0 else "disagrees" if c.sign < 0 else "inconclusive")
+            diff = compare(a, b, paired=True)
+            words.append(verdict_word(diff.sign))
             means = (f"{b.mean():.2f}", f"{a.mean():.2f}") if len(a) else ("–", "–")
             missing = [m for m in BASELINES if m not in {c[0] for c in theirs.values()}]
             short |= bool(missing or reduced)
             parts.append(f"{name}: {what} {mine} {means[0]} minus the best baseline's ({best_theirs}) "
-                         f"{means[1]}, same seed, {c.text()} ({len(a)} pairs"
+                         f"{means[1]}, same seed, {diff.text()} ({len(a)} pairs"
                          + (f"; EBTL's best of {len(ours)} configurations by AUC" if len(ours) > 1 else "")
                          + (f"; the best of {len(theirs)} baseline configurations" if len(theirs) > 1 else "")
                          + (f"; no {', '.join(method_name(m) for m in missing)} runs here" if missing else "")
@@ -310,14 +308,13 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
                 words.append("not tested")
                 continue
             pooled = [a for c in recipes for a in c["aurocs"]]
-            c = compare(pooled, lay["aurocs"])
-            where = c.sign
-            words.append("agrees" if where < 0 else "disagrees" if where > 0 else "inconclusive")
+            blur = compare(pooled, lay["aurocs"])
+            words.append(verdict_word(-blur.sign))   # the claim: the layout shift's AUROC is the lower
             shifted = [c["familiar_shift"] for c in (lay, *recipes)]
             if all(v == v for v in shifted):   # every column has its familiar and source histograms
                 words.append("agrees" if all(shifted[0] < v for v in shifted[1:]) else "disagrees")
-            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(c.point, c.low, c.high)} (Welch 95% t), "
-                         f"{p_text(c.p)}; "
+            parts.append(f"{kind}, {lay['setup']}: AUROC minus the recipe shifts' {fmt(blur.point, blur.low, blur.high)} (Welch 95% t), "
+                         f"{p_text(blur.p)}; "
                          f"familiar states' phi {lay['familiar_shift']:+.2f} source SDs from the source's mean against "
                          + ", ".join(f"{c['setup']} {c['familiar_shift']:+.2f}" for c in recipes))
         kls: dict[tuple, list[float]] = {}   # (shift, setup) -> its teachers' KLs, averaged per setup
