@@ -55,7 +55,7 @@ def item_tables(store, transfers: pd.DataFrame, teachers: pd.DataFrame, cmd) -> 
         ev = store.evaluations(t["id"])
         last = ev.sort_values("step").iloc[-1] if not ev.empty else None
         rows_t.append({"teacher": t["name"], "env": t["env"], "seed": t["seed"], "training steps": f"{int(t['total_steps']):,}",
-                       "final checkpoint step": int(ck["step"].max()) if not ck.empty else "–",
+                       "final checkpoint step": f"{int(ck['step'].max()):,}" if not ck.empty else "–",
                        "final eval return": f"{last['mean_return']:.3f}" if last is not None else "–",
                        "energy-regularised": bool(flat_config(t["recipe_text"]).get("energy.regularize"))})
     body = "**Teachers**\n\n" + (_table(rows_t, list(rows_t[0])) if rows_t else "none\n")
