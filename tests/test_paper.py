@@ -271,6 +271,46 @@ def test_report_pools_students_of_teachers_that_differ_only_in_their_seed(tmp_pa
     assert ebtl[True] == [("t-ts0 (teacher seeds 0, 1)", 2)]
 
 
+def test_energy_verdict_pools_teachers_that_differ_only_in_their_seed(tmp_path):
+    """With --pool-teacher-seeds each teacher keeps its own panel (its phi scale is its own), but C2's
+    verdict reads the students of teachers that differ only in their seed as one group: one student
+    per teacher is then an interval over teacher seeds, not a row of single values."""
+    import numpy as np
+    import pandas as pd
+    from ebtl_core.analysis.paper import item_energy
+
+    rng = np.random.default_rng(0)
+
+    class Store:   # two teachers (ids 1, 2), one AA student each (10, 11); phi ranks familiar states higher
+        def get_run(self, run_id):
+            return {"id": run_id, "name": f"t-ts{run_id - 1}", "recipe_text": "energy: {regularize: true}\n"}
+
+        def steps(self, run_id, columns):
+            fam = np.arange(400) % 2 == 0
+            return pd.DataFrame({"global_step": np.arange(400), "familiar": fam,
+                                 "phi": np.where(fam, 12.0, 8.0) + rng.normal(0, 0.5 + 0.1 * run_id, 400)})
+
+        def metrics(self, run_id, name):
+            return pd.DataFrame({"step": [], "value": []})
+
+        def energy_scores(self, teacher_id):
+            return rng.normal(12.0, 0.5, 200)
+
+        def ood_scores(self, teacher_id):
+            return pd.DataFrame({"phi": [], "familiar": []})
+
+    runs = pd.DataFrame([{"id": 10 + i, "name": f"aa-ts{i}", "env": "e", "method": "aa", "teacher_run_id": 1 + i,
+                          "current_step": 400} for i in (0, 1)])
+    pooled = {1: (1, "t-ts0 (teacher seeds 0, 1)"), 2: (1, "t-ts0 (teacher seeds 0, 1)")}
+    apart = item_energy(Store(), runs, "e", tmp_path / "a", lambda a: "ebtl", "minigrid")
+    together = item_energy(Store(), runs, "e", tmp_path / "b", lambda a: "ebtl", "minigrid", pooled)
+    assert apart.verdicts[0].verdict == "inconclusive" and apart.verdicts[0].measured.count("(1 student") == 2
+    assert together.verdicts[0].verdict == "agrees"
+    assert "teacher t-ts0 (teacher seeds 0, 1): AUROC" in together.verdicts[0].measured
+    assert "(2 student run(s)' states)" in together.verdicts[0].measured
+    assert len(together.rows) == len(apart.rows) == 2   # the table and the panels stay per teacher
+
+
 def _cells_per_row(page: str) -> list[tuple[int, list[int]]]:
     """Per HTML table: its header cell count and each body row's cell count (html.parser)."""
     from html.parser import HTMLParser

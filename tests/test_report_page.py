@@ -114,3 +114,20 @@ def test_page_in_a_headless_browser(report, tmp_path):
         finally:
             browser.close()
     assert not problems, problems
+
+
+def test_a_figure_title_stays_above_its_panels_titles(tmp_path):
+    """``_save`` lays panels out below the figure's title: tight_layout alone packs the top row's
+    (two-line) titles into the title's band on a tall figure of many panels."""
+    from ebtl_core.analysis.figures import _panels, _save
+    fig, axes = _panels(18, 5.2, 3.8)
+    for i, ax in enumerate(axes):
+        ax.plot([0, 1], [0, i])
+        ax.set_title(f"a long teacher name number {i}\n(energy-regularised teacher), 1 runs", fontsize=8)
+    fig.suptitle("target: energy scores under each teacher", fontsize=9)
+    _save(fig, tmp_path, "many")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    renderer = FigureCanvasAgg(fig).get_renderer()   # _save closed the figure: measure on a fresh canvas
+    title = fig._suptitle.get_window_extent(renderer)
+    tops = [ax.title.get_window_extent(renderer) for ax in axes[:3]]
+    assert all(box.y1 <= title.y0 for box in tops), (title, tops)

@@ -82,6 +82,10 @@ def _save(fig, out_dir: Path, stem: str) -> Path:
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
+    title = getattr(fig, "_suptitle", None)
+    if title is not None and title.get_text():   # tight_layout leaves the figure's title out: panels below it
+        box = title.get_window_extent(fig.canvas.get_renderer())
+        fig.tight_layout(rect=(0, 0, 1, box.y0 / fig.bbox.height - 0.004))
     png = out_dir / f"{stem}.png"
     fig.savefig(png, dpi=130, metadata={"Software": None}, bbox_inches="tight")   # no timestamps or versions:
     fig.savefig(out_dir / f"{stem}.pdf", metadata={"CreationDate": None, "Creator": None},   # same runs, same bytes

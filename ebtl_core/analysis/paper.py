@@ -390,11 +390,14 @@ def item_curves(store, table, runs, env, out_dir, cmd, family: str) -> Section:
     return sec
 
 
-def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Section:
+def item_energy(store, runs, env, out_dir, cmd, family: str | None = None,
+                pooled: dict[int, tuple[int, str]] | None = None) -> Section:
     """One panel per teacher: its training-state scores (source) beside the target states its
     students visited, familiar and unfamiliar; per teacher, how well phi separates the two (AUROC
     over each student run's states, and over the teacher's labelled random-policy OOD set) and the
-    source-target divergences."""
+    source-target divergences. ``pooled`` (``_pooled_teachers``, with ``--pool-teacher-seeds``):
+    the verdict reads the students of teachers that differ only in their seed as one group (a
+    teacher's own scores set its phi scale, so the panels and rows stay per teacher)."""
     sec = Section("energy", f"Energy-score distributions, source vs target — {env}",
                   family_record(family).paper_figures.get("energy", "Fig. 3c/4c, 6"), command=cmd(["report", "energy"]))
     chosen = runs[(runs["env"] == env) & runs["teacher_run_id"].notna()]
@@ -475,8 +478,10 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None) -> Se
                      "KL(source || familiar)": "–" if d_fam is None else f"{d_fam['kullback_leibler']:.3f}",
                      "KL(source || unfamiliar)": "–" if d_unf is None else f"{d_unf['kullback_leibler']:.3f}",
                      "states": f"{len(phi):,}"})
-    sec.verdicts = [v for v in (verdicts.separates({f"teacher {flags[tid][0]}": teachers[tid]["auroc"] for tid in order},
-                                                   "student run(s)' states"),) if v]
+    groups: dict[str, list[float]] = {}
+    for tid in order:
+        groups.setdefault(f"teacher {pooled[tid][1] if pooled else flags[tid][0]}", []).extend(teachers[tid]["auroc"])
+    sec.verdicts = [v for v in (verdicts.separates(groups, "student run(s)' states"),) if v]
     fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
     fig.tight_layout()
     sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
@@ -741,7 +746,8 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     """Every paper item the selected runs can fill (per target env), in the paper's order; first, with
     ``pictures`` (env label, RGB array), the environments (Fig. 2), and with ``networks``
     (``render.network_layers``) the networks (appendix Fig. 8).
-    ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items stay per teacher run).
+    ``pool_teacher_seeds``: see ``run_table`` (the energy and heatmap items' panels stay per teacher
+    run; the energy verdict pools).
     ``on_progress``: told what is being read or drawn next (a 10-seed Locked Room report takes minutes).
     ``db``: the database URL the items' commands name (``--db``). Each section's ``runs`` name every
     run with its id and recipe hash."""
@@ -758,6 +764,8 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
     if not transfers.empty:
         say(f"evaluations and guidance counts of {len(transfers)} transfer runs")
     table = run_table(store, transfers, pool_teacher_seeds) if not transfers.empty else pd.DataFrame()
+    pooled = (_pooled_teachers(store, {int(t) for t in transfers["teacher_run_id"].dropna()})
+              if pool_teacher_seeds and not transfers.empty else None)
     sections: list[Section] = [item_envs(pictures, figs)] if pictures is not None else []
     if networks is not None:
         sections.append(item_networks(networks, figs, _cmd(["report", "paper", *study_args, "--out", "OUT",
@@ -776,7 +784,7 @@ def build_report(store, runs: pd.DataFrame, out: Path, study_args: list[str],
         say(f"{env}: evaluation curves of {n} runs")
         sections.append(item_curves(store, table, transfers, env, figs, cmd, family))
         say(f"{env}: energy scores of every recorded step of {n} runs (the slow part)")
-        energy[env] = item_energy(store, transfers, env, figs, cmd, family)
+        energy[env] = item_energy(store, transfers, env, figs, cmd, family, pooled)
         sections.append(energy[env])
         if (table.loc[table["env"] == env, "method"] == auto_gate.AUTO).any():
             say(f"{env}: the threshold-free gate against the best fixed q")
