@@ -1,6 +1,7 @@
 """The report's verdicts follow from the data by their stated rules (ebtl_core/analysis/verdicts.py)."""
 import numpy as np
 import pandas as pd
+import pytest
 
 from ebtl_core.analysis import verdicts
 from ebtl_core.analysis.claims import markdown
@@ -49,7 +50,6 @@ def test_a_comparison_reads_the_t_interval_and_the_permutation_test_where_it_can
     a, b = [0.30, 0.31, 0.29, 0.33, 0.30, 0.32], [0.30, 0.36, 0.35, 0.37, 0.35, 0.39]
     assert compare(a, b, paired=True).sign == 1 == compare(a[1:], b[1:], paired=True).sign
     assert compare([0.1, 0.2], [0.1, 0.2, 0.3], paired=False).sign == 0
-    import pytest
     with pytest.raises(ValueError):
         compare([0.1, 0.2], [0.1, 0.2, 0.3], paired=True)
 

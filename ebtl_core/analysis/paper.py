@@ -483,7 +483,6 @@ def item_energy(store, runs, env, out_dir, cmd, family: str | None = None,
         groups.setdefault(f"teacher {pooled[tid][1] if pooled else flags[tid][0]}", []).extend(teachers[tid]["auroc"])
     sec.verdicts = [v for v in (verdicts.separates(groups, "student run(s)' states"),) if v]
     fig.suptitle(f"{env}: energy scores under each teacher", fontsize=9)
-    fig.tight_layout()
     sec.figures.append(_save(fig, out_dir, f"energy_{env}"))
     with_sep = [tid for tid in order if teachers[tid]["windows"]]
     if with_sep:
@@ -541,7 +540,6 @@ def _separation_figure(order, teachers, flags, env, out_dir) -> Path:
     fig.suptitle(f"{env}: can the energy tell familiar from unfamiliar states? (dotted: D = 2, AUROC = 0.5; "
                  f"dashed: AUROC = {verdicts.CLEAR_AUROC:g}, C2's bar)",
                  fontsize=9)
-    fig.tight_layout()
     return _save(fig, out_dir, f"separation_{env}")
 
 
