@@ -234,10 +234,20 @@ def test_c8_reads_the_late_slope_of_every_action_advising_and_ebtl_configuration
     assert v.verdict == "agrees" and "3 of the Ring Room's three setups" in v.measured and "SD across seeds" in v.measured
     assert verdicts.advising_falls(*full([6.0, 6.1, 6.2], [1.0, 3.0, 5.0])).verdict == "mixed"   # EBTL the wider
     assert verdicts.advising_falls(*full([2.0, 2.0], [4.0, 4.0])).verdict == "agrees in part"   # equal spreads tell nothing
+    # EBTL's SD a hair below AA's (0.160 vs 0.163 on the C8 page): the F test cannot tell them apart
+    v = verdicts.advising_falls(*full([1.0, 1.163, 1.326], [2.0, 2.16, 2.32]))
+    assert v.verdict == "agrees in part" and "F test p = 0.98" in v.measured
     setups, where = full([1.0, 3.0, 5.0], [6.0, 6.1, 6.2])
     short = {n: {**w, "ran": 8.75e6} for n, w in where.items()}
     v = verdicts.advising_falls(setups, short)
     assert v.verdict == "agrees in part" and "at 8.75M of the 35M-step schedule (25%)" in v.measured
+
+
+def test_spreads_differ_only_where_the_f_test_of_two_variances_says_so():
+    assert verdicts.spread_differs([6.0, 6.1, 6.2], [1.0, 3.0, 5.0]) == -1    # variance ratio 1/400: p = 0.005
+    assert verdicts.spread_differs([1.0, 3.0, 5.0], [6.0, 6.1, 6.2]) == 1
+    assert verdicts.spread_differs([1.0, 2.0, 3.0], [1.0, 3.0, 5.0]) == 0     # ratio 1/4 at 3 vs 3 seeds: p = 0.4
+    assert abs(verdicts._variance_p([1.0, 2.0, 3.0], [1.0, 3.0, 5.0]) - 0.4) < 1e-9   # F(2, 2): P(F < 1/4) = 0.2
 
 
 def test_parts_combine_into_one_verdict_word():

@@ -350,13 +350,34 @@ def bimodal_and_shift(columns: list[dict]) -> Verdict | None:
                    "'agrees in part' where every tested part agrees but no room has all three of the paper's setups")
 
 
+def _variance_p(a, b) -> float:
+    """The two-sided p of the F test that two samples' variances are equal (1 where neither varies)."""
+    from scipy.stats import f as f_dist
+    va, vb = float(np.var(a, ddof=1)), float(np.var(b, ddof=1))
+    if va == vb:
+        return 1.0
+    if vb == 0 or va == 0:
+        return 0.0
+    r = va / vb
+    one = f_dist.sf(r, len(a) - 1, len(b) - 1) if r > 1 else f_dist.cdf(r, len(a) - 1, len(b) - 1)
+    return float(min(1.0, 2 * one))
+
+
+def spread_differs(a, b, alpha: float = 0.05) -> int:
+    """-1 where sample ``a`` spreads less than ``b`` by the F test at ``alpha``, +1 where more, 0 otherwise."""
+    if _variance_p(a, b) >= alpha:
+        return 0
+    return -1 if np.var(a, ddof=1) < np.var(b, ddof=1) else 1
+
+
 def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None) -> Verdict | None:
     """C8: per Ring Room setup, the slope of action advising's and EBTL's headline key over the second
     half of what each run trained (per run, per million steps), per configuration (``setups``: name ->
     configuration label -> (method, slopes[, late values])): AA falls where its slopes' 95% t interval
     lies below 0; EBTL stays stable where no EBTL configuration's interval does (the report passes one:
     EBTL's configuration with the highest mean AUC, the one C6 judges). The spread of the late
-    values across seeds (the paper's "unstable" / "low variance") is compared by its point estimates.
+    values across seeds (the paper's "unstable" / "low variance") is compared by the F test of two
+    variances (``spread_differs``).
     ``where``: name -> {"room", "setup", "ran", "horizon"}. Untested without both methods."""
     parts, words, ring, short = [], [], set(), False
     for name, configs in setups.items():
@@ -369,19 +390,22 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
         reduced = _horizon_text(at["ran"], at["horizon"]) if at else ""
         short |= bool(reduced)
         stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci, _ in eb.values())
-        spread = {k: float(np.std(late[0], ddof=1)) for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
-        pairs = [(spread[e], spread[a]) for e in eb if e in spread for a in aa if a in spread]
+        lates = {k: late[0] for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
+        spread = {k: float(np.std(v, ddof=1)) for k, v in lates.items()}
+        pairs = [spread_differs(lates[e], lates[a]) for e in eb if e in lates for a in aa if a in lates]
         for label, (ci, _) in aa.items():
             falls = side(ci[1], ci[2], 0.0)
             words.append("agrees" if falls < 0 and stable else "disagrees" if falls > 0 or not stable else "inconclusive")
-        if pairs:   # EBTL's spread below every AA one's; equal spreads tell nothing
-            words.append("agrees" if all(e < a for e, a in pairs) else "disagrees" if any(e > a for e, a in pairs)
+        if pairs:   # EBTL's spread below every AA one's, each by the F test; spreads it cannot tell apart tell nothing
+            words.append("agrees" if all(d < 0 for d in pairs) else "disagrees" if any(d > 0 for d in pairs)
                          else "inconclusive")
         n = {k: len(v[1]) for k, v in configs.items() if k in aa or k in eb}
         parts.append(f"{name}: late slope per 1M steps over the second half of training"
                      + (f" ({reduced})" if reduced else "") + ", "
                      + ", ".join(f"{k} {fmt(*ci)} ({n[k]} runs)" for k, (ci, _) in {**aa, **eb}.items())
-                     + ("; late values' SD across seeds " + ", ".join(f"{k} {v:.3f}" for k, v in spread.items()) if spread else ""))
+                     + ("; late values' SD across seeds " + ", ".join(f"{k} {v:.3f}" for k, v in spread.items())
+                      + "".join(f" (EBTL vs {a}: F test p = {_variance_p(lates[e], lates[a]):.2f})"
+                                for e in eb if e in lates for a in aa if a in lates) if spread else ""))
     if not words:
         return None
     word = combine(words)
@@ -394,6 +418,7 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
                    "picks it); disagrees where action advising's lies above 0 or EBTL's below; inconclusive otherwise; "
                    "and the late values' spread across seeds (the SD of each run's mean over that half; 'unstable' vs "
                    "'low variance'): agrees where EBTL's is below every action-advising configuration's, disagrees "
-                   "where it is above one, inconclusive where they tie (point estimates: 3 seeds cannot test a "
-                   "variance ratio); 'agrees in part' where fewer than the three Ring Room setups were measured or "
+                   "where it is above one, each by the two-sided F test of two variances at p < 0.05 (it assumes "
+                   "normal values; at 3 vs 3 seeds it needs a variance ratio above 39), inconclusive where the test "
+                   "cannot tell them apart; 'agrees in part' where fewer than the three Ring Room setups were measured or "
                    "the runs stop before the paper's horizon; untested without both methods' runs")
