@@ -548,7 +548,8 @@ grids:
     c8 = c8[:c8.index("\n")]
     assert "Ring Room, Recipe 1→3" in c8 and "1 of the Ring Room's three setups measured here" in c8
     assert len(set(re.findall(r"EBTL q=(0\.[25]) ", c8))) == 1                              # EBTL's best q only
-    assert c8.count("Action advising") == c8.count("EBTL q=") == 2                        # its slope and its spread
+    assert c8.count("Action advising") == 3 and c8.count("EBTL q=") == 2   # its slope, its spread, the F test of the two
+    assert "F test p = " in c8
 
 
 @pytest.mark.slow
