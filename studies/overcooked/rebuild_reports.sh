@@ -23,6 +23,8 @@ PAGES=(
   "overcooked/simple_recipe_1to3_energy:$S/simple_recipe_1to3_quarter.yaml $S/simple_recipe_1to3_quarter_energy.yaml $S/simple_recipe_1to3_quarter_energy_gap.yaml"
   # C8 alone (the Ring quarter study's AA and EBTL runs, which the quarter page then finds trained)
   "overcooked/ring_recipe_1to3_c8:$S/ring_recipe_1to3_c8.yaml"
+  # the Ring Room's Recipe 1->3 with all six methods (C6 for a Ring setup), a page that fits one session
+  "overcooked/ring_recipe_1to3_quarter:$S/ring_recipe_1to3_quarter.yaml"
   # Figs. 6-7 and C6-C8 over the four setups at a quarter of the paper's horizons
   "overcooked/quarter:$QUARTER"
   "auto/overcooked_simple_1to3:studies/auto/overcooked_simple_1to3_auto.yaml $S/simple_recipe_1to3_quarter.yaml"
