@@ -392,20 +392,21 @@ def advising_falls(setups: dict[str, dict], where: dict[str, dict] | None = None
         stable = all(side(ci[1], ci[2], 0.0) >= 0 for ci, _ in eb.values())
         lates = {k: late[0] for k, (_, late) in {**aa, **eb}.items() if late and len(late[0]) >= 2}
         spread = {k: float(np.std(v, ddof=1)) for k, v in lates.items()}
-        pairs = [spread_differs(lates[e], lates[a]) for e in eb if e in lates for a in aa if a in lates]
+        pairs = [(e, a) for e in eb if e in lates for a in aa if a in lates]   # EBTL's spread against each AA one's
+        signs = [spread_differs(lates[e], lates[a]) for e, a in pairs]
         for label, (ci, _) in aa.items():
             falls = side(ci[1], ci[2], 0.0)
             words.append("agrees" if falls < 0 and stable else "disagrees" if falls > 0 or not stable else "inconclusive")
-        if pairs:   # EBTL's spread below every AA one's, each by the F test; spreads it cannot tell apart tell nothing
-            words.append("agrees" if all(d < 0 for d in pairs) else "disagrees" if any(d > 0 for d in pairs)
+        if signs:   # EBTL's spread below every AA one's, each by the F test; spreads it cannot tell apart tell nothing
+            words.append("agrees" if all(d < 0 for d in signs) else "disagrees" if any(d > 0 for d in signs)
                          else "inconclusive")
         n = {k: len(v[1]) for k, v in configs.items() if k in aa or k in eb}
         parts.append(f"{name}: late slope per 1M steps over the second half of training"
                      + (f" ({reduced})" if reduced else "") + ", "
                      + ", ".join(f"{k} {fmt(*ci)} ({n[k]} runs)" for k, (ci, _) in {**aa, **eb}.items())
                      + ("; late values' SD across seeds " + ", ".join(f"{k} {v:.3f}" for k, v in spread.items())
-                      + "".join(f" (EBTL vs {a}: F test p = {_variance_p(lates[e], lates[a]):.2f})"
-                                for e in eb if e in lates for a in aa if a in lates) if spread else ""))
+                      + "".join(f" (EBTL vs {a}: F test p = {_variance_p(lates[e], lates[a]):.2f})" for e, a in pairs)
+                      if spread else ""))
     if not words:
         return None
     word = combine(words)
