@@ -124,6 +124,20 @@ grids:
     assert setups < md.index("## Evaluation returns")
     assert "Simple Room, Recipe 1→3, 0.8K steps" in md and "AUC of correct_deliveries" in md   # its horizon named
     assert "(C6)" in md and "(C7)" in md
+    # the guidance each configuration got, from its step records: none for no transfer, a share for EBTL
+    head = next(line for line in md[setups:].splitlines() if line.startswith("| setup |"))
+    cells = [c.strip() for c in head.strip("|").split("|")]
+    guided, correct = cells.index("guided fraction [95% CI]"), cells.index("correct-guidance rate [95% CI]")
+    seen = set()
+    for line in md[setups:md.index("## Evaluation returns")].splitlines():
+        row = [c.strip() for c in line.strip("|").split("|")]
+        if len(row) == len(cells) and row[2] == "No transfer":
+            assert row[guided] == row[correct] == "–"
+            seen.add("none")
+        elif len(row) == len(cells) and row[2].startswith("EBTL q="):
+            assert 0 <= float(row[guided].split()[0]) <= 1 and re.match(r"[01]\.\d{3} \[", row[correct]), row
+            seen.add("ebtl")
+    assert seen == {"none", "ebtl"}
     layout = json.loads((out / "figures" / "setups.layout.json").read_text())
     assert layout == {"panels": 2, "rows": 2, "cols": 1}
     # the teacher's own curve of correct deliveries on its source task (did it plateau where it stopped?)

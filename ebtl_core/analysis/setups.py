@@ -60,6 +60,17 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, runs: pd.DataFrame
                                        str(c["teacher"])))
 
 
+#: the per-run guidance figures the setups table shows (``metrics.guidance``'s, from the step records)
+GUIDANCE = (("guided_fraction", "guided fraction"), ("correct_rate", "correct-guidance rate"))
+
+
+def _share(g: pd.DataFrame, column: str) -> str:
+    """A guidance share's mean over ``g``'s runs with its 95% interval, cut to [0, 1]; "–" where no run
+    was guided (no transfer, fine-tuning) or recorded no steps."""
+    values = g[column].dropna() if column in g else pd.Series(dtype=float)
+    return _fmt_ci(*stats.interval(values, "mean", method=INTERVALS, bounds=stats.SHARE)) if len(values) else "–"
+
+
 def _run_values(store, g: pd.DataFrame, key: str) -> pd.DataFrame:
     rows = [{"seed": r["seed"], **evalcurves.results(store, int(r["id"]), key)} for r in g.to_dict("records")]
     return pd.DataFrame(rows, columns=["seed", "auc", "final"]).dropna()   # a run that never recorded the key: no seed of it
@@ -143,6 +154,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
                    f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS, bounds=cut))}
             # the same seed's no-transfer run, same setting and budget
             row.update(paired_to_none(_run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None, vals))
+            row.update({f"{name} [95% CI]": _share(g, column) for column, name in GUIDANCE})
             row["seeds"] = len(vals)
             rows.append(row)
         name = f"{col['label']}, teacher {teacher}"
@@ -167,7 +179,9 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
     sec.body = (_table(rows, list(rows[0])) +
                 f"\nPer setup (target task) and teacher: the {ylabel} of each configuration's runs, its AUC (the mean "
                 "over training, trapezoids between evaluations) and final value with 95% t intervals over seeds, and "
-                "the AUC minus the same seed's no-transfer AUC with a paired permutation test. The energy panels are "
+                "the AUC minus the same seed's no-transfer AUC with a paired permutation test, and the guidance each "
+                "got from its step records: the share of its training steps the teacher acted in (guided fraction) "
+                "and the share of those in familiar states (correct-guidance rate). The energy panels are "
                 "the energy item's histograms (source: the teacher's kept training states; target: every recorded "
                 "step of the students, by the env's familiar label) and its KL estimator.\n")
     sec.runs = sorted(table.loc[table["env"].isin(envs), "name"])
