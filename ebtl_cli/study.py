@@ -73,6 +73,7 @@ class StudyProgress:
         self.task = self.progress.add_task(study.name, total=self.total_steps, runs="")
         self.plain = not sys.stderr.isatty()
         self.last_plain = 0.0
+        self.first: tuple[float, int] | None = None   # (time, env steps) at the first look: the rate is this process's
 
     def __enter__(self):
         self.progress.__enter__()
@@ -90,11 +91,23 @@ class StudyProgress:
         steps = sum(r["steps"] if r["status"] == "finished" else r["step"] for r in rows)
         runs = f"{done}/{len(rows)} runs finished, {len(flying)} in flight"
         self.progress.update(self.task, completed=steps, runs=runs)
-        if self.plain and time.time() - self.last_plain > 30:
-            self.last_plain = time.time()
+        now = time.time()
+        self.first = self.first or (now, steps)
+        if self.plain and now - self.last_plain > 30:
+            self.last_plain = now
             inflight = ", ".join(f"{r['item']} {r['step']:,}" for r in flying[:4])
             err_console.print(f"{self.study.name}: {runs}; {steps:,}/{self.total_steps:,} env steps"
-                              + (f"; {inflight}" if inflight else ""), highlight=False, soft_wrap=True)
+                              + self._left(now, steps) + (f"; {inflight}" if inflight else ""),
+                              highlight=False, soft_wrap=True)
+
+    def _left(self, now: float, steps: int) -> str:
+        """``; ~1h05m left at 7,700 env steps/s``: the rate since this process first looked (every
+        process on the study counted, a teacher's wait included), once a minute of it has passed."""
+        t0, s0 = self.first
+        if now - t0 < 60 or steps <= s0:
+            return ""
+        rate = (steps - s0) / (now - t0)
+        return f"; ~{duration((self.total_steps - steps) / rate)} left at {rate:,.0f} env steps/s"
 
 
 def _event_printer(kind: str, item, reason: str) -> None:

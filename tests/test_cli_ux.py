@@ -185,6 +185,21 @@ def test_study_progress_counts_claimed_runs_in_flight_and_keeps_its_line_whole(t
     assert len(line) > 80
 
 
+def test_study_progress_names_the_time_left_at_this_process_rate_after_a_minute(tmp_path):
+    """A piped progress line (a log) says how long the rest takes at the rate this process has seen: nothing
+    in its first minute or while no step was made."""
+    from ebtl_cli.study import StudyProgress
+    from ebtl_core.store import Store
+    from ebtl_core.studies import load_study
+    study = load_study(_study(tmp_path / "s.yaml", seeds="[0]"))
+    with Store.open(f"sqlite:///{tmp_path / 'p.db'}") as store:
+        bar = StudyProgress(study, store)
+        bar.first = (1000.0, 0)
+        assert bar._left(1030.0, 500) == "" and bar._left(1200.0, 0) == ""
+        half = bar.total_steps // 2
+        assert bar._left(1100.0, half) == f"; ~1m40s left at {half / 100:,.0f} env steps/s"
+
+
 @pytest.mark.parametrize("args, message", [
     (["teacher", "train", TEACHER, "--set", "ppo.lrr=1"], "unknown key 'ppo.lrr' (did you mean 'ppo.lr'?)"),
     (["teacher", "train", TEACHER, "--set", "trian.steps=1"], "unknown key 'trian' (did you mean 'train'?)"),
