@@ -65,8 +65,9 @@ GUIDANCE = (("guided_fraction", "guided fraction"), ("correct_rate", "correct-gu
 
 
 def _share(g: pd.DataFrame, column: str) -> str:
-    """A guidance share's mean over ``g``'s runs with its 95% interval, cut to [0, 1]; "–" where no run
-    was guided (no transfer, fine-tuning) or recorded no steps."""
+    """A guidance share's mean over ``g``'s runs with its 95% interval, cut to [0, 1]; "–" where it is
+    undefined: no transfer (no teacher) or, for the correct-guidance rate, a teacher that never acted
+    (fine-tuning, kickstarting: guided fraction 0)."""
     values = g[column].dropna() if column in g else pd.Series(dtype=float)
     return _fmt_ci(*stats.interval(values, "mean", method=INTERVALS, bounds=stats.SHARE)) if len(values) else "–"
 
