@@ -60,8 +60,8 @@ def _columns(energy: dict[str, Section], table: pd.DataFrame, runs: pd.DataFrame
                                        str(c["teacher"])))
 
 
-#: the per-run guidance figures the setups table shows (``metrics.guidance``'s, from the step records)
-GUIDANCE = (("guided_fraction", "guided fraction"), ("correct_rate", "correct-guidance rate"))
+#: the guidance columns the setups table shows, with their labels (of ``frame.GUIDANCE``, from the step records)
+GUIDANCE_SHOWN = (("guided_fraction", "guided fraction"), ("correct_rate", "correct-guidance rate"))
 
 
 def _share(g: pd.DataFrame, column: str) -> str:
@@ -155,7 +155,7 @@ def item_setups(store, table: pd.DataFrame, runs: pd.DataFrame, envs: list[str],
                    f"final {key} [95% CI]": _fmt_ci(*stats.interval(vals["final"], "mean", method=INTERVALS, bounds=cut))}
             # the same seed's no-transfer run, same setting and budget
             row.update(paired_to_none(_run_values(store, evalcurves.baseline(tt, g), key) if method != "none" else None, vals))
-            row.update({f"{name} [95% CI]": _share(g, column) for column, name in GUIDANCE})
+            row.update({f"{name} [95% CI]": _share(g, column) for column, name in GUIDANCE_SHOWN})
             row["seeds"] = len(vals)
             rows.append(row)
         name = f"{col['label']}, teacher {teacher}"
