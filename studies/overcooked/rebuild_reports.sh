@@ -25,6 +25,8 @@ PAGES=(
   "overcooked/ring_recipe_1to3_c8:$S/ring_recipe_1to3_c8.yaml"
   # the Ring Room's Recipe 1->3 with all six methods (C6 for a Ring setup), a page that fits one session
   "overcooked/ring_recipe_1to3_quarter:$S/ring_recipe_1to3_quarter.yaml"
+  # the Simple Room's Recipe 2->3 with all six methods and the paper's 19,008,000-step Recipe (OT) teacher
+  "overcooked/simple_recipe_2to3_quarter:$S/simple_recipe_2to3_quarter.yaml"
   # Figs. 6-7 and C6-C8 over the four setups at a quarter of the paper's horizons
   "overcooked/quarter:$QUARTER"
   "auto/overcooked_simple_1to3:studies/auto/overcooked_simple_1to3_auto.yaml $S/simple_recipe_1to3_quarter.yaml"
